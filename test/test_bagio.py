@@ -1,0 +1,110 @@
+"""Bag layer: bulk CDR codec against rosbags' and rclpy's serialisers, round trips, errors."""
+
+import numpy as np
+import pytest
+
+from packoff_monitor import bagio
+from packoff_monitor.errors import BagError
+from packoff_monitor.rig import channels, FLOAT64, FLUID_PRESSURE, RigSeries
+
+SEED = 20261213
+
+
+def _series(n=50, n_annulus=4, seed=SEED):
+    rng = np.random.default_rng(seed)
+    t_s = np.arange(n) * 0.1
+    matrix = rng.uniform(1e5, 4e7, size=(n, 7 + n_annulus))
+    return RigSeries(t_s=t_s, matrix=matrix, start_ns=1_700_000_000_123_000_000)
+
+
+@pytest.mark.parametrize('frame_id', ['', 'rig', 'standpipe_sensor_01'])
+def test_bulk_encoding_matches_typestore(frame_id):
+    rng = np.random.default_rng(SEED)
+    stamps = rng.integers(0, 2**31 * 10**9, size=20)  # int32 seconds
+    values = rng.normal(size=20) * 1e7
+    raws = bagio.encode_values(FLUID_PRESSURE, stamps, values, frame_id=frame_id)
+    for raw, stamp, value in zip(raws, stamps, values):
+        msg = bagio.TYPESTORE.deserialize_cdr(raw, FLUID_PRESSURE)
+        assert msg.fluid_pressure == value
+        assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == stamp
+        assert msg.header.frame_id == frame_id
+        # identical bytes to the typestore's own serialiser
+        assert bagio.TYPESTORE.serialize_cdr(msg, FLUID_PRESSURE) == raw
+    np.testing.assert_array_equal(bagio.decode_values(FLUID_PRESSURE, raws), values)
+
+
+def test_bulk_decoding_of_typestore_messages_float64():
+    Float64 = bagio.TYPESTORE.types[FLOAT64]
+    values = [0.0, -1.5, 1e-300, 3.25e7]
+    raws = [bagio.TYPESTORE.serialize_cdr(Float64(data=v), FLOAT64) for v in values]
+    assert raws == bagio.encode_values(FLOAT64, np.zeros(4, int), np.array(values))
+    np.testing.assert_array_equal(bagio.decode_values(FLOAT64, raws), values)
+
+
+def test_mixed_frame_ids_decode():
+    Msg = bagio.TYPESTORE.types[FLUID_PRESSURE]
+    Header = bagio.TYPESTORE.types['std_msgs/msg/Header']
+    Time = bagio.TYPESTORE.types['builtin_interfaces/msg/Time']
+    raws, values = [], []
+    for k, fid in enumerate(['', 'a', 'ab', 'abc', 'abcd', 'abcde', 'abcdefghi']):
+        v = 1e5 * (k + 1)
+        msg = Msg(header=Header(stamp=Time(sec=k, nanosec=7), frame_id=fid),
+                  fluid_pressure=v, variance=2.0)
+        raws.append(bagio.TYPESTORE.serialize_cdr(msg, FLUID_PRESSURE))
+        values.append(v)
+    np.testing.assert_array_equal(bagio.decode_values(FLUID_PRESSURE, raws), values)
+
+
+def test_round_trip_and_rclpy_agrees(tmp_path):
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import FluidPressure
+    from std_msgs.msg import Float64
+
+    series = _series()
+    path = bagio.write_rig_bag(tmp_path / 'rig', series)
+    topics = bagio.bag_topics(path)
+    assert topics == {bagio.absolute(c.topic): c.msgtype for c in channels(4)}
+    back = bagio.read_rig_series(path, 4)
+    np.testing.assert_allclose(back.t_s, series.t_s, atol=1e-9)
+    np.testing.assert_array_equal(back.matrix, series.matrix)
+    assert back.start_ns == series.start_ns
+    seen = 0
+    for topic, msgtype, t_ns, raw in bagio.iter_raw(path):
+        cls = FluidPressure if msgtype == FLUID_PRESSURE else Float64
+        msg = deserialize_message(raw, cls)
+        if msgtype == FLUID_PRESSURE:
+            assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == t_ns
+        seen += 1
+    assert seen == series.matrix.size
+
+
+def test_zero_order_hold_takes_latest_at_or_before():
+    data = bagio.ChannelData(np.array([100, 200, 300]), np.array([1.0, 2.0, 3.0]))
+    out = bagio.zero_order_hold(data, np.array([50, 100, 199, 200, 1000]))
+    np.testing.assert_array_equal(out, [np.nan, 1.0, 1.0, 2.0, 3.0])
+
+
+def test_missing_bag_and_missing_topic(tmp_path):
+    with pytest.raises(BagError, match='bag not found'):
+        bagio.read_rig_series(tmp_path / 'nope', 4)
+    path = bagio.write_rig_bag(tmp_path / 'rig', _series(n_annulus=3))
+    with pytest.raises(BagError, match='/rig/downhole/annulus_pressure_4 is not in the bag'):
+        bagio.read_rig_series(path, 4)
+
+
+def test_remap(tmp_path):
+    series = _series(n_annulus=1)
+    path = tmp_path / 'rig'
+    with bagio.BagWriter(path) as bag:
+        chans = channels(1)
+        names = ['/well7/' + c.topic.split('/')[-1] for c in chans]
+        stamps = series.start_ns + np.round(series.t_s * 1e9).astype(np.int64)
+        for c, name in zip(chans, names):
+            bag.add_connection(name, c.msgtype)
+        for j, (c, name) in enumerate(zip(chans, names)):
+            for t, raw in zip(stamps, bagio.encode_values(c.msgtype, stamps,
+                                                           series.matrix[:, j])):
+                bag.write_raw(name, int(t), raw)
+    remap = {c.topic: name for c, name in zip(chans, names)}
+    back = bagio.read_rig_series(path, 1, remap=remap)
+    np.testing.assert_array_equal(back.matrix, series.matrix)
