@@ -22,14 +22,13 @@ from pathlib import Path
 from typing import Iterator, Mapping
 
 import numpy as np
-from rosbags.rosbag2 import Reader, Writer
-from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
-from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                QosReliability, QosTime)
-from rosbags.typesys import get_typestore, Stores
-
 from packoff_monitor.errors import BagError
 from packoff_monitor.rig import channels, FLOAT64, FLUID_PRESSURE, RigSeries
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                QosReliability, QosTime)
+from rosbags.rosbag2 import Reader, Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
+from rosbags.typesys import get_typestore, Stores
 
 #: The Jazzy typestore, shared by every reader and writer here.
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)

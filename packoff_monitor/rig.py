@@ -111,11 +111,11 @@ class RigSeries:
         return self.matrix.shape[1] - len(SCALAR_CHANNELS)
 
     def __len__(self) -> int:
-        """Number of samples."""
+        """Return the number of samples."""
         return len(self.t_s)
 
     def column(self, key: str) -> np.ndarray:
-        """The column of channel ``key`` (a :class:`Channel` key), a view."""
+        """Return the column of channel ``key`` (a :class:`Channel` key), a view."""
         for j, c in enumerate(channels(self.n_annulus)):
             if c.key == key:
                 return self.matrix[:, j]
@@ -127,7 +127,7 @@ class RigSeries:
         return self.matrix[:, len(SCALAR_CHANNELS):]
 
     def sample(self, k: int) -> RigSample:
-        """Sample ``k`` as a :class:`RigSample`."""
+        """Return sample ``k`` as a :class:`RigSample`."""
         return RigSample.from_vector(self.t_s[k], self.matrix[k])
 
     def __iter__(self):
@@ -135,7 +135,7 @@ class RigSeries:
         for k in range(len(self)):
             yield self.sample(k)
 
-    def slice(self, start: int, stop: int) -> 'RigSeries':
-        """Samples ``start:stop`` (copies)."""
+    def between(self, start: int, stop: int) -> 'RigSeries':
+        """Return samples ``start:stop`` (copies)."""
         return RigSeries(self.t_s[start:stop].copy(), self.matrix[start:stop].copy(),
                          self.start_ns)

@@ -11,9 +11,8 @@ import math
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
 from packoff_monitor.errors import WellFileError
+import yaml
 
 GRAVITY_M_S2 = 9.81
 
@@ -104,7 +103,7 @@ class Well:
 
     @property
     def segments(self) -> tuple:
-        """The N_a annulus segments, segment 1 (deepest) first."""
+        """Return the N_a annulus segments, segment 1 (deepest) first."""
         depths = list(self.annulus_sensor_depths_m) + [0.0]
         return tuple(Segment(index=i + 1, top_m=depths[i + 1], bottom_m=depths[i])
                      for i in range(self.n_annulus))

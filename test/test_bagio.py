@@ -1,11 +1,10 @@
 """Bag layer: bulk CDR codec against rosbags' and rclpy's serialisers, round trips, errors."""
 
 import numpy as np
-import pytest
-
 from packoff_monitor import bagio
 from packoff_monitor.errors import BagError
 from packoff_monitor.rig import channels, FLOAT64, FLUID_PRESSURE, RigSeries
+import pytest
 
 SEED = 20261213
 
@@ -102,8 +101,8 @@ def test_remap(tmp_path):
         for c, name in zip(chans, names):
             bag.add_connection(name, c.msgtype)
         for j, (c, name) in enumerate(zip(chans, names)):
-            for t, raw in zip(stamps, bagio.encode_values(c.msgtype, stamps,
-                                                           series.matrix[:, j])):
+            raws = bagio.encode_values(c.msgtype, stamps, series.matrix[:, j])
+            for t, raw in zip(stamps, raws):
                 bag.write_raw(name, int(t), raw)
     remap = {c.topic: name for c, name in zip(chans, names)}
     back = bagio.read_rig_series(path, 1, remap=remap)

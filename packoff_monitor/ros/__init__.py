@@ -1,0 +1,1 @@
+"""The thin rclpy layer: observer and detector nodes."""

@@ -1,0 +1,12 @@
+"""The ament flake8 lint, as on a ROS 2 build farm (ament_flake8.ini: 99 columns, Google order)."""
+
+from ament_flake8.main import main_with_errors
+import pytest
+
+
+@pytest.mark.flake8
+@pytest.mark.linter
+def test_flake8():
+    rc, errors = main_with_errors(argv=[])
+    assert rc == 0, 'Found %d code style errors / warnings:\n' % len(errors) + \
+        '\n'.join(errors)
