@@ -261,6 +261,16 @@ def bag_start_ns(path) -> int:
         reader.close()
 
 
+def _start_and_count(path, topics) -> tuple:
+    """First log time of a bag (ns) and how many messages ``topics`` hold."""
+    reader = _open_reader(path)
+    try:
+        count = sum(c.msgcount for c in reader.connections if c.topic in topics)
+        return int(reader.start_time), count
+    finally:
+        reader.close()
+
+
 def iter_raw(path, topics=None) -> Iterator[tuple]:
     """Yield ``(topic, msgtype, log_time_ns, cdr_bytes)`` in log-time order.
 
@@ -291,7 +301,7 @@ class ChannelData:
 
 
 def read_channels(path, topic_types: Mapping[str, str], *,
-                  stop_on_damage: bool = False) -> tuple:
+                  stop_on_damage: bool = False, progress=None) -> tuple:
     """Read the values of the given topics from a bag, decoded in bulk.
 
     Parameters
@@ -303,6 +313,8 @@ def read_channels(path, topic_types: Mapping[str, str], *,
     stop_on_damage : bool
         If the bag breaks off part-way, return what was read before the
         damage instead of raising.
+    progress : callable or None
+        Called now and then with the fraction (0-1) of messages read.
 
     Returns
     -------
@@ -320,7 +332,7 @@ def read_channels(path, topic_types: Mapping[str, str], *,
         if present[topic] != msgtype:
             raise BagError(f'{path}: topic {topic} has type {present[topic]}, '
                            f'expected {msgtype}')
-    start_ns = bag_start_ns(path)
+    start_ns, total = _start_and_count(path, topic_types)
     times = {t: [] for t in topic_types}
     raws = {t: [] for t in topic_types}
     chunks_t = {t: [] for t in topic_types}
@@ -343,11 +355,15 @@ def read_channels(path, topic_types: Mapping[str, str], *,
             count += 1
             if count % _FLUSH_MESSAGES == 0:
                 flush()
+                if progress is not None:
+                    progress(count / max(total, 1))
     except BagError as exc:
         if not stop_on_damage:
             raise
         damage = str(exc)
     flush()
+    if progress is not None:
+        progress(1.0)
     data = {}
     for t in topic_types:
         tt = np.concatenate(chunks_t[t]) if chunks_t[t] else np.zeros(0, np.int64)
@@ -375,7 +391,7 @@ class BagSeries:
 
 def read_rig_series(path, n_annulus: int, *, sample_rate_hz: float = 10.0,
                     remap: Mapping[str, str] | None = None,
-                    stop_on_damage: bool = False) -> RigSeries | BagSeries:
+                    stop_on_damage: bool = False, progress=None) -> RigSeries | BagSeries:
     """Sample a bag's rig channels by zero-order hold (SPEC.md, "Sampling").
 
     Parameters
@@ -391,6 +407,8 @@ def read_rig_series(path, n_annulus: int, *, sample_rate_hz: float = 10.0,
     stop_on_damage : bool
         Return a :class:`BagSeries` that holds what was read up to the damage
         of a truncated bag, instead of raising :class:`BagError`.
+    progress : callable or None
+        See :func:`read_channels`.
 
     Returns
     -------
@@ -405,7 +423,8 @@ def read_rig_series(path, n_annulus: int, *, sample_rate_hz: float = 10.0,
     chans = channels(n_annulus)
     topics = [remap.get(absolute(c.topic), absolute(c.topic)) for c in chans]
     data, start_ns, damage = read_channels(
-        path, {t: c.msgtype for t, c in zip(topics, chans)}, stop_on_damage=stop_on_damage)
+        path, {t: c.msgtype for t, c in zip(topics, chans)}, stop_on_damage=stop_on_damage,
+        progress=progress)
     for t in topics:
         if len(data[t].log_time_ns) == 0:
             raise BagError(f'{path}: topic {t} has no messages')
@@ -418,3 +437,90 @@ def read_rig_series(path, n_annulus: int, *, sample_rate_hz: float = 10.0,
     if stop_on_damage:
         return BagSeries(series, damage)
     return series
+
+
+# --------------------------------------------------------------------------- outputs
+
+FLOAT64_MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'
+DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
+
+
+def multiarray_prefix(labels) -> bytes:
+    """CDR bytes of a Float64MultiArray up to its data, for labels given as one dimension.
+
+    ``layout.dim[0].label`` is the labels comma-separated (SPEC.md); the
+    message is ``prefix + values.astype('<f8').tobytes()``; tested against the
+    typestore's serialiser.
+    """
+    types = TYPESTORE.types
+    n = len(labels)
+    dim = types['std_msgs/msg/MultiArrayDimension'](label=','.join(labels), size=n, stride=n)
+    layout = types['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0)
+    probe = types[FLOAT64_MULTI_ARRAY](layout=layout, data=np.zeros(n, dtype=np.float64))
+    raw = bytes(TYPESTORE.serialize_cdr(probe, FLOAT64_MULTI_ARRAY))
+    return raw[:len(raw) - 8 * n]
+
+
+def diagnostic_array(stamp_ns: int, statuses) -> object:
+    """A typestore DiagnosticArray from :class:`packoff_monitor.alarm.Status` records."""
+    types = TYPESTORE.types
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    header = types['std_msgs/msg/Header'](
+        stamp=types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nsec), frame_id='')
+    kv = types['diagnostic_msgs/msg/KeyValue']
+    status = [types['diagnostic_msgs/msg/DiagnosticStatus'](
+        level=int(s.level), name=s.name, message=s.message, hardware_id=s.hardware_id,
+        values=[kv(key=k, value=v) for k, v in s.values]) for s in statuses]
+    return types[DIAGNOSTIC_ARRAY](header=header, status=status)
+
+
+def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
+                        alarms, locations, diagnostics, compress: bool = True) -> Path:
+    """Write the output topics of a review as a rosbag2 MCAP bag (SPEC.md, "Output topics").
+
+    Parameters
+    ----------
+    path : path-like
+        Bag directory to create.
+    start_ns : int
+        Absolute time of ``t_s = 0``, ns.
+    t_s : ndarray, shape (n,)
+        Sample times of the estimates, s.
+    labels : sequence of str
+        Estimate labels.
+    values : ndarray, shape (n, len(labels))
+        ``packoff/estimates``.
+    magnitude : (t_s array, values array)
+        ``packoff/magnitude`` samples, s and Pa.
+    alarms, locations : list of (t_s, Status)
+        ``packoff/alarm`` and ``packoff/location`` messages (on change and at 1 Hz).
+    diagnostics : list of (t_s, list of Status)
+        ``/diagnostics`` messages.
+    """
+    stamps = start_ns + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+    prefix = multiarray_prefix(labels)
+    vals = np.ascontiguousarray(values, dtype='<f8')
+    mag_t, mag_v = magnitude
+    mag_ns = start_ns + np.round(np.asarray(mag_t) * 1e9).astype(np.int64)
+    mag_raw = encode_values(FLOAT64, mag_ns, np.asarray(mag_v, dtype=float))
+    streams = [
+        ('/packoff/estimates', stamps.tolist(), (prefix + row.tobytes() for row in vals)),
+        ('/packoff/magnitude', mag_ns.tolist(), iter(mag_raw)),
+    ]
+    with BagWriter(path, compress=compress) as bag:
+        bag.add_connection('/packoff/estimates', FLOAT64_MULTI_ARRAY)
+        bag.add_connection('/packoff/alarm', DIAGNOSTIC_ARRAY, latched=True)
+        bag.add_connection('/packoff/location', DIAGNOSTIC_ARRAY, latched=True)
+        bag.add_connection('/packoff/magnitude', FLOAT64)
+        bag.add_connection('/diagnostics', DIAGNOSTIC_ARRAY)
+        for topic, times, raws in streams:
+            for t_ns, raw in zip(times, raws):
+                bag.write_raw(topic, t_ns, raw)
+        for topic, items in (('/packoff/alarm', alarms), ('/packoff/location', locations)):
+            for t, status in items:
+                t_ns = start_ns + int(round(t * 1e9))
+                bag.write(topic, t_ns, diagnostic_array(t_ns, [status]))
+        for t, statuses in diagnostics:
+            t_ns = start_ns + int(round(t * 1e9))
+            bag.write('/diagnostics', t_ns, diagnostic_array(t_ns, statuses))
+    return Path(path)

@@ -107,3 +107,46 @@ def test_remap(tmp_path):
     remap = {c.topic: name for c, name in zip(chans, names)}
     back = bagio.read_rig_series(path, 1, remap=remap)
     np.testing.assert_array_equal(back.matrix, series.matrix)
+
+
+def test_multiarray_prefix_matches_typestore():
+    labels = ('theta_d', 'theta_b', 'theta_a', 'delta_q_m3_s', 't')
+    for n_values in (len(labels),):
+        values = np.arange(n_values, dtype=float) * 1.5 - 2.0
+        raw = bagio.multiarray_prefix(labels) + values.astype('<f8').tobytes()
+        msg = bagio.TYPESTORE.deserialize_cdr(raw, bagio.FLOAT64_MULTI_ARRAY)
+        assert msg.layout.dim[0].label == ','.join(labels)
+        assert msg.layout.dim[0].size == len(labels)
+        np.testing.assert_array_equal(msg.data, values)
+        assert bytes(bagio.TYPESTORE.serialize_cdr(msg, bagio.FLOAT64_MULTI_ARRAY)) == raw
+
+
+def test_diagnosis_bag_round_trip(tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from packoff_monitor.alarm import Status
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray
+
+    labels = ('theta_a', 'delta_q_m3_s')
+    t_s = np.arange(20) * 0.1
+    values = np.column_stack([1 + t_s, -t_s])
+    status = Status(level=2, name='packoff_monitor/incident', message='PACK-OFF',
+                    hardware_id='packoff_monitor', values=(('incident', 'pack_off'),))
+    path = bagio.write_diagnosis_bag(
+        tmp_path / 'diag', start_ns=10**18, t_s=t_s, labels=labels, values=values,
+        magnitude=(t_s, 2e5 * t_s), alarms=[(0.5, status)], locations=[],
+        diagnostics=[(1.0, [status, status])])
+    topics = bagio.bag_topics(path)
+    assert topics['/packoff/alarm'] == bagio.DIAGNOSTIC_ARRAY
+    rows = []
+    for topic, _, t_ns, raw in bagio.iter_raw(path):
+        if topic == '/packoff/estimates':
+            msg = deserialize_message(raw, Float64MultiArray)
+            assert msg.layout.dim[0].label == 'theta_a,delta_q_m3_s'
+            rows.append(list(msg.data))
+        elif topic == '/packoff/alarm':
+            msg = deserialize_message(raw, DiagnosticArray)
+            assert t_ns == 10**18 + 500_000_000
+            assert msg.status[0].level == b'\x02'
+            assert msg.status[0].values[0].value == 'pack_off'
+    np.testing.assert_array_equal(rows, values)

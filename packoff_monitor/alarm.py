@@ -1,0 +1,111 @@
+"""What the alarm and location outputs say, independent of how they are sent.
+
+The detector node (rclpy messages) and the offline review (bag messages and
+``events.jsonl``) both build their outputs from these records, so that the
+two say the same thing in the same words. ROS-free.
+"""
+
+from dataclasses import dataclass
+import math
+
+#: DiagnosticStatus levels (diagnostic_msgs/DiagnosticStatus constants, as ints).
+LEVEL_OK, LEVEL_WARN, LEVEL_ERROR, LEVEL_STALE = 0, 1, 2, 3
+LEVELS = {'ok': LEVEL_OK, 'warn': LEVEL_WARN, 'error': LEVEL_ERROR, 'stale': LEVEL_STALE}
+
+INCIDENT_STATUS = 'packoff_monitor/incident'
+LOCATION_STATUS = 'packoff_monitor/location'
+HARDWARE_ID = 'packoff_monitor'
+
+
+@dataclass(frozen=True)
+class Status:
+    """The content of one diagnostic_msgs/DiagnosticStatus.
+
+    ``values`` is a tuple of (key, value) string pairs, in a fixed order.
+    """
+
+    level: int
+    name: str
+    message: str
+    hardware_id: str
+    values: tuple
+
+
+def _fmt(value) -> str:
+    """Format a value for a DiagnosticStatus KeyValue (numbers plain, None empty)."""
+    if value is None:
+        return ''
+    if isinstance(value, float):
+        return '' if math.isnan(value) else repr(float(value))
+    return str(value)
+
+
+def incident_status(out, *, acknowledged: bool = False) -> Status:
+    """Build the ``packoff/alarm`` status from a detector output.
+
+    Parameters
+    ----------
+    out : packoff_monitor.core.detector.DetectorOutput
+        The latest detector output.
+    acknowledged : bool
+        Whether the operator acknowledged the active alarm.
+    """
+    values = (
+        ('incident', out.incident),
+        ('segment', _fmt(out.segment)),
+        ('segment_top_m', _fmt(out.segment_top_m)),
+        ('segment_bottom_m', _fmt(out.segment_bottom_m)),
+        ('magnitude_pa', _fmt(out.magnitude_pa)),
+        ('g', _fmt(float(out.g_d))),
+        ('h', _fmt(float(out.h_d))),
+        ('g_location', _fmt(float(out.g_i))),
+        ('h_location', _fmt(float(out.h_i))),
+        ('onset_time', _fmt(out.onset_s)),
+        ('time', _fmt(float(out.t_s))),
+        ('acknowledged', 'true' if acknowledged else 'false'),
+        ('learning_baseline', 'true' if out.learning else 'false'),
+    )
+    return Status(level=LEVELS[out.level], name=INCIDENT_STATUS, message=out.message,
+                  hardware_id=HARDWARE_ID, values=values)
+
+
+def location_status(out) -> Status:
+    """Build the ``packoff/location`` status: segment, its depths, g of the location test."""
+    if out.segment is None:
+        message = 'No pack-off located'
+        level = LEVEL_OK
+    else:
+        message = (f'Annulus segment {out.segment} '
+                   f'({out.segment_bottom_m:.0f}-{out.segment_top_m:.0f} m)')
+        level = LEVELS[out.level]
+    values = (
+        ('segment', _fmt(out.segment)),
+        ('segment_top_m', _fmt(out.segment_top_m)),
+        ('segment_bottom_m', _fmt(out.segment_bottom_m)),
+        ('g', _fmt(float(out.g_i))),
+        ('h', _fmt(float(out.h_i))),
+        ('time', _fmt(float(out.t_s))),
+    )
+    return Status(level=level, name=LOCATION_STATUS, message=message,
+                  hardware_id=HARDWARE_ID, values=values)
+
+
+def alarm_key(out) -> tuple:
+    """What makes the alarm "change" (SPEC: published on every change)."""
+    return (out.level, out.incident, out.segment)
+
+
+def event_record(out) -> dict:
+    """One ``events.jsonl`` object (SPEC.md) for an output whose ``event`` is set."""
+    return {
+        'event': out.event,
+        't_s': float(out.t_s),
+        'onset_s': None if out.onset_s is None else float(out.onset_s),
+        'incident': out.incident,
+        'segment': None if out.segment is None else int(out.segment),
+        'segment_top_m': None if out.segment_top_m is None else float(out.segment_top_m),
+        'segment_bottom_m': (None if out.segment_bottom_m is None
+                             else float(out.segment_bottom_m)),
+        'magnitude_pa': (None if out.magnitude_pa is None or math.isnan(out.magnitude_pa)
+                         else float(out.magnitude_pa)),
+    }

@@ -1,0 +1,65 @@
+"""Helpers shared by the command-line tools: remapping, errors, progress."""
+
+import sys
+import time
+
+from packoff_monitor.errors import PackoffError
+
+
+def add_remap_argument(parser) -> None:
+    """Add ``--remap FROM:=TO`` (repeatable), as ``ros2 run ... -r`` spells it."""
+    parser.add_argument('--remap', action='append', default=[], metavar='FROM:=TO',
+                        help='read topic TO of the bag where the default topic FROM is '
+                             'expected, e.g. rig/pump_flow:=/well7/mud_pump_flow')
+
+
+def parse_remaps(items) -> dict:
+    """Turn ``['a:=b', ...]`` into ``{'a': 'b'}``; a malformed item is a PackoffError."""
+    out = {}
+    for item in items:
+        src, sep, dst = item.partition(':=')
+        if not sep or not src or not dst:
+            raise PackoffError(f'--remap {item!r}: expected FROM:=TO')
+        out[src] = dst
+    return out
+
+
+def fail(exc: Exception, prog: str = '') -> int:
+    """Print ``exc`` as one line on stderr and return exit code 1."""
+    name = prog or (sys.argv[0].split()[-1] if sys.argv and sys.argv[0] else 'packoff_monitor')
+    print(f'{name}: error: {exc}', file=sys.stderr)
+    return 1
+
+
+class Progress:
+    """A progress bar on stderr: redrawn in place on a terminal, a line per 10 % otherwise."""
+
+    def __init__(self, label: str, *, stream=None, enabled: bool = True):
+        """Start a bar named ``label``."""
+        self.label = label
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = hasattr(self.stream, 'isatty') and self.stream.isatty()
+        self._last = -1
+        self._t0 = time.monotonic()
+
+    def __call__(self, fraction: float) -> None:
+        """Show ``fraction`` (0-1) done."""
+        if not self.enabled:
+            return
+        pct = int(max(0.0, min(1.0, fraction)) * 100)
+        step = 1 if self.tty else 10
+        if pct // step == self._last // step and pct != 100:
+            return
+        if pct == self._last:
+            return
+        self._last = pct
+        width = 30
+        filled = width * pct // 100
+        text = (f'{self.label} [{"#" * filled}{"." * (width - filled)}] {pct:3d}% '
+                f'{time.monotonic() - self._t0:6.1f} s')
+        if self.tty:
+            self.stream.write('\r' + text + ('\n' if pct == 100 else ''))
+        else:
+            self.stream.write(text + '\n')
+        self.stream.flush()
