@@ -1,0 +1,753 @@
+"""Detection, isolation, localization, confirmation and magnitude of incidents.
+
+Consumes observer estimates (:class:`packoff_monitor.core.observer.Estimate`)
+one at a time and emits one :class:`DetectorOutput` per sample. See
+docs/method.md for the derivation and the tuning.
+"""
+
+from dataclasses import asdict, dataclass, field
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from packoff_monitor.core.glrt import (chi2_threshold, direction_scores, fit_weibull,
+                                       glrt_batch, MovingGlrt)
+from packoff_monitor.core.hydraulics import HydraulicsModel
+from packoff_monitor.core.observer import Estimate, estimate_labels, EstimateSeries
+from packoff_monitor.errors import DataError
+from packoff_monitor.text import incident_message
+
+#: Incidents the type test (eq. 11) chooses among, in the column order of Υ_D.
+INCIDENTS = ('lost_circulation', 'drillstring_washout', 'gas_influx', 'bit_nozzle_plugging',
+             'pack_off')
+
+#: Rows of Υ_D: the components of Θ_D (eq. 10).
+THETA_D_LABELS = ('theta_d', 'theta_b', 'theta_a', 'delta_q_m3_s')
+
+#: Change directions of Θ_D = [θ̂_d, θ̂_b, θ̂_a, Δq̂ / q_nom] per incident (columns of
+#: Υ_D, eq. 9), in relative units: θ [-], flow difference as a fraction of the
+#: nominal flow. See :class:`DetectorConfig` for where each column comes from.
+DEFAULT_DIRECTIONS = {
+    'lost_circulation': (0.0, 0.0, -2.0, -1.0),
+    'drillstring_washout': (-0.3, -2.0, -0.3, 0.0),
+    'gas_influx': (0.0, 0.0, -1.0, 1.0),
+    'bit_nozzle_plugging': (0.0, 1.0, 0.0, 0.0),
+    'pack_off': (0.0, 0.0, 1.0, 0.0),
+}
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Tuning of the detector.
+
+    Attributes
+    ----------
+    window_samples : int
+        M, the GLRT moving window (eq. 7-8), samples.
+    p_fa : float
+        P_FA of the thresholds (eq. 14) [-].
+    confirm_samples : int
+        Consecutive samples of g above h before an alarm is raised.
+    clear_samples : int
+        Consecutive samples of g below ``clear_fraction`` h before it is
+        cleared. At 600 (60 s at 10 Hz) a raise/clear/raise within 60 s is
+        one alarm by construction.
+    clear_fraction : float
+        Hysteresis: the clearing level as a fraction of h [-].
+    sample_rate_hz : float
+        Rate of the estimates, Hz.
+    nominal_flow_m3_s : float
+        Scale of Δq̂ in the directions of Υ_D, m³/s.
+    detect_on_location : bool
+        Also raise on g_I > h_I (pack-offs in the upper segments show more
+        clearly in Θ_I than in θ̂_a).
+    change_lookback_s : float
+        Inputs are compared with their value this long ago, s.
+    flow_change_m3_s : float
+        A known operational change: the 1 s mean pump flow moved by more
+        than this within ``change_lookback_s``, m³/s (10 L/min).
+    choke_change_pct : float
+        ... or the choke opening moved by more than this, %.
+    settle_s : float
+        Confirmation stays held this long after the inputs stop changing, s.
+    flow_correction : bool
+        Move μ0 of the friction parameters with the pump flow by the
+        calibration's predicted drift (:meth:`HydraulicsModel.expected_theta`).
+    rereference_after_change : bool
+        At the end of a hold, re-reference μ0 (not S, not h) so that the
+        deviation from μ0 is what it was before the change.
+    significance_sigma : float
+        A component of the mean shift counts as changed when it exceeds this
+        many fault-free standard deviations (plausibility of an incident).
+    magnitude_time_constant_s : float
+        Low-pass of F̂_po (eq. 15), s.
+    directions : dict of str to tuple of 4 float
+        Columns of Υ_D per incident (see :data:`DEFAULT_DIRECTIONS`).
+    """
+
+    window_samples: int = 100
+    p_fa: float = 1.0e-6
+    confirm_samples: int = 100
+    clear_samples: int = 600
+    clear_fraction: float = 0.5
+    sample_rate_hz: float = 10.0
+    nominal_flow_m3_s: float = 1.0e-3 * 1000.0 / 60.0
+    detect_on_location: bool = True
+    change_lookback_s: float = 10.0
+    flow_change_m3_s: float = 1.0e-3 * 10.0 / 60.0
+    choke_change_pct: float = 2.0
+    settle_s: float = 90.0
+    flow_correction: bool = True
+    rereference_after_change: bool = True
+    significance_sigma: float = 3.0
+    magnitude_time_constant_s: float = 10.0
+    directions: dict = field(default_factory=lambda: dict(DEFAULT_DIRECTIONS))
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """Fault-free statistics: μ0, S and thresholds for Θ_D and Θ_I.
+
+    Attributes
+    ----------
+    mu0_d : ndarray, shape (4,)
+        Mean of Θ_D = [θ̂_d, θ̂_b, θ̂_a, Δq̂ (m³/s)].
+    s_d : ndarray, shape (4, 4)
+        Covariance of Θ_D.
+    mu0_i : ndarray, shape (N_a,)
+        Mean of Θ_I = [θ̂_a1..θ̂_aN] [-].
+    s_i : ndarray, shape (N_a, N_a)
+        Covariance of Θ_I.
+    weibull_d, weibull_i : tuple of float
+        (α_0 shape, β_0 scale) of g under H0.
+    h_d, h_i : float
+        Weibull thresholds, eq. (14) [-].
+    chi2_d, chi2_i : float
+        ``chi2.isf(p_fa, r) / 2``, the IID threshold for comparison [-].
+    p_fa : float
+        P_FA used [-].
+    window_samples : int
+        M used.
+    start_s, end_s : float
+        The learned interval, s.
+    flow_ref_m3_s : float
+        Mean pump flow over the interval, m³/s.
+    n_samples : int
+        Number of valid estimates used.
+    """
+
+    mu0_d: np.ndarray
+    s_d: np.ndarray
+    mu0_i: np.ndarray
+    s_i: np.ndarray
+    weibull_d: tuple
+    weibull_i: tuple
+    h_d: float
+    h_i: float
+    chi2_d: float
+    chi2_i: float
+    p_fa: float
+    window_samples: int
+    start_s: float
+    end_s: float
+    flow_ref_m3_s: float
+    n_samples: int
+
+    def to_dict(self) -> dict:
+        """Plain-type mapping."""
+        d = asdict(self)
+        for k, v in d.items():
+            if isinstance(v, np.ndarray):
+                d[k] = v.tolist()
+            elif isinstance(v, tuple):
+                d[k] = [float(x) for x in v]
+            elif isinstance(v, (np.floating, np.integer)):
+                d[k] = v.item()
+        return d
+
+    def save(self, path) -> None:
+        """Write as JSON (``.json``) or YAML (anything else)."""
+        p = Path(path)
+        d = self.to_dict()
+        text = json.dumps(d, indent=1) if p.suffix == '.json' else yaml.safe_dump(d)
+        p.write_text(text, encoding='utf-8')
+
+    @classmethod
+    def load(cls, path) -> 'Baseline':
+        """Read a baseline written by :meth:`save`.
+
+        Raises
+        ------
+        DataError
+            One line naming the file and the key.
+        """
+        p = Path(path)
+        try:
+            raw = yaml.safe_load(p.read_text(encoding='utf-8'))
+        except (OSError, yaml.YAMLError) as exc:
+            raise DataError(f'{p}: cannot read baseline ({exc.__class__.__name__})') from None
+        if not isinstance(raw, dict):
+            raise DataError(f'{p}: a baseline file must be a mapping')
+        kw = {}
+        for name in cls.__dataclass_fields__:
+            if name not in raw:
+                raise DataError(f'{p}: missing key {name!r}')
+            v = raw[name]
+            try:
+                if name.startswith(('mu0', 's_')):
+                    v = np.asarray(v, dtype=float)
+                elif name.startswith('weibull'):
+                    v = tuple(float(x) for x in v)
+                elif name in ('window_samples', 'n_samples'):
+                    v = int(v)
+                else:
+                    v = float(v)
+            except (TypeError, ValueError):
+                raise DataError(f'{p}: key {name!r} has a bad value') from None
+            kw[name] = v
+        return cls(**kw)
+
+
+def _inv_cov(s) -> np.ndarray:
+    """S⁻¹ computed on the correlation matrix (the components' units differ)."""
+    s = np.atleast_2d(np.asarray(s, dtype=float))
+    sd = np.sqrt(np.maximum(np.diag(s), 1e-300))
+    corr = s / np.outer(sd, sd)
+    corr = corr + 1e-9 * np.eye(len(sd))
+    return np.linalg.inv(corr) / np.outer(sd, sd)
+
+
+def _label_index(n_annulus: int):
+    labels = estimate_labels(n_annulus)
+    idx_d = np.array([labels.index(x) for x in THETA_D_LABELS])
+    idx_i = np.array([labels.index(f'theta_a{i + 1}') for i in range(n_annulus)])
+    return labels, idx_d, idx_i, labels.index('q_p_m3_s'), labels.index('u_c_pct')
+
+
+def learn_baseline(estimates: EstimateSeries, start_s: float, end_s: float,
+                   config: DetectorConfig = DetectorConfig()) -> Baseline:
+    """Learn μ0, S and the Weibull thresholds from a fault-free interval.
+
+    Parameters
+    ----------
+    estimates : EstimateSeries
+        Observer output; only valid samples with ``start_s <= t_s <= end_s`` are used.
+    start_s, end_s : float
+        The fault-free interval, s.
+    config : DetectorConfig
+        ``window_samples`` and ``p_fa``.
+
+    Returns
+    -------
+    Baseline
+
+    Raises
+    ------
+    DataError
+        If the interval holds too few valid samples (fewer than 5 windows).
+
+    Notes
+    -----
+    μ0 and S are the sample mean and covariance of Θ_D and Θ_I over the
+    interval. g (eq. 7-8) is then computed over the same interval with these
+    μ0, S and a Weibull distribution with location 0 is fitted to it (the
+    paper's Sec. 5.1); h = β_0 (-ln P_FA)^(1/α_0) (eq. 14). Because the
+    estimates are filtered (not IID), g is far from χ²_r/2 under H0 and the
+    Weibull thresholds are the ones used; the χ² values are kept for
+    comparison.
+    """
+    labels, idx_d, idx_i, idx_q, _ = _label_index(len(estimates.labels) - 9)
+    if tuple(estimates.labels) != labels:
+        raise DataError('estimates do not carry the observer labels')
+    t = np.asarray(estimates.t_s)
+    sel = (t >= start_s) & (t <= end_s) & np.asarray(estimates.valid, dtype=bool)
+    sel &= np.all(np.isfinite(estimates.values), axis=1)
+    vals = estimates.values[sel]
+    m = config.window_samples
+    if len(vals) < 5 * m:
+        raise DataError(f'baseline interval {start_s:g}-{end_s:g} s holds {len(vals)} valid '
+                        f'samples, needs at least {5 * m}')
+    return _baseline_from_values(vals, idx_d, idx_i, idx_q, config,
+                                 float(t[sel][0]), float(t[sel][-1]))
+
+
+def _baseline_from_values(vals, idx_d, idx_i, idx_q, config, start_s, end_s) -> Baseline:
+    m = config.window_samples
+    xd, xi = vals[:, idx_d], vals[:, idx_i]
+    mu_d, mu_i = xd.mean(axis=0), xi.mean(axis=0)
+    s_d, s_i = np.cov(xd, rowvar=False), np.atleast_2d(np.cov(xi, rowvar=False))
+    g_d = glrt_batch(xd, mu_d, _inv_cov(s_d), m)[m - 1:]
+    g_i = glrt_batch(xi, mu_i, _inv_cov(s_i), m)[m - 1:]
+    w_d, w_i = fit_weibull(g_d), fit_weibull(g_i)
+    return Baseline(mu0_d=mu_d, s_d=s_d, mu0_i=mu_i, s_i=s_i,
+                    weibull_d=(w_d.shape, w_d.scale), weibull_i=(w_i.shape, w_i.scale),
+                    h_d=w_d.threshold(config.p_fa), h_i=w_i.threshold(config.p_fa),
+                    chi2_d=chi2_threshold(config.p_fa, xd.shape[1]),
+                    chi2_i=chi2_threshold(config.p_fa, xi.shape[1]), p_fa=config.p_fa,
+                    window_samples=m, start_s=start_s, end_s=end_s,
+                    flow_ref_m3_s=float(vals[:, idx_q].mean()), n_samples=len(vals))
+
+
+@dataclass(frozen=True)
+class DetectorOutput:
+    """The detector's verdict at one sample.
+
+    Attributes
+    ----------
+    t_s : float
+        s.
+    level : str
+        ``'ok'``, ``'warn'`` (change detected, not confirmed) or ``'error'`` (confirmed).
+    incident : str
+        One of ``'none'`` and :data:`INCIDENTS`.
+    segment : int or None
+        1-based annulus segment of a pack-off.
+    segment_top_m, segment_bottom_m : float or None
+        Depths of the segment's upper and lower sensor, m.
+    magnitude_pa : float or None
+        F̂_po of eq. (15), low-pass filtered, Pa (pack-off only).
+    g_d, h_d : float
+        g of Θ_D and its threshold [-].
+    g_i, h_i : float
+        g of Θ_I and its threshold [-].
+    onset_s : float or None
+        First sample of the run above threshold behind the current state, s.
+    event : str or None
+        ``'raised'`` or ``'cleared'`` on the sample where that happens.
+    message : str
+        One line for the driller (:func:`packoff_monitor.text.incident_message`).
+    learning : bool
+        True while a baseline is being learned.
+    holding : bool
+        True while confirmation is held after a known operational change.
+    """
+
+    t_s: float
+    level: str
+    incident: str
+    segment: object
+    segment_top_m: object
+    segment_bottom_m: object
+    magnitude_pa: object
+    g_d: float
+    h_d: float
+    g_i: float
+    h_i: float
+    onset_s: object
+    event: object
+    message: str
+    learning: bool
+    holding: bool = False
+
+
+@dataclass(frozen=True)
+class DetectorRun:
+    """Detector outputs of a whole series, as arrays.
+
+    Attributes
+    ----------
+    t_s, g_d, g_i : ndarray, shape (n,)
+        Time (s) and decision functions [-].
+    h_d, h_i : float
+        Thresholds [-] (NaN without a baseline).
+    level, incident : ndarray of str, shape (n,)
+    segment : ndarray of int, shape (n,)
+        1-based segment, 0 where none.
+    magnitude_pa : ndarray, shape (n,)
+        F̂_po, NaN where not reported, Pa.
+    holding : ndarray of bool, shape (n,)
+    events : list of DetectorOutput
+        The outputs whose ``event`` is not None, in time order.
+    """
+
+    t_s: np.ndarray
+    g_d: np.ndarray
+    g_i: np.ndarray
+    h_d: float
+    h_i: float
+    level: np.ndarray
+    incident: np.ndarray
+    segment: np.ndarray
+    magnitude_pa: np.ndarray
+    holding: np.ndarray
+    events: list
+
+
+class Detector:
+    """GLRT detection with isolation, localization, confirmation and magnitude.
+
+    Parameters
+    ----------
+    model : HydraulicsModel
+        For segment depths, f_a (eq. 15) and the flow dependence of θ.
+    config : DetectorConfig
+        Tuning.
+    baseline : Baseline or None
+        Without one, the detector reports ``ok`` / ``none`` until
+        :meth:`start_learning` / :meth:`stop_learning` provide one.
+
+    Notes
+    -----
+    *Detection (eq. 7-8).* g_D on Θ_D = [θ̂_d, θ̂_b, θ̂_a, Δq̂] and g_I on
+    Θ_I = [θ̂_a1..θ̂_aN], each a moving window of M samples kept as a running
+    sum (O(1) per sample, :class:`MovingGlrt`), against the Weibull
+    thresholds of the baseline (eq. 14). A sample is *above* when
+    g_D > h_D (or g_I > h_I with ``detect_on_location``).
+
+    *Confirmation and clearing.* ``confirm_samples`` consecutive samples
+    above raise the alarm (the paper's 100 samples = 10 s);
+    ``clear_samples`` consecutive samples with both g below
+    ``clear_fraction`` h clear it (hysteresis).
+
+    *Isolation (eq. 9, 11).* While above, the shift μ̂_1 - μ0 of Θ_D
+    (Δq̂ scaled by q_nom) is compared with the columns of Υ_D by the
+    whitened test of :func:`direction_scores`, among the incidents that are
+    *plausible*: every component the direction relies on (|Υ| ≥ half its
+    largest entry) must have moved in that direction by more than
+    ``significance_sigma`` fault-free standard deviations. The incident
+    reported at confirmation is the majority over the run above threshold.
+    *Localization (eq. 12-13)* does the same on Θ_I with Υ_I = I; the
+    segment is the majority over the run's pack-off samples.
+
+    *Magnitude (eq. 15).* F̂_po = (θ̂_a - μ_a,0) f_a(q_p), low-pass filtered
+    with ``magnitude_time_constant_s``. The paper writes q̂_b²; f_a(q) is the
+    friction of eq. (2) that θ_a scales, so it is used (they differ by k_a1).
+
+    *Known operational changes.* θ̂ moves with the flow even without an
+    incident: eq. (2) is only a fit of a Reynolds-dependent friction, and
+    the q_b = q_p assumption and the observer lag make every pump or choke
+    move a transient. When the 1 s mean of q_p or u_c moves by more than
+    ``flow_change_m3_s`` / ``choke_change_pct`` within ``change_lookback_s``,
+    confirmation is held (no new alarm; an active one stays) until
+    ``settle_s`` after the inputs stop moving. μ0 of the friction
+    parameters follows the calibrated flow dependence (``flow_correction``).
+    At the end of the hold, with ``rereference_after_change``, μ0 (never S or
+    h) is re-referenced so that the deviation from μ0 equals the deviation
+    just before the change: sensitivity is kept, and an incident developing
+    before the change stays visible. An incident that starts during the
+    hold is seen from the end of the hold on as long as it keeps developing;
+    one that steps in entirely inside the hold is absorbed by the
+    re-reference (documented limitation).
+    """
+
+    def __init__(self, model: HydraulicsModel, config: DetectorConfig = DetectorConfig(),
+                 baseline: Baseline = None):
+        self.model = model
+        self.config = config
+        (self._labels, self._idx_d, self._idx_i, self._idx_q,
+         self._idx_u) = _label_index(model.n_annulus)
+        self._dt = 1.0 / config.sample_rate_hz
+        self._scale_d = np.array([1.0, 1.0, 1.0, 1.0 / config.nominal_flow_m3_s])
+        cols = [config.directions[name] for name in INCIDENTS]
+        self._dirs_d = np.array(cols, dtype=float).T            # (4, 5), scaled units
+        major = np.abs(self._dirs_d) >= 0.5 * np.max(np.abs(self._dirs_d), axis=0)
+        self._major = major
+        self._segments = model.well.segments
+        k = max(1, int(round(1.0 / self._dt)))
+        self._k_mean = k
+        self._lookback = max(1, int(round(config.change_lookback_s / self._dt)))
+        self._a_mag = 1.0 - math.exp(-self._dt / config.magnitude_time_constant_s)
+        self._a_q = 1.0 - math.exp(-1.0 / config.window_samples)
+        self._learning = None
+        self.baseline = None
+        self.set_baseline(baseline)
+
+    # ----------------------------------------------------------------- baseline
+    def set_baseline(self, baseline) -> None:
+        """Use ``baseline`` (or None) from now on; resets the detection state."""
+        self.baseline = baseline
+        self._reset_state()
+
+    def _reset_state(self):
+        b = self.baseline
+        n_a = self.model.n_annulus
+        self._q_ring = np.full(self._lookback + self._k_mean, np.nan)
+        self._u_ring = np.full(self._lookback + self._k_mean, np.nan)
+        self._ring_i = 0
+        self._hold_until = -math.inf
+        self._holding = False
+        self._pre_dev = None
+        self._dev_ring = None
+        self._run = 0
+        self._onset = None
+        self._counts = {}
+        self._seg_counts = {}
+        self._active = None
+        self._quiet = 0
+        self._mag = 0.0
+        self._q_level = math.nan
+        self._last = None
+        self._offset_d = np.zeros(4)
+        self._offset_i = np.zeros(n_a)
+        if b is None:
+            return
+        self._s_inv_d = _inv_cov(b.s_d)
+        self._s_inv_i = _inv_cov(b.s_i)
+        self._sd_d = np.sqrt(np.diag(b.s_d))
+        self._sd_i = np.sqrt(np.diag(b.s_i))
+        sc = self._scale_d
+        self._s_inv_d_scaled = _inv_cov(b.s_d * np.outer(sc, sc))
+        self._glrt_d = MovingGlrt(self._s_inv_d, b.window_samples, b.mu0_d)
+        self._glrt_i = MovingGlrt(self._s_inv_i, b.window_samples, b.mu0_i)
+        self._theta_ref = self.model.expected_theta(b.flow_ref_m3_s)
+        self._dev_ring = np.zeros((self._lookback, 4 + n_a))
+        self._dev_n = 0
+        self._dev_i = 0
+
+    def start_learning(self, t_s: float) -> None:
+        """Start collecting fault-free estimates from ``t_s`` on (the learn_baseline service)."""
+        self._learning = {'start_s': float(t_s), 'rows': []}
+
+    @property
+    def learning(self) -> bool:
+        """True between :meth:`start_learning` and :meth:`stop_learning`."""
+        return self._learning is not None
+
+    def stop_learning(self) -> Baseline:
+        """Stop collecting, learn the baseline (as :func:`learn_baseline`) and use it.
+
+        Raises
+        ------
+        DataError
+            If too few valid samples were collected; learning then stops and
+            the previous baseline stays.
+        """
+        if self._learning is None:
+            raise DataError('stop_learning called without start_learning')
+        rows = self._learning['rows']
+        self._learning = None
+        m = self.config.window_samples
+        if len(rows) < 5 * m:
+            raise DataError(f'baseline learning collected {len(rows)} valid samples, needs '
+                            f'at least {5 * m}')
+        t = np.array([r[0] for r in rows])
+        vals = np.array([r[1] for r in rows])
+        base = _baseline_from_values(vals, self._idx_d, self._idx_i, self._idx_q,
+                                     self.config, float(t[0]), float(t[-1]))
+        self.set_baseline(base)
+        return base
+
+    # ----------------------------------------------------------------- helpers
+    def _out(self, t_s, level='ok', incident='none', segment=None, magnitude=None,
+             g_d=0.0, g_i=0.0, onset=None, event=None, learning=False, holding=False):
+        b = self.baseline
+        top = bottom = None
+        if segment is not None:
+            seg = self._segments[segment - 1]
+            top, bottom = seg.top_m, seg.bottom_m
+        msg = incident_message(incident, confirmed=(level == 'error'), segment=segment,
+                               top_m=top, bottom_m=bottom, magnitude_pa=magnitude)
+        return DetectorOutput(
+            t_s=float(t_s), level=level, incident=incident, segment=segment,
+            segment_top_m=top, segment_bottom_m=bottom,
+            magnitude_pa=None if magnitude is None else float(magnitude),
+            g_d=float(g_d), h_d=float(b.h_d) if b else math.nan, g_i=float(g_i),
+            h_i=float(b.h_i) if b else math.nan, onset_s=onset, event=event, message=msg,
+            learning=learning, holding=holding)
+
+    def _mean_of_ring(self, ring, start):
+        idx = (self._ring_i - start - np.arange(self._k_mean)) % len(ring)
+        return float(np.mean(ring[idx]))
+
+    def isolate(self, delta_d) -> str:
+        """Incident type of a Θ_D shift (eq. 9, 11, whitened; plausibility rule).
+
+        Parameters
+        ----------
+        delta_d : ndarray, shape (4,)
+            μ̂_1 - μ0 of Θ_D in its own units (Δq̂ in m³/s).
+        """
+        z = delta_d / self._sd_d
+        scores = direction_scores(delta_d * self._scale_d, self._dirs_d,
+                                  self._s_inv_d_scaled)
+        sig = self.config.significance_sigma
+        signs = np.sign(self._dirs_d)
+        plausible = np.all(~self._major | (z[:, None] * signs > sig), axis=0)
+        cand = np.where(plausible, scores, -np.inf)
+        if not np.any(np.isfinite(cand)):
+            cand = scores
+        return INCIDENTS[int(np.argmax(cand))]
+
+    def localize(self, delta_i) -> int:
+        """1-based segment of a Θ_I shift (eq. 11-13, Υ_I = I, whitened)."""
+        eye = np.eye(len(delta_i))
+        return int(np.argmax(direction_scores(delta_i, eye, self._s_inv_i))) + 1
+
+    # ----------------------------------------------------------------- update
+    def update(self, estimate: Estimate) -> DetectorOutput:
+        """Process one estimate.
+
+        Parameters
+        ----------
+        estimate : Estimate
+            Observer output, values in :func:`estimate_labels` order.
+
+        Returns
+        -------
+        DetectorOutput
+            Never raises on bad data: an invalid or non-finite estimate
+            repeats the previous verdict without advancing the state.
+        """
+        t = float(estimate.t_s)
+        v = np.asarray(estimate.values, dtype=float)
+        ok = (estimate.valid and v.shape == (len(self._labels),)
+              and bool(np.all(np.isfinite(v[:self._idx_q + 1]))))
+        if not ok:
+            if self._last is not None:
+                return self._out(t, self._last.level, self._last.incident,
+                                 self._last.segment, self._last.magnitude_pa,
+                                 self._last.g_d, self._last.g_i, self._last.onset_s,
+                                 None, self.learning, self._last.holding)
+            return self._out(t, learning=self.learning)
+        if self._learning is not None:
+            self._learning['rows'].append((t, v.copy()))
+            out = self._out(t, learning=True)
+            return out
+        if self.baseline is None:
+            return self._out(t)
+        out = self._step(t, v)
+        self._last = out
+        return out
+
+    def _step(self, t, v) -> DetectorOutput:
+        cfg = self.config
+        b = self.baseline
+        x_d, x_i = v[self._idx_d], v[self._idx_i]
+        q_p = v[self._idx_q]
+        u_c = v[self._idx_u] if math.isfinite(v[self._idx_u]) else 0.0
+        # Known operational changes.
+        self._q_ring[self._ring_i] = q_p
+        self._u_ring[self._ring_i] = u_c
+        self._ring_i = (self._ring_i + 1) % len(self._q_ring)
+        q_now = self._mean_of_ring(self._q_ring, 1)
+        q_then = self._mean_of_ring(self._q_ring, 1 + self._lookback)
+        u_now = self._mean_of_ring(self._u_ring, 1)
+        u_then = self._mean_of_ring(self._u_ring, 1 + self._lookback)
+        changing = (abs(q_now - q_then) > cfg.flow_change_m3_s
+                    or abs(u_now - u_then) > cfg.choke_change_pct)
+        if changing:
+            if not self._holding and self._dev_n >= self._lookback:
+                self._pre_dev = self._dev_ring[self._dev_i].copy()    # oldest
+            self._hold_until = t + cfg.settle_s
+        holding = t < self._hold_until
+        if not math.isfinite(self._q_level):
+            self._q_level = q_p
+        if not holding:
+            self._q_level += self._a_q * (q_p - self._q_level)
+        # μ0 with the calibrated flow dependence.
+        mu_d = b.mu0_d + self._offset_d
+        mu_i = b.mu0_i + self._offset_i
+        if cfg.flow_correction:
+            corr = self.model.expected_theta(self._q_level) - self._theta_ref
+            mu_d = mu_d + np.concatenate([corr[:3], [0.0]])
+            mu_i = mu_i + corr[3:]
+        self._glrt_d.push(x_d)
+        self._glrt_i.push(x_i)
+        if self._holding and not holding:
+            self._run = 0
+            self._counts, self._seg_counts = {}, {}
+            if cfg.rereference_after_change and self._glrt_d.full:
+                pre = self._pre_dev if self._pre_dev is not None else np.zeros(4 + len(x_i))
+                dev_d = self._glrt_d.mean() - mu_d
+                dev_i = self._glrt_i.mean() - mu_i
+                self._offset_d += dev_d - pre[:4]
+                self._offset_i += dev_i - pre[4:]
+                mu_d = mu_d + dev_d - pre[:4]
+                mu_i = mu_i + dev_i - pre[4:]
+            self._pre_dev = None
+        self._holding = holding
+        g_d, g_i = self._glrt_d.g(mu_d), self._glrt_i.g(mu_i)
+        delta_d = self._glrt_d.mean() - mu_d
+        delta_i = self._glrt_i.mean() - mu_i
+        if self._glrt_d.full:
+            self._dev_ring[self._dev_i] = np.concatenate([delta_d, delta_i])
+            self._dev_i = (self._dev_i + 1) % self._lookback
+            self._dev_n += 1
+        # Magnitude (eq. 15).
+        f_a = float(self.model.friction_pa(q_p)[2])
+        self._mag += self._a_mag * ((x_d[2] - mu_d[2]) * f_a - self._mag)
+        above = g_d > b.h_d or (cfg.detect_on_location and g_i > b.h_i)
+        low = g_d < cfg.clear_fraction * b.h_d and (
+            not cfg.detect_on_location or g_i < cfg.clear_fraction * b.h_i)
+        event = None
+        incident, segment = 'none', None
+        if above and not holding:
+            if self._run == 0:
+                self._onset = t
+                self._counts, self._seg_counts = {}, {}
+            self._run += 1
+            incident = self.isolate(delta_d)
+            self._counts[incident] = self._counts.get(incident, 0) + 1
+            if incident == 'pack_off':
+                segment = self.localize(delta_i)
+                self._seg_counts[segment] = self._seg_counts.get(segment, 0) + 1
+        elif not above:
+            self._run = 0
+        if self._active is None:
+            if self._run >= cfg.confirm_samples:
+                inc = max(self._counts, key=self._counts.get)
+                seg = (max(self._seg_counts, key=self._seg_counts.get)
+                       if inc == 'pack_off' and self._seg_counts else None)
+                self._active = {'incident': inc, 'segment': seg, 'onset': self._onset}
+                self._quiet = 0
+                event = 'raised'
+        else:
+            self._quiet = self._quiet + 1 if low else 0
+            if self._quiet >= cfg.clear_samples:
+                act = self._active
+                self._active = None
+                self._run = 0
+                return self._out(t, 'ok', act['incident'], act['segment'],
+                                 self._mag if act['incident'] == 'pack_off' else None,
+                                 g_d, g_i, act['onset'], 'cleared', holding=holding)
+        if self._active is not None:
+            act = self._active
+            mag = self._mag if act['incident'] == 'pack_off' else None
+            return self._out(t, 'error', act['incident'], act['segment'], mag, g_d, g_i,
+                             act['onset'], event, holding=holding)
+        if self._run > 0:
+            mag = self._mag if incident == 'pack_off' else None
+            return self._out(t, 'warn', incident, segment, mag, g_d, g_i, self._onset,
+                             holding=holding)
+        return self._out(t, g_d=g_d, g_i=g_i, holding=holding)
+
+    def run(self, estimates: EstimateSeries) -> DetectorRun:
+        """Process a whole series by looping :meth:`update` (continues the state).
+
+        Parameters
+        ----------
+        estimates : EstimateSeries
+            Observer outputs, shape (n, n_labels).
+
+        Returns
+        -------
+        DetectorRun
+        """
+        n = len(estimates)
+        g_d, g_i = np.zeros(n), np.zeros(n)
+        level = np.empty(n, dtype=object)
+        incident = np.empty(n, dtype=object)
+        segment = np.zeros(n, dtype=int)
+        mag = np.full(n, np.nan)
+        holding = np.zeros(n, dtype=bool)
+        events = []
+        vals = estimates.values
+        valid = estimates.valid
+        for k in range(n):
+            o = self.update(Estimate(float(estimates.t_s[k]), vals[k], bool(valid[k])))
+            g_d[k], g_i[k] = o.g_d, o.g_i
+            level[k], incident[k] = o.level, o.incident
+            segment[k] = o.segment or 0
+            if o.magnitude_pa is not None:
+                mag[k] = o.magnitude_pa
+            holding[k] = o.holding
+            if o.event is not None:
+                events.append(o)
+        b = self.baseline
+        return DetectorRun(np.asarray(estimates.t_s, dtype=float).copy(), g_d, g_i,
+                           b.h_d if b else math.nan, b.h_i if b else math.nan,
+                           level.astype(str), incident.astype(str), segment, mag, holding,
+                           events)

@@ -1,0 +1,188 @@
+"""Moving-window GLRT (eq. 7-8), Weibull thresholds (eq. 14), direction tests (eq. 11).
+
+With x(i) ~ N(μ, S) IID, μ̂_1 the mean of the last M samples (eq. 8), the
+decision function (eq. 7) collapses to
+
+    g(k) = Σ_i (μ̂_1 - μ_0)ᵀ S⁻¹ (x(i) - (μ̂_1 + μ_0)/2) = (M/2) (μ̂_1 - μ_0)ᵀ S⁻¹ (μ̂_1 - μ_0).
+
+Under H0, M (μ̂_1 - μ_0)ᵀ S⁻¹ (μ̂_1 - μ_0) ~ χ²_r, so **g ~ χ²_r / 2**: the
+χ² threshold beside the Weibull one is ``chi2.isf(P_FA, r) / 2`` (the paper's
+Table 2 lists ``chi2.isf(1e-6, 4) = 33.4`` without the 1/2).
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+from scipy import stats
+
+
+def glrt_batch(x, mu0, s_inv, window: int) -> np.ndarray:
+    """g(k) of eq. (7-8) for a whole series, with cumulative sums.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, r)
+        The monitored signal.
+    mu0 : ndarray, shape (r,) or (n, r)
+        H0 mean (may vary per sample).
+    s_inv : ndarray, shape (r, r)
+        S⁻¹.
+    window : int
+        M, samples.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        g(k); 0 for k < M - 1 (window not yet full).
+    """
+    x = np.asarray(x, dtype=float)
+    n, _ = x.shape
+    mu0 = np.broadcast_to(np.asarray(mu0, dtype=float), x.shape)
+    g = np.zeros(n)
+    if n < window:
+        return g
+    ref = mu0[0]
+    c = np.cumsum(x - ref, axis=0)
+    c = np.vstack([np.zeros((1, x.shape[1])), c])
+    mean = (c[window:] - c[:-window]) / window + ref
+    d = mean - mu0[window - 1:]
+    g[window - 1:] = 0.5 * window * np.einsum('ij,jk,ik->i', d, s_inv, d)
+    return g
+
+
+class MovingGlrt:
+    """Streaming g(k) of eq. (7-8), O(1) per sample (a running sum over a ring buffer).
+
+    Parameters
+    ----------
+    s_inv : ndarray, shape (r, r)
+        S⁻¹.
+    window : int
+        M, samples.
+    ref : ndarray, shape (r,)
+        Offset subtracted before summing (the baseline μ0), for accuracy.
+
+    Notes
+    -----
+    The sum is recomputed from the buffer every ``window`` samples, so that
+    rounding does not accumulate over a long watch; the result equals
+    :func:`glrt_batch` to ~1e-12 relative.
+    """
+
+    def __init__(self, s_inv, window: int, ref):
+        self.s_inv = np.asarray(s_inv, dtype=float)
+        self.window = int(window)
+        self.ref = np.asarray(ref, dtype=float).copy()
+        self.reset()
+
+    def reset(self) -> None:
+        """Empty the window."""
+        r = len(self.ref)
+        self._buf = np.zeros((self.window, r))
+        self._sum = np.zeros(r)
+        self._n = 0
+        self._i = 0
+
+    @property
+    def full(self) -> bool:
+        """True once M samples are in the window."""
+        return self._n >= self.window
+
+    def push(self, x) -> None:
+        """Add one sample (shape (r,))."""
+        v = np.asarray(x, dtype=float) - self.ref
+        self._sum += v - self._buf[self._i]
+        self._buf[self._i] = v
+        self._i += 1
+        if self._i == self.window:
+            self._i = 0
+            self._sum = self._buf.sum(axis=0)
+        self._n = min(self._n + 1, self.window)
+
+    def mean(self) -> np.ndarray:
+        """μ̂_1 (eq. 8) of the current window, shape (r,)."""
+        if self._n == 0:
+            return self.ref.copy()
+        return self._sum / self._n + self.ref
+
+    def g(self, mu0) -> float:
+        """g(k) against ``mu0`` (shape (r,)); 0 until the window is full."""
+        if not self.full:
+            return 0.0
+        d = self._sum / self.window + self.ref - mu0
+        return float(0.5 * self.window * d @ self.s_inv @ d)
+
+
+@dataclass(frozen=True)
+class WeibullFit:
+    """Weibull fit of g under H0.
+
+    Attributes
+    ----------
+    shape : float
+        α_0 [-].
+    scale : float
+        β_0, same unit as g [-].
+    """
+
+    shape: float
+    scale: float
+
+    def threshold(self, p_fa: float) -> float:
+        """h = β_0 (-ln P_FA)^(1/α_0) (eq. 14)."""
+        return float(self.scale * (-math.log(p_fa)) ** (1.0 / self.shape))
+
+
+def fit_weibull(g) -> WeibullFit:
+    """Maximum-likelihood Weibull fit with location 0 (eq. 14's α_0, β_0).
+
+    Parameters
+    ----------
+    g : ndarray, shape (n,)
+        Decision function under H0; non-positive and non-finite values are dropped.
+    """
+    g = np.asarray(g, dtype=float)
+    g = g[np.isfinite(g) & (g > 0)]
+    if len(g) < 10:
+        raise ValueError('too few samples of g to fit a Weibull distribution')
+    shape, _, scale = stats.weibull_min.fit(g, floc=0.0)
+    return WeibullFit(float(shape), float(scale))
+
+
+def chi2_threshold(p_fa: float, r: int) -> float:
+    """χ² threshold on g = χ²_r / 2: ``chi2.isf(P_FA, r) / 2``."""
+    return float(stats.chi2.isf(p_fa, r) / 2.0)
+
+
+def direction_scores(delta, directions, s_inv) -> np.ndarray:
+    """Whitened direction test: how well a mean shift fits each incident direction.
+
+    Parameters
+    ----------
+    delta : ndarray, shape (r,)
+        μ̂_1 - μ_0.
+    directions : ndarray, shape (r, m)
+        Columns Υ_i (eq. 9 or 12), in the units of ``delta``.
+    s_inv : ndarray, shape (r, r)
+        S⁻¹.
+
+    Returns
+    -------
+    ndarray, shape (m,)
+        ν_i = sign(c_i) c_i² / (D_iᵀ S⁻¹ D_i), c_i = D_iᵀ S⁻¹ delta: the
+        log-likelihood gain (×2/M) of a shift of unknown size along D_i,
+        negative when the shift points against D_i.
+
+    Notes
+    -----
+    Eq. (11) projects the raw shift on unit directions. The estimates have
+    different units and noise levels (θ [-] and Δq̂ in m³/s), so this
+    uses the GLR of a shift along D_i in the noise metric S instead; with
+    S = I it ranks like the paper's (11) squared.
+    """
+    d = np.asarray(directions, dtype=float)
+    w = s_inv @ d
+    c = np.asarray(delta, dtype=float) @ w
+    norm = np.einsum('ij,ij->j', d, w)
+    return np.sign(c) * c * c / norm

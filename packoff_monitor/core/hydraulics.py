@@ -1,0 +1,518 @@
+"""Simplified hydraulics of an MPD well (eq. 1-2) and its calibration.
+
+The friction in each part ``j`` of the flow path is modelled as
+
+    f_j(q) = k_j2 q² + k_j1                                          (eq. 2)
+
+for the terms ``j`` in :func:`FRICTION_TERMS`: the drillstring ``'d'``, the
+bit ``'b'``, the whole annulus ``'a'`` and the annulus segments
+``'a1'..'aN'`` (segment 1 deepest, SPEC.md). Each term is measured by a
+pressure difference corrected for hydrostatics (eq. 1e-1h):
+
+    y_d  = p_p + ρ g h_1 - p_d                       (= θ_d f_d, eq. 1e)
+    y_b  = p_d - p_a,1                               (= θ_b f_b, eq. 1f)
+    y_a  = p_a,1 - p_c - ρ g h_1                     (= θ_a f_a, eq. 1g)
+    y_ai = p_a,i - p_a,i+1 - ρ g (h_i - h_i+1)       (= θ_ai f_ai, eq. 1h)
+
+with p_a,N+1 = p_c at depth h_N+1 = 0. ``h_1`` is the depth of annulus
+sensor 1 (the bit; the paper writes h_TVD, which is the same for the paper's
+well). :func:`fit_calibration` fits k_j1, k_j2 by least squares on the
+steady levels of a fault-free flow sweep (the paper's Sec. 4 regression) and
+the choke characteristic g_c(u_c) of eq. (1b).
+"""
+
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+import yaml
+
+from packoff_monitor.errors import CalibrationError
+from packoff_monitor.rig import RigSample, RigSeries, SCALAR_CHANNELS
+from packoff_monitor.well import GRAVITY_M_S2, load_yaml, Well, yaml_float
+
+_COL = {c.key: j for j, c in enumerate(SCALAR_CHANNELS)}
+_N_SCALAR = len(SCALAR_CHANNELS)
+
+
+def FRICTION_TERMS(n_annulus: int) -> tuple:  # noqa: N802 - name fixed by the shared API
+    """Friction term names for a well with ``n_annulus`` annulus sensors.
+
+    Returns
+    -------
+    tuple of str
+        ``('d', 'b', 'a', 'a1', ..., 'aN')``.
+    """
+    return ('d', 'b', 'a') + tuple(f'a{i + 1}' for i in range(int(n_annulus)))
+
+
+@dataclass(frozen=True)
+class ChokeCharacteristic:
+    """Choke characteristic g_c(u_c) of eq. (1b), as a table.
+
+    The choke flow is q_c = g_c(u_c) sqrt(|p_c - p_c,0|). Between table
+    points g_c is interpolated linearly; outside, it is held at the end value.
+
+    Attributes
+    ----------
+    opening_pct : tuple of float, shape (m,)
+        Choke openings u_c, % (0-100), increasing.
+    gc_m3_s_sqrt_pa : tuple of float, shape (m,)
+        g_c at those openings, m³/s/√Pa.
+    """
+
+    opening_pct: tuple = ()
+    gc_m3_s_sqrt_pa: tuple = ()
+
+    def gc(self, opening_pct):
+        """g_c(u_c), m³/s/√Pa; NaN if the table is empty.
+
+        Parameters
+        ----------
+        opening_pct : float or ndarray
+            Choke opening u_c, %.
+        """
+        if not self.opening_pct:
+            return np.full(np.shape(opening_pct), np.nan) if np.ndim(opening_pct) else math.nan
+        out = np.interp(opening_pct, self.opening_pct, self.gc_m3_s_sqrt_pa)
+        return float(out) if np.ndim(out) == 0 else out
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Friction coefficients of eq. (2) per term, the choke characteristic and fit quality.
+
+    Attributes
+    ----------
+    k1_pa : dict of str to float
+        k_j1 per term of :func:`FRICTION_TERMS`, Pa.
+    k2_pa_s2_m6 : dict of str to float
+        k_j2 per term, Pa s²/m⁶.
+    choke : ChokeCharacteristic
+        g_c(u_c).
+    r_squared : dict of str to float
+        Coefficient of determination of the fit per term [-].
+    residual_rms_pa : dict of str to float
+        RMS of the fit residual over the steady levels per term, Pa.
+    flow_levels_m3_s : tuple of float, shape (L,)
+        Mean pump flow of each steady level of the sweep, increasing, m³/s.
+    residual_pa : dict of str to tuple of float
+        Per term, the residual y_j - f_j(q) at each flow level, shape (L,), Pa.
+        Eq. (2) is only a fit: this is the part of the real friction it
+        misses, used to predict how θ̂ drifts with flow (see
+        :meth:`HydraulicsModel.expected_theta`).
+    well_name : str
+        The well the sweep was run on.
+    """
+
+    k1_pa: dict
+    k2_pa_s2_m6: dict
+    choke: ChokeCharacteristic = field(default_factory=ChokeCharacteristic)
+    r_squared: dict = field(default_factory=dict)
+    residual_rms_pa: dict = field(default_factory=dict)
+    flow_levels_m3_s: tuple = ()
+    residual_pa: dict = field(default_factory=dict)
+    well_name: str = ''
+
+    @property
+    def terms(self) -> tuple:
+        """Term names in :func:`FRICTION_TERMS` order."""
+        n = sum(1 for k in self.k1_pa if k.startswith('a') and k != 'a')
+        return FRICTION_TERMS(n)
+
+    def to_dict(self) -> dict:
+        """Plain-type mapping, as written by :meth:`save`."""
+        return {
+            'well_name': self.well_name,
+            'k1_pa': {k: float(v) for k, v in self.k1_pa.items()},
+            'k2_pa_s2_m6': {k: float(v) for k, v in self.k2_pa_s2_m6.items()},
+            'choke': {'opening_pct': [float(v) for v in self.choke.opening_pct],
+                      'gc_m3_s_sqrt_pa': [float(v) for v in self.choke.gc_m3_s_sqrt_pa]},
+            'fit': {
+                'r_squared': {k: float(v) for k, v in self.r_squared.items()},
+                'residual_rms_pa': {k: float(v) for k, v in self.residual_rms_pa.items()},
+                'flow_levels_m3_s': [float(v) for v in self.flow_levels_m3_s],
+                'residual_pa': {k: [float(x) for x in v] for k, v in self.residual_pa.items()},
+            },
+        }
+
+    def save(self, path) -> None:
+        """Write the calibration as YAML to ``path``."""
+        Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False),
+                              encoding='utf-8')
+
+    @classmethod
+    def from_dict(cls, raw, source: str = '<memory>') -> 'Calibration':
+        """Validate a parsed calibration mapping.
+
+        Raises
+        ------
+        CalibrationError
+            One line naming ``source`` and the offending key.
+        """
+        if not isinstance(raw, Mapping):
+            raise CalibrationError(f'{source}: a calibration file must be a YAML mapping')
+
+        def table(key, node):
+            if not isinstance(node, Mapping) or not node:
+                raise CalibrationError(f'{source}: missing key {key!r} (a mapping per term)')
+            out = {}
+            for term, v in node.items():
+                v = yaml_float(v)
+                if isinstance(v, bool) or not isinstance(v, (int, float)) \
+                        or not math.isfinite(v):
+                    raise CalibrationError(f'{source}: key {key}.{term} must be a finite '
+                                           f'number, got {v!r}')
+                out[str(term)] = float(v)
+            return out
+
+        k1 = table('k1_pa', raw.get('k1_pa'))
+        k2 = table('k2_pa_s2_m6', raw.get('k2_pa_s2_m6'))
+        for term in ('d', 'b', 'a'):
+            for key, tab in (('k1_pa', k1), ('k2_pa_s2_m6', k2)):
+                if term not in tab:
+                    raise CalibrationError(f'{source}: missing key {key}.{term}')
+        if set(k1) != set(k2):
+            raise CalibrationError(f'{source}: keys k1_pa and k2_pa_s2_m6 name different '
+                                   f'terms ({sorted(k1)} vs {sorted(k2)})')
+        choke_raw = raw.get('choke') or {}
+        try:
+            u = tuple(float(yaml_float(v)) for v in choke_raw.get('opening_pct', []))
+            g = tuple(float(yaml_float(v)) for v in choke_raw.get('gc_m3_s_sqrt_pa', []))
+        except (TypeError, ValueError, AttributeError):
+            raise CalibrationError(f'{source}: key choke must hold lists opening_pct and '
+                                   'gc_m3_s_sqrt_pa of numbers') from None
+        if len(u) != len(g) or any(b <= a for a, b in zip(u, u[1:])):
+            raise CalibrationError(f'{source}: key choke.opening_pct must increase and match '
+                                   'choke.gc_m3_s_sqrt_pa in length')
+        fit = raw.get('fit') or {}
+        try:
+            r2 = {k: float(yaml_float(v)) for k, v in (fit.get('r_squared') or {}).items()}
+            rms = {k: float(yaml_float(v))
+                   for k, v in (fit.get('residual_rms_pa') or {}).items()}
+            levels = tuple(float(yaml_float(v)) for v in fit.get('flow_levels_m3_s') or [])
+            resid = {k: tuple(float(yaml_float(x)) for x in v)
+                     for k, v in (fit.get('residual_pa') or {}).items()}
+        except (TypeError, ValueError, AttributeError):
+            raise CalibrationError(f'{source}: key fit holds a value that is not a '
+                                   'number') from None
+        for k, v in resid.items():
+            if len(v) != len(levels):
+                raise CalibrationError(f'{source}: key fit.residual_pa.{k} must have one '
+                                       'value per fit.flow_levels_m3_s')
+        return cls(k1_pa=k1, k2_pa_s2_m6=k2, choke=ChokeCharacteristic(u, g), r_squared=r2,
+                   residual_rms_pa=rms, flow_levels_m3_s=levels, residual_pa=resid,
+                   well_name=str(raw.get('well_name', '')))
+
+    @classmethod
+    def load(cls, path) -> 'Calibration':
+        """Read a calibration YAML written by :meth:`save`.
+
+        Raises
+        ------
+        CalibrationError
+            One line naming the file and the key.
+        """
+        return cls.from_dict(load_yaml(path, CalibrationError), source=str(path))
+
+
+class HydraulicsModel:
+    """The well's hydraulics for the observer: friction (eq. 2), hydrostatics, g_c.
+
+    Parameters
+    ----------
+    well : Well
+        Geometry, sensors, fluid.
+    calibration : Calibration
+        Friction coefficients for every term of ``FRICTION_TERMS(well.n_annulus)``.
+
+    Raises
+    ------
+    CalibrationError
+        If the calibration lacks a term of this well.
+    """
+
+    def __init__(self, well: Well, calibration: Calibration):
+        self.well = well
+        self.calibration = calibration
+        self.terms = FRICTION_TERMS(well.n_annulus)
+        missing = [t for t in self.terms if t not in calibration.k1_pa]
+        if missing:
+            raise CalibrationError(f'calibration has no friction term {missing[0]!r} for '
+                                   f'well {well.name!r} ({well.n_annulus} annulus sensors)')
+        self.k1_pa = np.array([calibration.k1_pa[t] for t in self.terms])
+        self.k2_pa_s2_m6 = np.array([calibration.k2_pa_s2_m6[t] for t in self.terms])
+        depths = np.array(list(well.annulus_sensor_depths_m) + [0.0])
+        self.sensor_depths_m = depths[:-1]
+        rho_g = well.density_kg_m3 * GRAVITY_M_S2
+        #: Hydrostatic corrections of y_j (eq. 1e-1h), shape (n_terms,), Pa.
+        self.hydrostatic_pa = np.concatenate([
+            [rho_g * depths[0], 0.0, -rho_g * depths[0]], -rho_g * (depths[:-1] - depths[1:])])
+        self.n_annulus = well.n_annulus
+        levels = np.asarray(calibration.flow_levels_m3_s, dtype=float)
+        self._levels = levels
+        self._resid = np.array([calibration.residual_pa.get(t, np.zeros(len(levels)))
+                                for t in self.terms]).reshape(len(self.terms), len(levels))
+
+    @property
+    def drillstring_compliance_m3_pa(self) -> float:
+        """V_d / β_d, m³/Pa."""
+        return self.well.drillstring_volume_m3 / self.well.bulk_modulus_pa
+
+    @property
+    def annulus_compliance_m3_pa(self) -> float:
+        """V_a / β_a, m³/Pa."""
+        return self.well.annulus_volume_m3 / self.well.bulk_modulus_pa
+
+    @property
+    def integrated_density_kg_m4(self) -> float:
+        """M of eq. (1c), kg/m⁴."""
+        return self.well.integrated_density_kg_m4
+
+    def friction_pa(self, flow_m3_s):
+        """Friction of every term at flow q (eq. 2).
+
+        Parameters
+        ----------
+        flow_m3_s : float or ndarray, shape (n,)
+            Flow q_b, m³/s.
+
+        Returns
+        -------
+        ndarray, shape (n_terms,) or (n, n_terms)
+            f_j(q) = k_j2 q² + k_j1, Pa.
+        """
+        q = np.asarray(flow_m3_s, dtype=float)
+        return np.multiply.outer(q * q, self.k2_pa_s2_m6) + self.k1_pa
+
+    def measured_friction_pa(self, matrix) -> np.ndarray:
+        """The regressands y_j of eq. (1e-1h) from measured pressures.
+
+        Parameters
+        ----------
+        matrix : ndarray, shape (7 + N_a,) or (n, 7 + N_a)
+            Samples in :func:`packoff_monitor.rig.channels` order, SI.
+
+        Returns
+        -------
+        ndarray, shape (n_terms,) or (n, n_terms)
+            y_j, Pa.
+        """
+        m = np.asarray(matrix, dtype=float)
+        p_p = m[..., _COL['pump_pressure_pa']]
+        p_c = m[..., _COL['choke_pressure_pa']]
+        p_d = m[..., _COL['drillstring_pressure_pa']]
+        p_a = m[..., _N_SCALAR:]
+        upper = np.concatenate([p_a[..., 1:], p_c[..., None]], axis=-1)
+        y = np.concatenate([(p_p - p_d)[..., None], (p_d - p_a[..., 0])[..., None],
+                            (p_a[..., 0] - p_c)[..., None], p_a - upper], axis=-1)
+        return y + self.hydrostatic_pa
+
+    def choke_flow_m3_s(self, opening_pct, choke_pressure_pa):
+        """q_c = g_c(u_c) sqrt(|p_c - p_c,0|) (eq. 1b), m³/s; NaN without a choke table."""
+        dp = np.abs(np.asarray(choke_pressure_pa, dtype=float)
+                    - self.well.choke_downstream_pressure_pa)
+        return self.calibration.choke.gc(opening_pct) * np.sqrt(dp)
+
+    def expected_theta(self, flow_m3_s) -> np.ndarray:
+        """θ the observer converges to at steady flow q without any incident.
+
+        Parameters
+        ----------
+        flow_m3_s : float
+            Pump flow, m³/s.
+
+        Returns
+        -------
+        ndarray, shape (n_terms,)
+            1 + r_j(q) / f_j(q) [-], r_j the calibration residual interpolated
+            linearly between the sweep's flow levels (held outside them).
+
+        Notes
+        -----
+        Eq. (2) is a two-parameter fit of a friction that really depends on
+        the Reynolds number; the part it misses makes θ̂ drift with flow.
+        The detector uses the difference of this function between the
+        current and the baseline flow to move μ0 of the friction parameters
+        with a known flow change instead of re-learning it.
+        """
+        f = self.friction_pa(flow_m3_s)
+        if len(self._levels) == 0:
+            return np.ones(len(self.terms))
+        r = np.array([np.interp(flow_m3_s, self._levels, row) for row in self._resid])
+        with np.errstate(divide='ignore', invalid='ignore'):
+            out = 1.0 + np.where(np.abs(f) > 0, r / f, 0.0)
+        return out
+
+
+@dataclass(frozen=True)
+class SteadyLevel:
+    """One steady interval of a flow sweep.
+
+    Attributes
+    ----------
+    start_s, end_s : float
+        The part of the interval used (after settling), s.
+    flow_m3_s : float
+        Mean pump flow, m³/s.
+    friction_pa : ndarray, shape (n_terms,)
+        Mean y_j, Pa.
+    """
+
+    start_s: float
+    end_s: float
+    flow_m3_s: float
+    friction_pa: np.ndarray
+
+
+def find_steady_levels(series: RigSeries, *, steady_min_s: float = 60.0,
+                       settle_s: float = 30.0, rel_tol: float = 0.01,
+                       min_flow_m3_s: float = 1.0e-3) -> list:
+    """Intervals of constant pump flow in a sweep.
+
+    Parameters
+    ----------
+    series : RigSeries
+        The sweep.
+    steady_min_s : float
+        Minimum length of a steady interval after settling, s.
+    settle_s : float
+        Time dropped at the start of each interval (hydraulic transients), s.
+    rel_tol : float
+        Flow counts as constant while within ``rel_tol`` of the interval's
+        first (1 s averaged) value [-].
+    min_flow_m3_s : float
+        Intervals with less flow (pumps off) are ignored, m³/s.
+
+    Returns
+    -------
+    list of tuple (start_index, stop_index)
+        Index ranges (after settling) of the steady intervals.
+    """
+    t = np.asarray(series.t_s, dtype=float)
+    q = np.asarray(series.column('pump_flow_m3_s'), dtype=float)
+    n = len(t)
+    if n < 2:
+        return []
+    dt = float(np.median(np.diff(t)))
+    k = max(1, int(round(1.0 / dt)))
+    qs = np.convolve(np.nan_to_num(q), np.ones(k) / k, mode='same')
+    out = []
+    start = 0
+    for i in range(1, n + 1):
+        ref = qs[start]
+        if i == n or abs(qs[i] - ref) > rel_tol * max(abs(ref), min_flow_m3_s):
+            first = start + int(round(settle_s / dt))
+            if ref >= min_flow_m3_s and (i - first) * dt >= steady_min_s:
+                out.append((first, i - k))
+            start = i
+    return [(a, b) for a, b in out if b > a]
+
+
+def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0,
+                    settle_s: float = 30.0, rel_tol: float = 0.01,
+                    min_levels: int = 3) -> Calibration:
+    """Fit eq. (2) per friction term, and g_c, on the steady levels of a flow sweep.
+
+    Parameters
+    ----------
+    series : RigSeries
+        A fault-free sweep of the pump flow over the operating range (the
+        paper: 300-1100 L/min), each level held at least
+        ``steady_min_s + settle_s``.
+    well : Well
+        The well.
+    steady_min_s, settle_s, rel_tol : float
+        See :func:`find_steady_levels`.
+    min_levels : int
+        Minimum number of distinct steady flow levels.
+
+    Returns
+    -------
+    Calibration
+        With R² and the RMS residual (Pa) per term over the levels.
+
+    Raises
+    ------
+    CalibrationError
+        Too few steady levels, or non-finite data.
+
+    Notes
+    -----
+    For each term j, k_j1 and k_j2 minimise Σ_l (ȳ_j,l - k_j2 q̄_l² - k_j1)²
+    over the level means (ȳ, q̄) - the paper's "regression of the pressure
+    drop adjusted for hydrostatic pressure" (Sec. 4). Level means rather
+    than raw samples weigh each flow equally and average the noise. The
+    choke characteristic is g_c = q_c / sqrt(|p_c - p_c,0|), averaged per
+    distinct choke opening (rounded to 0.1 %).
+    """
+    levels = find_steady_levels(series, steady_min_s=steady_min_s, settle_s=settle_s,
+                                rel_tol=rel_tol)
+    m = np.asarray(series.matrix, dtype=float)
+    model_terms = FRICTION_TERMS(well.n_annulus)
+    dummy = Calibration(k1_pa={t: 0.0 for t in model_terms},
+                        k2_pa_s2_m6={t: 0.0 for t in model_terms})
+    model = HydraulicsModel(well, dummy)
+    rows_q, rows_y, rows = [], [], []
+    for a, b in levels:
+        block = m[a:b]
+        if not np.all(np.isfinite(block)):
+            block = block[np.all(np.isfinite(block), axis=1)]
+            if len(block) == 0:
+                continue
+        rows_q.append(float(block[:, _COL['pump_flow_m3_s']].mean()))
+        rows_y.append(model.measured_friction_pa(block).mean(axis=0))
+        rows.append(block)
+    # Merge levels at the same flow (a sweep up and down visits each twice).
+    order = np.argsort(rows_q)
+    q_l, y_l = [], []
+    for i in order:
+        if q_l and abs(rows_q[i] - q_l[-1][-1]) <= rel_tol * rows_q[i]:
+            q_l[-1].append(rows_q[i])
+            y_l[-1].append(rows_y[i])
+        else:
+            q_l.append([rows_q[i]])
+            y_l.append([rows_y[i]])
+    if len(q_l) < min_levels:
+        raise CalibrationError(f'calibration sweep has {len(q_l)} steady flow level(s), '
+                               f'needs {min_levels} (each held >= {steady_min_s + settle_s:.0f}'
+                               ' s)')
+    q = np.array([np.mean(v) for v in q_l])
+    y = np.array([np.mean(v, axis=0) for v in y_l])
+    a_mat = np.column_stack([q * q, np.ones_like(q)])
+    coef, *_ = np.linalg.lstsq(a_mat, y, rcond=None)
+    fit = a_mat @ coef
+    resid = y - fit
+    ss_res = np.sum(resid ** 2, axis=0)
+    ss_tot = np.sum((y - y.mean(axis=0)) ** 2, axis=0)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        r2 = np.where(ss_tot > 0, 1.0 - ss_res / ss_tot, 1.0)
+    rms = np.sqrt(ss_res / len(q))
+    # Choke characteristic per distinct opening.
+    allrows = np.concatenate(rows)
+    u = np.round(allrows[:, _COL['choke_opening_pct']], 1)
+    dp = np.abs(allrows[:, _COL['choke_pressure_pa']] - well.choke_downstream_pressure_pa)
+    ok = dp > 1.0e3
+    gc = np.full(len(u), np.nan)
+    gc[ok] = allrows[ok, _COL['choke_flow_m3_s']] / np.sqrt(dp[ok])
+    openings, values = [], []
+    for uu in np.unique(u[ok]):
+        sel = ok & (u == uu)
+        openings.append(float(uu))
+        values.append(float(np.mean(gc[sel])))
+    return Calibration(
+        k1_pa={t: float(coef[1, j]) for j, t in enumerate(model_terms)},
+        k2_pa_s2_m6={t: float(coef[0, j]) for j, t in enumerate(model_terms)},
+        choke=ChokeCharacteristic(tuple(openings), tuple(values)),
+        r_squared={t: float(r2[j]) for j, t in enumerate(model_terms)},
+        residual_rms_pa={t: float(rms[j]) for j, t in enumerate(model_terms)},
+        flow_levels_m3_s=tuple(float(v) for v in q),
+        residual_pa={t: tuple(float(v) for v in resid[:, j]) for j, t in enumerate(model_terms)},
+        well_name=well.name)
+
+
+def sample_matrix(sample: RigSample) -> np.ndarray:
+    """A :class:`RigSample` as one row, shape (7 + N_a,), channels order."""
+    return sample.as_vector()

@@ -1,0 +1,386 @@
+"""Adaptive observer (eq. 3-4): friction parameters θ̂, flow difference Δq̂, states.
+
+Streaming (:meth:`AdaptiveObserver.update`) and batch (:meth:`AdaptiveObserver.run`)
+share one step function, so that they agree exactly and chunked processing
+equals one pass.
+"""
+
+from dataclasses import dataclass, field, replace
+import math
+
+import numpy as np
+
+from packoff_monitor.core.hydraulics import HydraulicsModel
+from packoff_monitor.rig import RigSample, RigSeries, SCALAR_CHANNELS
+
+_COL = {c.key: j for j, c in enumerate(SCALAR_CHANNELS)}
+_PP = _COL['pump_pressure_pa']
+_PC = _COL['choke_pressure_pa']
+_QP = _COL['pump_flow_m3_s']
+_QBPP = _COL['backpressure_pump_flow_m3_s']
+_QC = _COL['choke_flow_m3_s']
+_UC = _COL['choke_opening_pct']
+
+
+def estimate_labels(n_annulus: int) -> tuple:
+    """Labels of :attr:`Estimate.values`, in their fixed order.
+
+    ``theta_d, theta_b, theta_a, theta_a1..theta_aN`` [-], ``delta_q_m3_s``,
+    ``p_p_hat_pa``, ``p_c_hat_pa``, ``q_b_hat_m3_s``, then the inputs
+    ``q_p_m3_s`` and ``u_c_pct`` (%).
+    """
+    return (('theta_d', 'theta_b', 'theta_a')
+            + tuple(f'theta_a{i + 1}' for i in range(n_annulus))
+            + ('delta_q_m3_s', 'p_p_hat_pa', 'p_c_hat_pa', 'q_b_hat_m3_s', 'q_p_m3_s',
+               'u_c_pct'))
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    """Tuning of the adaptive observer.
+
+    Attributes
+    ----------
+    sample_rate_hz : float
+        Rate of the samples fed to :meth:`AdaptiveObserver.update`, Hz.
+    theta_time_constant_s : float
+        Time constant of θ̂_d, θ̂_b, θ̂_a at the nominal flow, s (γ = 1/τ).
+    segment_time_constant_s : float
+        Time constant of θ̂_a,i at the nominal flow, s.
+    state_gain_1_s : float
+        K_x of eq. (3a), same for the three states, 1/s.
+    flow_time_constant_s : float
+        Low-pass time constant of Δq̂, s.
+    nominal_flow_m3_s : float
+        q_nom, where the time constants hold, m³/s (1000 L/min).
+    min_flow_m3_s : float
+        Below this pump flow the friction is not observable: adaptation holds
+        and estimates are marked invalid, m³/s (100 L/min).
+    momentum_gain_1_s : float
+        Weight of the lumped momentum balance (the q_b row, eq. 3b first
+        term) in the adaptation of θ̂_d, θ̂_b, θ̂_a, 1/s; 0 disables it.
+    """
+
+    sample_rate_hz: float = 10.0
+    theta_time_constant_s: float = 20.0
+    segment_time_constant_s: float = 20.0
+    state_gain_1_s: float = 1.0
+    flow_time_constant_s: float = 10.0
+    nominal_flow_m3_s: float = 1.0e-3 * 1000.0 / 60.0
+    min_flow_m3_s: float = 1.0e-3 * 100.0 / 60.0
+    momentum_gain_1_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One observer output.
+
+    Attributes
+    ----------
+    t_s : float
+        Sample time, s.
+    values : ndarray, shape (n_labels,)
+        In :func:`estimate_labels` order, SI units.
+    valid : bool
+        False when the sample was bad (NaN, pumps off): adaptation held.
+    """
+
+    t_s: float
+    values: np.ndarray
+    valid: bool
+
+
+@dataclass(frozen=True)
+class EstimateSeries:
+    """Observer outputs as arrays.
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (n,)
+        s.
+    values : ndarray, shape (n, n_labels)
+        In ``labels`` order.
+    labels : tuple of str
+        :func:`estimate_labels`.
+    valid : ndarray of bool, shape (n,)
+        Validity per sample.
+    """
+
+    t_s: np.ndarray
+    values: np.ndarray
+    labels: tuple
+    valid: np.ndarray = field(default=None)
+
+    def __post_init__(self):
+        """Default ``valid`` to all True."""
+        if self.valid is None:
+            object.__setattr__(self, 'valid', np.ones(len(self.t_s), dtype=bool))
+
+    def __len__(self) -> int:
+        """Number of samples."""
+        return len(self.t_s)
+
+    def column(self, label: str) -> np.ndarray:
+        """The column named ``label``, a view."""
+        return self.values[:, self.labels.index(label)]
+
+    def estimate(self, k: int) -> Estimate:
+        """Sample ``k`` as an :class:`Estimate`."""
+        return Estimate(float(self.t_s[k]), self.values[k].copy(), bool(self.valid[k]))
+
+    def __iter__(self):
+        """Iterate over :class:`Estimate` records."""
+        for k in range(len(self)):
+            yield self.estimate(k)
+
+    def slice(self, start: int, stop: int) -> 'EstimateSeries':
+        """Samples ``start:stop`` (copies)."""
+        return EstimateSeries(self.t_s[start:stop].copy(), self.values[start:stop].copy(),
+                              self.labels, self.valid[start:stop].copy())
+
+
+@dataclass(frozen=True)
+class ObserverState:
+    """Everything the observer remembers, for :meth:`AdaptiveObserver.from_state`.
+
+    Attributes
+    ----------
+    theta : ndarray, shape (n_terms,)
+        θ̂ [-].
+    x_hat : ndarray, shape (3,)
+        p̂_p (Pa), p̂_c (Pa), q̂_b (m³/s).
+    flow_lp_m3_s : float
+        Low-passed q_c - q_bpp - q_p, m³/s (NaN before the first sample).
+    choke_lp_pa : float
+        Low-passed p_c, Pa.
+    delta_q_m3_s : float
+        Last Δq̂, m³/s.
+    """
+
+    theta: np.ndarray
+    x_hat: np.ndarray
+    flow_lp_m3_s: float = math.nan
+    choke_lp_pa: float = math.nan
+    delta_q_m3_s: float = 0.0
+
+
+class AdaptiveObserver:
+    """Adaptive observer of eq. (3) for the hydraulics of eq. (1).
+
+    Parameters
+    ----------
+    model : HydraulicsModel
+        Friction, hydrostatics, volumes.
+    config : ObserverConfig
+        Tuning.
+
+    Notes
+    -----
+    *Parameters (eq. 3b-3c).* Each friction term is a scalar linear
+    regression y_j = θ_j f_j(q_b) (eq. 1e-1h, y_j from
+    :meth:`HydraulicsModel.measured_friction_pa`). The output-error law
+    -Λ λᵀ (ẑ - z) of eq. (3b), with ẑ_j = θ̂_j f_j, is implemented as the
+    discrete normalised gradient
+
+        θ̂_j ← θ̂_j + γ_j Δt f̃_j (y_j - θ̂_j f_j) / f_j,nom,   f̃_j = f_j / f_j,nom,
+
+    with f_j,nom = f_j(q_nom). It is a first-order filter of y_j / f_j with
+    time constant 1 / (γ_j f̃_j²), i.e. ``theta_time_constant_s`` at the
+    nominal flow, and stable for 0 < γ_j Δt f̃_j² < 2; the step is capped at
+    γ Δt f̃² = 1 (dead-beat) so it stays stable at any flow. The paper's
+    Λ = 5e-5 acts on unscaled Pa and has no meaning elsewhere; scaling
+    by f_nom makes the gain a time constant in seconds.
+
+    *Momentum balance (eq. 3a, 4a, 4b).* The states x̂ = [p̂_p, p̂_c, q̂_b]
+    follow eq. (3a) with q_b := q_p (the paper's assumption, bit flow is
+    not measured) and K_x = ``state_gain_1_s``. The q_b row couples the
+    parameters through the lumped momentum balance; since
+    y_d + y_b + y_a = p_p - p_c exactly when all downhole sensors are
+    present, that row adds no information beyond the per-term laws and its
+    weight ``momentum_gain_1_s`` is 0 by default.
+
+    *Flow difference.* Δq̂ := q̂_c - q̂_p uses the *measured* choke flow and
+    the annulus mass balance (eq. 1b solved for the flow out of the bit):
+
+        q_out,bit = q_c - q_bpp + (V_a / β_a) dp_c/dt,
+
+    Δq̂ = LP(q_c - q_bpp - q_p) + (V_a / β_a) d/dt LP(p_c), LP a first-order
+    low-pass of ``flow_time_constant_s``. The compressibility term keeps
+    pressure transients (a forming pack-off compresses the annulus, a choke
+    move decompresses it) from appearing as a flow difference. The choke
+    characteristic g_c is used only where the choke flow is not measured
+    (NaN), in the p̂_c row.
+
+    *Bad samples.* A sample with a non-finite value, or with pump flow below
+    ``min_flow_m3_s``, holds all states and parameters; its estimate
+    repeats the last values with ``valid = False``. update() never raises on
+    data.
+    """
+
+    def __init__(self, model: HydraulicsModel, config: ObserverConfig = ObserverConfig()):
+        self.model = model
+        self.config = config
+        self.labels = estimate_labels(model.n_annulus)
+        n_terms = len(model.terms)
+        self._n_terms = n_terms
+        self._dt = 1.0 / config.sample_rate_hz
+        self._f_nom = np.asarray(model.friction_pa(config.nominal_flow_m3_s), dtype=float)
+        if np.any(self._f_nom <= 0):
+            bad = model.terms[int(np.argmin(self._f_nom))]
+            raise ValueError(f'friction term {bad!r} is not positive at the nominal flow; '
+                             'check the calibration')
+        tau = np.full(n_terms, config.theta_time_constant_s, dtype=float)
+        tau[3:] = config.segment_time_constant_s
+        self._gamma_dt = self._dt / tau
+        self._a_lp = 1.0 - math.exp(-self._dt / config.flow_time_constant_s)
+        self._ca = model.annulus_compliance_m3_pa
+        self._cd = model.drillstring_compliance_m3_pa
+        self._m = model.integrated_density_kg_m4
+        self._f_nom_total = float(np.sum(self._f_nom[:3]))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything: θ̂ = 1, states from the next sample."""
+        self._theta = np.ones(self._n_terms)
+        self._x = np.full(3, np.nan)
+        self._flow_lp = math.nan
+        self._pc_lp = math.nan
+        self._dq = 0.0
+        self._last = None
+
+    def state(self) -> ObserverState:
+        """A copy of the internal state."""
+        return ObserverState(self._theta.copy(), self._x.copy(), self._flow_lp, self._pc_lp,
+                             self._dq)
+
+    @classmethod
+    def from_state(cls, model: HydraulicsModel, config: ObserverConfig,
+                   state: ObserverState) -> 'AdaptiveObserver':
+        """An observer continuing from ``state``."""
+        obs = cls(model, config)
+        obs._theta = np.array(state.theta, dtype=float)
+        obs._x = np.array(state.x_hat, dtype=float)
+        obs._flow_lp = float(state.flow_lp_m3_s)
+        obs._pc_lp = float(state.choke_lp_pa)
+        obs._dq = float(state.delta_q_m3_s)
+        return obs
+
+    def with_theta(self, theta) -> 'AdaptiveObserver':
+        """Set θ̂ (shape (n_terms,)) and return self (for warm starts and tests)."""
+        self._theta = np.array(theta, dtype=float)
+        return self
+
+    def _step(self, row: np.ndarray):
+        """Advance one sample; return (values, valid)."""
+        cfg = self.config
+        q_p = row[_QP]
+        u_c = row[_UC]
+        good = bool(np.all(np.isfinite(row)))
+        if not good:
+            # Tolerate a missing choke flow or back-pressure pump flow.
+            need = np.concatenate([[_PP, _PC, _QP, _COL['drillstring_pressure_pa']],
+                                   np.arange(len(SCALAR_CHANNELS), len(row))])
+            good = bool(np.all(np.isfinite(row[need])))
+        if not good or not q_p >= cfg.min_flow_m3_s:
+            return self._output(q_p, u_c), False
+        dt = self._dt
+        model = self.model
+        p_p, p_c = row[_PP], row[_PC]
+        q_bpp = row[_QBPP] if math.isfinite(row[_QBPP]) else 0.0
+        q_c = row[_QC]
+        if not math.isfinite(q_c):
+            q_c = float(model.choke_flow_m3_s(u_c, p_c))
+        if not math.isfinite(q_c):
+            q_c = q_p + q_bpp
+        # Parameter law (eq. 3b-3c), normalised gradient, q_b := q_p.
+        f = model.k2_pa_s2_m6 * (q_p * q_p) + model.k1_pa
+        y = model.measured_friction_pa(row)
+        ft = f / self._f_nom
+        a = np.minimum(self._gamma_dt * ft * ft, 1.0)
+        theta = self._theta
+        theta += a * (y - theta * f) / f
+        # States (eq. 3a, 4a).
+        x = self._x
+        if not np.all(np.isfinite(x)):
+            x[:] = (p_p, p_c, q_p)
+        k = cfg.state_gain_1_s
+        fric = float(np.dot(theta[:3], f[:3]))
+        x_new = np.array([
+            x[0] + dt * ((q_p - x[2]) / self._cd - k * (x[0] - p_p)),
+            x[1] + dt * ((x[2] + q_bpp - q_c) / self._ca - k * (x[1] - p_c)),
+            x[2] + dt * ((p_p - p_c - fric) / self._m - k * (x[2] - q_p)),
+        ])
+        if cfg.momentum_gain_1_s > 0.0:
+            # -Γ βᵀ (x̂ - x): the q_b row, scaled to a pressure imbalance.
+            imbalance_pa = self._m * k * (x[2] - q_p)
+            theta[:3] += (cfg.momentum_gain_1_s * dt * ft[:3] * imbalance_pa
+                          / self._f_nom_total)
+        self._x = x_new
+        # Flow difference with annulus compressibility.
+        raw = q_c - q_bpp - q_p
+        if not math.isfinite(self._flow_lp):
+            self._flow_lp = raw
+            self._pc_lp = p_c
+            self._dq = raw
+        else:
+            self._flow_lp += self._a_lp * (raw - self._flow_lp)
+            pc_prev = self._pc_lp
+            self._pc_lp += self._a_lp * (p_c - self._pc_lp)
+            self._dq = self._flow_lp + self._ca * (self._pc_lp - pc_prev) / dt
+        return self._output(q_p, u_c), True
+
+    def _output(self, q_p, u_c) -> np.ndarray:
+        return np.concatenate([self._theta, [self._dq], self._x, [q_p, u_c]])
+
+    def update(self, sample: RigSample) -> Estimate:
+        """Process one sample.
+
+        Parameters
+        ----------
+        sample : RigSample
+            Measurements at ``sample.t_s``.
+
+        Returns
+        -------
+        Estimate
+            Values in :attr:`labels` order; ``valid`` False for a bad sample.
+        """
+        try:
+            row = np.asarray(sample.as_vector(), dtype=float)
+        except (TypeError, ValueError):
+            return Estimate(float(getattr(sample, 't_s', math.nan)),
+                            self._output(math.nan, math.nan), False)
+        if row.shape != (len(SCALAR_CHANNELS) + self.model.n_annulus,):
+            return Estimate(float(sample.t_s), self._output(math.nan, math.nan), False)
+        values, valid = self._step(row)
+        return Estimate(float(sample.t_s), values, valid)
+
+    def run(self, series: RigSeries) -> EstimateSeries:
+        """Process a whole series (the batch twin of :meth:`update`).
+
+        Continues from the current state, so that running chunks one after
+        another equals one pass.
+
+        Parameters
+        ----------
+        series : RigSeries
+            Samples, shape (n, 7 + N_a).
+
+        Returns
+        -------
+        EstimateSeries
+            ``values`` shape (n, n_labels).
+        """
+        m = np.asarray(series.matrix, dtype=float)
+        n = len(m)
+        out = np.empty((n, len(self.labels)))
+        valid = np.empty(n, dtype=bool)
+        for i in range(n):
+            out[i], valid[i] = self._step(m[i])
+        return EstimateSeries(np.asarray(series.t_s, dtype=float).copy(), out, self.labels,
+                              valid)
+
+
+def replace_config(config: ObserverConfig, **changes) -> ObserverConfig:
+    """``dataclasses.replace`` for :class:`ObserverConfig` (convenience)."""
+    return replace(config, **changes)
