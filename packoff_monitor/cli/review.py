@@ -1,0 +1,340 @@
+"""``review``: offline post-incident review of one or more bags.
+
+::
+
+    python -m packoff_monitor review BAG... --well WELL.yaml --calibration CAL.yaml \\
+           [--baseline START_S:END_S] --out DIR
+
+Runs the same pipeline as the ``observer`` and ``detector`` nodes, without
+DDS, on samples formed from each bag's log times by zero-order hold, and
+writes for each bag ``DIR/<bag name>/``: ``events.jsonl``, ``report.png`` and
+``diagnosis.mcap`` (SPEC.md). Ends with a summary table.
+"""
+
+import argparse
+from dataclasses import dataclass
+import json
+import math
+from pathlib import Path
+import shutil
+import sys
+import time
+
+import numpy as np
+from packoff_monitor.alarm import (alarm_key, event_record, HARDWARE_ID, incident_status,
+                                   LEVEL_OK, LEVEL_WARN, location_status, Status)
+from packoff_monitor.cli.common import add_remap_argument, fail, parse_remaps, Progress
+from packoff_monitor.errors import PackoffError
+from packoff_monitor.text import bar, incident_message
+
+
+def parse_interval(text: str) -> tuple:
+    """Parse ``START_S:END_S`` into floats; raise PackoffError naming the option."""
+    start, sep, end = text.partition(':')
+    try:
+        a, b = float(start), float(end)
+    except ValueError:
+        a = b = math.nan
+    if not sep or not (math.isfinite(a) and math.isfinite(b)) or not 0 <= a < b:
+        raise PackoffError(f'--baseline {text!r}: expected START_S:END_S with '
+                           '0 <= START_S < END_S')
+    return a, b
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command-line parser."""
+    p = argparse.ArgumentParser(
+        prog='python -m packoff_monitor review',
+        description='Post-incident review of rig bags: events, report figure, diagnosis bag.')
+    p.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 bag directories')
+    p.add_argument('--well', required=True, help='the well file (YAML, SPEC.md)')
+    p.add_argument('--calibration', required=True, help='calibration file from calibrate')
+    p.add_argument('--baseline', default='300:2400', metavar='START_S:END_S',
+                   help='fault-free interval to learn mu0, S and thresholds from, s since '
+                        "the bag's first message (default 300:2400)")
+    p.add_argument('--out', required=True, help='output directory')
+    p.add_argument('--sample-rate', type=float, default=10.0, metavar='HZ',
+                   help='sampling rate of the pipeline, Hz (default 10)')
+    p.add_argument('--no-plot', action='store_true', help='skip report.png')
+    p.add_argument('--no-bag', action='store_true', help='skip diagnosis.mcap')
+    p.add_argument('--quiet', action='store_true', help='no progress bars')
+    add_remap_argument(p)
+    return p
+
+
+@dataclass(frozen=True)
+class BagSummary:
+    """One row of the summary table."""
+
+    bag: str
+    duration_s: float
+    samples: int
+    events: list
+    seconds: float
+    damage: str | None
+
+
+@dataclass(frozen=True)
+class _OutputView:
+    """A detector output rebuilt from the batch arrays (what :mod:`alarm` reads)."""
+
+    t_s: float
+    level: str
+    incident: str
+    segment: int | None
+    segment_top_m: float | None
+    segment_bottom_m: float | None
+    magnitude_pa: float | None
+    g_d: float
+    h_d: float
+    g_i: float
+    h_i: float
+    onset_s: float | None
+    message: str
+    learning: bool = False
+    event: str | None = None
+
+
+def _output_at(k, run, well, onset_s) -> _OutputView:
+    """The detector's state at sample ``k`` of a batch run."""
+    level = str(run.level[k])
+    incident = str(run.incident[k])
+    seg = int(run.segment[k]) if run.segment[k] else None
+    top = bottom = None
+    if seg is not None:
+        s = well.segments[seg - 1]
+        top, bottom = s.top_m, s.bottom_m
+    mag = float(run.magnitude_pa[k])
+    mag = None if math.isnan(mag) else mag
+    if level == 'ok':
+        incident, seg, top, bottom, onset_s = 'none', None, None, None, None
+    message = incident_message(incident, confirmed=level == 'error', segment=seg, top_m=top,
+                               bottom_m=bottom,
+                               magnitude_pa=mag if incident == 'pack_off' else None)
+    return _OutputView(t_s=float(run.t_s[k]), level=level, incident=incident, segment=seg,
+                       segment_top_m=top, segment_bottom_m=bottom, magnitude_pa=mag,
+                       g_d=float(run.g_d[k]), h_d=float(run.h_d), g_i=float(run.g_i[k]),
+                       h_i=float(run.h_i), onset_s=onset_s, message=message)
+
+
+def alarm_messages(run, well, events, sample_rate_hz: float) -> tuple:
+    """``packoff/alarm`` and ``packoff/location`` statuses: on every change and at 1 Hz."""
+    n = len(run.t_s)
+    per_s = max(1, int(round(sample_rate_hz)))
+    keys = list(zip(run.level, run.incident, run.segment))
+    onsets = [(e.t_s, e.onset_s) for e in events if e.event == 'raised']
+    oi, onset = 0, None
+    alarms, locations = [], []
+    last = None
+    for k in range(n):
+        while oi < len(onsets) and onsets[oi][0] <= run.t_s[k]:
+            onset = onsets[oi][1]
+            oi += 1
+        if keys[k] != last or k % per_s == 0:
+            view = _output_at(k, run, well, onset if run.level[k] != 'ok' else None)
+            if alarm_key(view) != last or k % per_s == 0:
+                alarms.append((view.t_s, incident_status(view)))
+                locations.append((view.t_s, location_status(view)))
+            last = keys[k]
+    return alarms, locations
+
+
+def health_messages(diag, series, sample_rate_hz: float) -> list:
+    """``/diagnostics`` at 1 Hz: baseline state and input validity, as the nodes report."""
+    est = diag.estimates
+    per_s = max(1, int(round(sample_rate_hz)))
+    base = diag.baseline
+    out = []
+    finite = np.isfinite(series.matrix).all(axis=1)
+    for k in range(0, len(est.t_s), per_s):
+        t = float(est.t_s[k])
+        if t < base.end_s:
+            b = Status(LEVEL_WARN, 'packoff_monitor/baseline',
+                       f'learning baseline {base.start_s:.0f}-{base.end_s:.0f} s',
+                       HARDWARE_ID, (('state', 'learning'),))
+        else:
+            b = Status(LEVEL_OK, 'packoff_monitor/baseline',
+                       f'baseline {base.start_s:.0f}-{base.end_s:.0f} s, '
+                       f'h_D={base.h_d:.1f}, h_I={base.h_i:.1f}', HARDWARE_ID,
+                       (('state', 'ready'), ('h_d', repr(float(base.h_d))),
+                        ('h_i', repr(float(base.h_i)))))
+        ok = bool(finite[k]) and bool(est.valid[k])
+        inp = Status(LEVEL_OK if ok else LEVEL_WARN, 'packoff_monitor/inputs',
+                     'inputs valid' if ok else 'invalid or missing input: adaptation held',
+                     HARDWARE_ID, (('valid', 'true' if ok else 'false'),))
+        out.append((t, [b, inp]))
+    return out
+
+
+def events_jsonl(events) -> list:
+    """The ``events.jsonl`` records: a cleared event names the incident it clears."""
+    records, active = [], None
+    for e in events:
+        rec = event_record(e)
+        if rec['event'] == 'raised':
+            active = rec
+        elif active is not None:
+            for key in ('incident', 'segment', 'segment_top_m', 'segment_bottom_m',
+                        'onset_s'):
+                if rec[key] is None or (key == 'incident' and rec[key] == 'none'):
+                    rec[key] = active[key]
+            active = None
+        records.append(rec)
+    return records
+
+
+def _truth(bag):
+    """The simulator's ground truth for ``bag``, or None when it has none."""
+    try:
+        from packoff_monitor.sim import load_truth
+    except ImportError:
+        return None
+    try:
+        return load_truth(bag)
+    except (OSError, ValueError, KeyError, PackoffError):
+        return None
+
+
+def review_bag(bag, well, model, args, out_root) -> BagSummary:
+    """Review one bag; write its outputs; return its summary row."""
+    from packoff_monitor import bagio
+    from packoff_monitor.core.detector import DetectorConfig
+    from packoff_monitor.core.observer import ObserverConfig
+    from packoff_monitor.core.pipeline import diagnose
+
+    t0 = time.monotonic()
+    bag = Path(bag)
+    name = bag.name.rstrip('/') or bag.resolve().name
+    read = bagio.read_rig_series(bag, well.n_annulus, sample_rate_hz=args.sample_rate,
+                                 remap=parse_remaps(args.remap), stop_on_damage=True,
+                                 progress=Progress(f'{name}: reading', enabled=not args.quiet))
+    series = read.series
+    if read.damage:
+        print(f'{name}: warning: {read.damage}; reviewing the '
+              f'{series.t_s[-1]:.0f} s before it', file=sys.stderr)
+    start_s, end_s = parse_interval(args.baseline)
+    if series.t_s[-1] < end_s:
+        raise PackoffError(f'{bag}: bag lasts {series.t_s[-1]:.0f} s, shorter than the '
+                           f'baseline interval {start_s:.0f}:{end_s:.0f} s (--baseline)')
+    diag = diagnose(series, model, ObserverConfig(sample_rate_hz=args.sample_rate),
+                    DetectorConfig(sample_rate_hz=args.sample_rate),
+                    baseline_interval_s=(start_s, end_s))
+    out = Path(out_root) / name
+    out.mkdir(parents=True, exist_ok=True)
+    records = events_jsonl(diag.events)
+    with open(out / 'events.jsonl', 'w', encoding='utf-8') as fh:
+        for rec in records:
+            fh.write(json.dumps(rec) + '\n')
+    truth = _truth(bag)
+    if not args.no_plot:
+        write_report(out / 'report.png', name, well, series, diag, truth)
+    if not args.no_bag:
+        write_bag(out / 'diagnosis.mcap', series, diag, well, args.sample_rate)
+    return BagSummary(bag=name, duration_s=float(series.t_s[-1]), samples=len(series),
+                      events=records, seconds=time.monotonic() - t0, damage=read.damage)
+
+
+def write_bag(path, series, diag, well, sample_rate_hz) -> None:
+    """Write ``diagnosis.mcap``: the output topics of the nodes, from the batch run."""
+    from packoff_monitor import bagio
+
+    path = Path(path)
+    if path.exists():
+        shutil.rmtree(path)
+    run = diag.run
+    alarms, locations = alarm_messages(run, well, diag.events, sample_rate_hz)
+    mag = np.asarray(run.magnitude_pa, dtype=float)
+    has = np.isfinite(mag)
+    bagio.write_diagnosis_bag(
+        path, start_ns=series.start_ns, t_s=diag.estimates.t_s, labels=diag.estimates.labels,
+        values=diag.estimates.values, magnitude=(run.t_s[has], mag[has]), alarms=alarms,
+        locations=locations, diagnostics=health_messages(diag, series, sample_rate_hz))
+
+
+def write_report(path, name, well, series, diag, truth) -> None:
+    """Draw ``report.png`` for one bag."""
+    from packoff_monitor.report import plot_report, ReportData, TruthSpan
+
+    est = diag.estimates
+    col = est.column
+    n = well.n_annulus
+    pressures = {'p_p (pump)': series.column('pump_pressure_pa'),
+                 'p_d (bit, string side)': series.column('drillstring_pressure_pa')}
+    for i in range(n):
+        pressures[f'p_a,{i + 1} ({well.annulus_sensor_depths_m[i]:.0f} m)'] = \
+            series.annulus_pressure_pa[:, i]
+    pressures['p_c (choke)'] = series.column('choke_pressure_pa')
+    flows = {'q_p (pump)': series.column('pump_flow_m3_s'),
+             'q_c (choke)': series.column('choke_flow_m3_s'),
+             'q_bpp (back-pressure pump)': series.column('backpressure_pump_flow_m3_s')}
+    spans, truth_mag = [], None
+    if truth is not None:
+        for inc in getattr(truth, 'incidents', ()):
+            spans.append(TruthSpan(incident=inc.incident, start_s=inc.start_s,
+                                   end_s=inc.end_s, segment=getattr(inc, 'segment', None)))
+        t_mag = getattr(truth, 'packoff_t_s', None)
+        if t_mag is not None and len(t_mag):
+            truth_mag = (np.asarray(t_mag), np.asarray(truth.packoff_pressure_drop_pa))
+    run = diag.run
+    seg = np.where(run.segment > 0, run.segment, np.nan).astype(float)
+    base = diag.baseline
+    data = ReportData(
+        title=(f'{name}: {well.name}, baseline {base.start_s:.0f}-{base.end_s:.0f} s, '
+               f'M = {base.window_samples}, P_FA = {base.p_fa:g}'),
+        t_s=est.t_s, pressures_pa=pressures, pump_pressure_hat_pa=col('p_p_hat_pa'),
+        flows_m3_s=flows,
+        theta={'θ̂_d': col('theta_d'), 'θ̂_b': col('theta_b'), 'θ̂_a': col('theta_a')},
+        delta_q_m3_s=col('delta_q_m3_s'),
+        theta_segments=np.column_stack([col(f'theta_a{i + 1}') for i in range(n)]),
+        g_d=run.g_d, g_i=run.g_i, h_d=(base.h_d, base.chi2_d), h_i=(base.h_i, base.chi2_i),
+        incident=run.incident, segment=seg,
+        level=np.array([{'ok': 0, 'warn': 1, 'error': 2}[str(v)] for v in run.level]),
+        magnitude_pa=run.magnitude_pa, truth=spans, truth_magnitude=truth_mag)
+    plot_report(path, data)
+
+
+def print_summary(rows, stream=None) -> None:
+    """Print the summary table of a review."""
+    stream = stream or sys.stdout
+    print('', file=stream)
+    print(f'{"bag":<24}{"duration":>10}{"alarms":>8}  events', file=stream)
+    for r in rows:
+        raised = [e for e in r.events if e['event'] == 'raised']
+        parts = []
+        for e in raised:
+            text = f'{e["incident"]} @ {e["t_s"]:.0f} s'
+            if e['segment'] is not None:
+                text += f' seg {e["segment"]}'
+            if e['magnitude_pa'] is not None and e['incident'] == 'pack_off':
+                text += f' {bar(e["magnitude_pa"]):+.1f} bar'
+            parts.append(text)
+        dur = f'{r.duration_s / 60:.1f} min'
+        print(f'{r.bag:<24}{dur:>10}{len(raised):>8}  {"; ".join(parts) or "-"}', file=stream)
+        if r.damage:
+            print(f'{"":<24}  damaged bag: {r.damage}', file=stream)
+
+
+def main(argv=None) -> int:
+    """Run ``review``; return the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
+        from packoff_monitor.well import load_well
+
+        parse_interval(args.baseline)
+        parse_remaps(args.remap)
+        well = load_well(args.well)
+        model = HydraulicsModel(well, Calibration.load(args.calibration))
+        rows = []
+        for bag in args.bags:
+            rows.append(review_bag(bag, well, model, args, args.out))
+            print(f'{rows[-1].bag}: {len(rows[-1].events)} event(s), '
+                  f'{rows[-1].seconds:.1f} s -> {Path(args.out) / rows[-1].bag}')
+    except PackoffError as exc:
+        return fail(exc, 'review')
+    print_summary(rows)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,208 @@
+"""The review figure (``report.png``): what a reviewer looks at first.
+
+One tall figure, time in minutes on a shared axis, top to bottom:
+measured and estimated pressures; flows; the isolation estimates Θ_D; the
+localisation estimates Θ_I; g of the detection test against its Weibull and
+χ² thresholds; g of the location test likewise; the isolated incident and
+segment over time; the pack-off magnitude against the simulator's truth
+when the bag has it. True incidents (from the simulator's sidecar) are
+shaded grey in every panel; confirmed alarms are marked red.
+
+Field units (bar, L/min) are used for the axes only.
+"""
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from packoff_monitor.text import bar, l_min
+
+INCIDENT_ORDER = ('none', 'lost_circulation', 'drillstring_washout', 'gas_influx',
+                  'bit_nozzle_plugging', 'pack_off')
+_MAX_POINTS = 6000
+
+
+@dataclass(frozen=True)
+class TruthSpan:
+    """A true incident interval, from the simulator's ground truth."""
+
+    incident: str
+    start_s: float
+    end_s: float
+    segment: int | None = None
+
+
+@dataclass(frozen=True)
+class ReportData:
+    """Everything the figure shows; arrays of shape (n,) on the sample grid unless noted.
+
+    Attributes
+    ----------
+    title : str
+    t_s : ndarray
+        Sample times, s.
+    pressures_pa : dict of str to ndarray
+        Measured pressures by display name, Pa.
+    pump_pressure_hat_pa : ndarray
+        Observer's p̂_p, Pa.
+    flows_m3_s : dict of str to ndarray
+        Measured flows by display name, m³/s.
+    theta : dict of str to ndarray
+        θ̂_d, θ̂_b, θ̂_a [-].
+    delta_q_m3_s : ndarray
+        Δq̂, m³/s.
+    theta_segments : ndarray, shape (n, N_a)
+        θ̂_a,1..N_a [-].
+    g_d, g_i : ndarray
+        Detection and location test statistics [-].
+    h_d, h_i : (float, float)
+        (Weibull, χ²) thresholds of each test [-].
+    incident : sequence of str
+        Isolated incident per sample (``'none'`` when no change).
+    segment : ndarray of float
+        Located segment per sample, NaN when none.
+    level : ndarray of int
+        0 ok, 1 warn, 2 error per sample.
+    magnitude_pa : ndarray
+        F̂_po, Pa (NaN when not estimated).
+    truth : sequence of TruthSpan
+    truth_magnitude : (ndarray, ndarray) or None
+        Times (s) and noise-free pack-off pressure drop (Pa).
+    """
+
+    title: str
+    t_s: np.ndarray
+    pressures_pa: dict
+    pump_pressure_hat_pa: np.ndarray
+    flows_m3_s: dict
+    theta: dict
+    delta_q_m3_s: np.ndarray
+    theta_segments: np.ndarray
+    g_d: np.ndarray
+    g_i: np.ndarray
+    h_d: tuple
+    h_i: tuple
+    incident: Sequence
+    segment: np.ndarray
+    level: np.ndarray
+    magnitude_pa: np.ndarray
+    truth: Sequence = ()
+    truth_magnitude: tuple | None = None
+
+
+def _thin(n: int) -> slice:
+    """Stride that keeps at most about ``_MAX_POINTS`` points of ``n``."""
+    return slice(None, None, max(1, n // _MAX_POINTS))
+
+
+def _spans(mask: np.ndarray, t: np.ndarray):
+    """Yield (start, end) times of the runs where ``mask`` is True."""
+    if len(mask) == 0:
+        return
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):
+        yield t[a], t[min(b, len(t) - 1)]
+
+
+def plot_report(path, data: ReportData) -> None:
+    """Draw the review figure and save it as PNG at ``path``."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    t_min = np.asarray(data.t_s) / 60.0
+    s = _thin(len(t_min))
+    tt = t_min[s]
+    fig, axes = plt.subplots(8, 1, figsize=(13, 22), sharex=True,
+                             gridspec_kw={'height_ratios': [1.3, 1, 1.1, 1.1, 1.1, 1.1, 0.8, 1]})
+    (ax_p, ax_q, ax_td, ax_ti, ax_gd, ax_gi, ax_iso, ax_mag) = axes
+
+    for name, p in data.pressures_pa.items():
+        ax_p.plot(tt, bar(np.asarray(p)[s]), lw=0.7, label=name)
+    ax_p.plot(tt, bar(np.asarray(data.pump_pressure_hat_pa)[s]), 'k--', lw=0.8,
+              label='p̂_p (observer)')
+    ax_p.set_ylabel('pressure [bar]')
+    ax_p.legend(fontsize=7, ncol=4, loc='upper left')
+    ax_p.set_title('Measured and estimated pressures', fontsize=9, loc='left')
+
+    for name, q in data.flows_m3_s.items():
+        ax_q.plot(tt, l_min(np.asarray(q)[s]), lw=0.7, label=name)
+    ax_q.set_ylabel('flow [L/min]')
+    ax_q.legend(fontsize=7, ncol=4, loc='upper left')
+    ax_q.set_title('Flows', fontsize=9, loc='left')
+
+    for name, th in data.theta.items():
+        ax_td.plot(tt, np.asarray(th)[s], lw=0.8, label=name)
+    ax_td.set_ylabel('θ̂ [-]')
+    ax_dq = ax_td.twinx()
+    ax_dq.plot(tt, l_min(np.asarray(data.delta_q_m3_s)[s]), color='C4', lw=0.6, alpha=0.8,
+               label='Δq̂')
+    ax_dq.set_ylabel('Δq̂ [L/min]', color='C4')
+    lines = ax_td.get_legend_handles_labels()
+    lines2 = ax_dq.get_legend_handles_labels()
+    ax_td.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=7, ncol=4,
+                 loc='upper left')
+    ax_td.set_title('Θ_D: estimates used for incident isolation', fontsize=9, loc='left')
+
+    seg = np.asarray(data.theta_segments)
+    for i in range(seg.shape[1]):
+        ax_ti.plot(tt, seg[s, i], lw=0.8, label=f'θ̂_a,{i + 1}')
+    ax_ti.set_ylabel('θ̂_a,i [-]')
+    ax_ti.legend(fontsize=7, ncol=6, loc='upper left')
+    ax_ti.set_title('Θ_I: annulus segment estimates used for localisation', fontsize=9,
+                    loc='left')
+
+    for ax, g, h, name in ((ax_gd, data.g_d, data.h_d, 'detection g(k; Θ_D)'),
+                           (ax_gi, data.g_i, data.h_i, 'location g(k; Θ_I)')):
+        gg = np.asarray(g, dtype=float)[s]
+        ax.semilogy(tt, np.clip(gg, 1e-2, None), lw=0.7, color='C0', label='g')
+        ax.axhline(h[0], color='C3', lw=1.0, label=f'h Weibull = {h[0]:.1f}')
+        ax.axhline(h[1], color='C2', lw=1.0, ls='--', label=f'h χ² = {h[1]:.1f}')
+        ax.set_ylabel('g [-]')
+        ax.legend(fontsize=7, loc='upper left')
+        ax.set_title(name, fontsize=9, loc='left')
+
+    codes = np.array([INCIDENT_ORDER.index(i) if i in INCIDENT_ORDER else 0
+                      for i in data.incident])
+    level = np.asarray(data.level)
+    shown = np.where(level > 0, codes, 0)
+    ax_iso.step(t_min, shown, where='post', color='C0', lw=1.0, label='isolated (warn/error)')
+    confirmed = level >= 2
+    ax_iso.fill_between(t_min, 0, np.where(confirmed, shown, 0), step='post', color='C3',
+                        alpha=0.35, label='confirmed alarm')
+    segs = np.asarray(data.segment, dtype=float)
+    has = np.isfinite(segs) & confirmed
+    for a, b in _spans(has, t_min):
+        k = np.searchsorted(t_min, a)
+        ax_iso.text(a, len(INCIDENT_ORDER) - 0.6, f'seg {int(segs[k])}', fontsize=7,
+                    color='C3')
+    ax_iso.set_yticks(range(len(INCIDENT_ORDER)))
+    ax_iso.set_yticklabels(INCIDENT_ORDER, fontsize=7)
+    ax_iso.set_ylim(-0.5, len(INCIDENT_ORDER) - 0.2)
+    ax_iso.legend(fontsize=7, loc='center left')
+    ax_iso.set_title('Isolated incident and located segment', fontsize=9, loc='left')
+
+    ax_mag.plot(tt, bar(np.asarray(data.magnitude_pa, dtype=float)[s]), color='C0', lw=0.9,
+                label='F̂_po estimate (eq. 15)')
+    if data.truth_magnitude is not None:
+        tm, vm = data.truth_magnitude
+        ts = _thin(len(tm))
+        ax_mag.plot(np.asarray(tm)[ts] / 60.0, bar(np.asarray(vm)[ts]), color='C3', lw=0.9,
+                    label='true pack-off pressure drop')
+    ax_mag.set_ylabel('magnitude [bar]')
+    ax_mag.legend(fontsize=7, loc='upper left')
+    ax_mag.set_title('Pack-off magnitude', fontsize=9, loc='left')
+    ax_mag.set_xlabel('time [min]')
+
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        for span in data.truth:
+            ax.axvspan(span.start_s / 60.0, span.end_s / 60.0, color='0.6', alpha=0.25, lw=0)
+    for span in data.truth:
+        label = span.incident + (f' (seg {span.segment})' if span.segment else '')
+        ax_p.text(span.start_s / 60.0, ax_p.get_ylim()[1], label, fontsize=7, va='top',
+                  rotation=90, color='0.3')
+    fig.suptitle(data.title, fontsize=11)
+    fig.tight_layout(rect=(0, 0, 1, 0.985))
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
