@@ -5,7 +5,7 @@ one at a time and emits one :class:`DetectorOutput` per sample. See
 docs/method.md for the derivation and the tuning.
 """
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 import json
 import math
 from pathlib import Path
@@ -700,9 +700,16 @@ class Detector:
                 act = self._active
                 self._active = None
                 self._run = 0
-                return self._out(t, 'ok', act['incident'], act['segment'],
-                                 self._mag if act['incident'] == 'pack_off' else None,
-                                 g_d, g_i, act['onset'], 'cleared', holding=holding)
+                out = self._out(t, 'ok', act['incident'], act['segment'],
+                                self._mag if act['incident'] == 'pack_off' else None,
+                                g_d, g_i, act['onset'], 'cleared', holding=holding)
+                seg = act['segment']
+                top = bottom = None
+                if seg is not None:
+                    top, bottom = self._segments[seg - 1].top_m, self._segments[seg - 1].bottom_m
+                msg = 'Cleared: ' + incident_message(act['incident'], confirmed=True,
+                                                     segment=seg, top_m=top, bottom_m=bottom)
+                return replace(out, message=msg)
         if self._active is not None:
             act = self._active
             mag = self._mag if act['incident'] == 'pack_off' else None

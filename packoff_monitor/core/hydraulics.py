@@ -446,7 +446,7 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
     drop adjusted for hydrostatic pressure" (Sec. 4). Level means rather
     than raw samples weigh each flow equally and average the noise. The
     choke characteristic is g_c = q_c / sqrt(|p_c - p_c,0|), averaged per
-    distinct choke opening (rounded to 0.1 %).
+    distinct choke opening (1 % bins).
     """
     levels = find_steady_levels(series, steady_min_s=steady_min_s, settle_s=settle_s,
                                 rel_tol=rel_tol)
@@ -492,7 +492,8 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
     rms = np.sqrt(ss_res / len(q))
     # Choke characteristic per distinct opening.
     allrows = np.concatenate(rows)
-    u = np.round(allrows[:, _COL['choke_opening_pct']], 1)
+    u_raw = allrows[:, _COL['choke_opening_pct']]
+    u = np.round(u_raw)
     dp = np.abs(allrows[:, _COL['choke_pressure_pa']] - well.choke_downstream_pressure_pa)
     ok = dp > 1.0e3
     gc = np.full(len(u), np.nan)
@@ -500,7 +501,7 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
     openings, values = [], []
     for uu in np.unique(u[ok]):
         sel = ok & (u == uu)
-        openings.append(float(uu))
+        openings.append(float(np.mean(u_raw[sel])))
         values.append(float(np.mean(gc[sel])))
     return Calibration(
         k1_pa={t: float(coef[1, j]) for j, t in enumerate(model_terms)},

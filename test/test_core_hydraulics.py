@@ -1,0 +1,115 @@
+"""Friction model (eq. 2), regressands (eq. 1e-1h) and calibration."""
+
+import numpy as np
+import pytest
+
+from packoff_monitor.core.hydraulics import (Calibration, fit_calibration, FRICTION_TERMS,
+                                             HydraulicsModel)
+from packoff_monitor.core.synthetic import (example_calibration, paper_well,
+                                            synthetic_series)
+from packoff_monitor.errors import CalibrationError
+from packoff_monitor.rig import RigSeries
+
+SEED = 4242
+L_MIN = 1.0e-3 / 60.0
+
+
+def test_friction_terms():
+    """Names fixed by the shared API."""
+    assert FRICTION_TERMS(4) == ('d', 'b', 'a', 'a1', 'a2', 'a3', 'a4')
+
+
+def test_regressands_return_theta_f_on_clean_data():
+    """y_j of eq. (1e-1h) equals θ_j f_j(q) for data built from eq. (1e-1h)."""
+    well = paper_well()
+    model = HydraulicsModel(well, example_calibration(well))
+    q = 900 * L_MIN
+    f = model.friction_pa(q)
+    theta = np.array([1.1, 0.9, 0.0, 1.3, 1.0, 1.2, 1.1])
+    theta[2] = theta[3:] @ f[3:] / f[2]          # θ_a f_a = Σ θ_ai f_ai (f_a = Σ f_ai)
+    s = synthetic_series(model, np.arange(3) * 0.1, q, theta, noise_rel=0.0)
+    y = model.measured_friction_pa(s.matrix)
+    np.testing.assert_allclose(y, np.tile(theta * model.friction_pa(q), (3, 1)), rtol=1e-9)
+
+
+def _sweep(model, levels_l_min, hold_s=150.0, seed=SEED, noise_rel=1e-3):
+    t = np.arange(0.0, hold_s * len(levels_l_min), 0.1)
+    q = np.repeat(np.asarray(levels_l_min) * L_MIN, int(round(hold_s / 0.1)))[:len(t)]
+    return synthetic_series(model, t, q, np.ones(len(model.terms)), noise_rel=noise_rel,
+                            seed=seed)
+
+
+def test_fit_calibration_recovers_known_coefficients():
+    """Sweep 300-1100 L/min (the paper's range) from known k_j1, k_j2; noise 0.1 %.
+
+    Each level keeps 120 s = 1200 samples after settling: the level mean of
+    y_a1 has std ≈ 0.001·250 bar / √1200 ≈ 0.7 kPa; k2 errors of a few % on the
+    segments and < 1 % on the large terms follow.
+    """
+    well = paper_well()
+    truth = example_calibration(well)
+    model = HydraulicsModel(well, truth)
+    series = _sweep(model, [300, 500, 700, 900, 1100])
+    cal = fit_calibration(series, well)
+    for t in ('d', 'b', 'a'):
+        assert cal.k2_pa_s2_m6[t] == pytest.approx(truth.k2_pa_s2_m6[t], rel=0.01)
+        assert cal.r_squared[t] > 0.999
+    for t in ('a1', 'a2', 'a3', 'a4'):
+        assert cal.k2_pa_s2_m6[t] == pytest.approx(truth.k2_pa_s2_m6[t], rel=0.05)
+    assert cal.k1_pa['b'] == pytest.approx(truth.k1_pa['b'], rel=0.05)
+    assert len(cal.flow_levels_m3_s) == 5
+    # choke: g_c = q_c / sqrt(p_c - p_c0) with q_c = q_p varying, p_c fixed: one opening.
+    assert len(cal.choke.opening_pct) == 1
+    assert cal.choke.opening_pct[0] == pytest.approx(50.0, abs=0.01)
+
+
+def test_fit_calibration_needs_levels():
+    """A constant-flow series is not a sweep."""
+    well = paper_well()
+    model = HydraulicsModel(well, example_calibration(well))
+    with pytest.raises(CalibrationError, match='steady flow level'):
+        fit_calibration(_sweep(model, [1000, 1000]), well)
+
+
+def test_calibration_roundtrip(tmp_path):
+    """save() then load() gives the same coefficients."""
+    well = paper_well()
+    cal = fit_calibration(_sweep(HydraulicsModel(well, example_calibration(well)),
+                                 [400, 700, 1000]), well)
+    path = tmp_path / 'cal.yaml'
+    cal.save(path)
+    back = Calibration.load(path)
+    assert back.k1_pa == cal.k1_pa and back.k2_pa_s2_m6 == cal.k2_pa_s2_m6
+    assert back.choke == cal.choke and back.residual_pa == cal.residual_pa
+    assert back.flow_levels_m3_s == cal.flow_levels_m3_s
+
+
+def test_calibration_load_errors_name_file_and_key(tmp_path):
+    """One line naming the file and the key."""
+    path = tmp_path / 'bad.yaml'
+    path.write_text('k1_pa: {d: 1, b: 2, a: 3}\nk2_pa_s2_m6: {d: 1, b: x, a: 3}\n')
+    with pytest.raises(CalibrationError, match=r'bad.yaml.*k2_pa_s2_m6\.b'):
+        Calibration.load(path)
+    with pytest.raises(CalibrationError, match='file not found'):
+        Calibration.load(tmp_path / 'missing.yaml')
+    path.write_text('k1_pa: {d: 1, b: 2}\nk2_pa_s2_m6: {d: 1, b: 2}\n')
+    with pytest.raises(CalibrationError, match=r'k1_pa\.a'):
+        Calibration.load(path)
+
+
+def test_model_rejects_calibration_without_segments():
+    """A calibration for fewer sensors than the well has fails with the term name."""
+    well = paper_well()
+    cal = example_calibration(well)
+    short = Calibration(k1_pa={k: v for k, v in cal.k1_pa.items() if k != 'a4'},
+                        k2_pa_s2_m6={k: v for k, v in cal.k2_pa_s2_m6.items() if k != 'a4'})
+    with pytest.raises(CalibrationError, match="'a4'"):
+        HydraulicsModel(well, short)
+
+
+def test_expected_theta_is_one_without_residuals():
+    """No sweep residuals: θ does not move with flow."""
+    well = paper_well()
+    model = HydraulicsModel(well, example_calibration(well))
+    np.testing.assert_allclose(model.expected_theta(800 * L_MIN), 1.0)
+    assert isinstance(RigSeries(np.zeros(1), np.zeros((1, 11))).n_annulus, int)
