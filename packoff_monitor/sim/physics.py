@@ -36,11 +36,10 @@ import math
 from typing import Mapping
 
 import numpy as np
-from scipy.linalg.lapack import dgbsv as _dgbsv
-from scipy.optimize import brentq
-
 from packoff_monitor.errors import ScenarioError
 from packoff_monitor.well import GRAVITY_M_S2, Well
+from scipy.linalg.lapack import dgbsv as _dgbsv
+from scipy.optimize import brentq
 
 ATMOSPHERIC_PA = 1.0e5
 GAS_CONSTANT_J_MOL_K = 8.314
@@ -322,7 +321,7 @@ class State:
     m_g: np.ndarray      # free gas mass per annulus node, kg, (N+1,)
 
     def copy(self) -> 'State':
-        """A deep copy."""
+        """Return a deep copy."""
         return State(self.p_d.copy(), self.p_a.copy(), self.q_d.copy(), self.q_a.copy(),
                      float(self.q_b), self.m_g.copy())
 
@@ -411,7 +410,7 @@ class WellModel:
         return np.clip(vg / self.grid.volume_a_m3, 0.0, 0.9)
 
     def initial_state(self, pump_m3_s: float) -> State:
-        """A hydrostatic guess with the pump flow everywhere (refine with :meth:`steady`)."""
+        """Return a hydrostatic guess with the pump flow everywhere (see :meth:`steady`)."""
         rho = self.params.density_kg_m3
         z = self.grid.z_m
         p0 = self.params.choke_downstream_pa + 1e5
@@ -421,7 +420,7 @@ class WellModel:
 
     def steady(self, forcing: Forcing, state: State = None, *, tol_pa: float = 1e-3,
                max_iter: int = 500) -> State:
-        """The steady state for constant ``forcing`` (no gas), by large implicit steps."""
+        """Return the steady state for constant ``forcing`` (no gas), by large implicit steps."""
         st = self.initial_state(forcing.pump_m3_s) if state is None else state.copy()
         st.m_g[:] = 0.0
         for _ in range(max_iter):
@@ -436,7 +435,6 @@ class WellModel:
         """Advance ``st`` in place by one linearised backward Euler step of ``dt_s`` s."""
         g, p = self.grid, self.params
         n = self.n
-        grav = GRAVITY_M_S2
         rho0_beta = p.density_kg_m3 / p.bulk_modulus_pa
         rho_d = p.density_kg_m3 + rho0_beta * (st.p_d - ATMOSPHERIC_PA)
         rho_la = p.density_kg_m3 + rho0_beta * (st.p_a - ATMOSPHERIC_PA)

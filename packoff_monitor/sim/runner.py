@@ -57,7 +57,7 @@ class _Choke:
         self.opening = None
 
     def initial(self, q_out_m3_s: float) -> float:
-        """Opening at t = 0 (controller: the one that holds the setpoint)."""
+        """Return the opening at t = 0 (controller: the one that holds the setpoint)."""
         if self.fixed is not None:
             return float(self.fixed[0])
         ctrl = self.sc.choke_controller
@@ -65,7 +65,7 @@ class _Choke:
         dp = float(self.sc.choke_pressure_setpoint(0.0)) - p.choke_downstream_pa
         if dp <= 0.0:
             raise ScenarioError(f"{self.sc.source}: key 'choke.pressure_setpoint_pa' must "
-                                'exceed the well\'s choke_downstream_pressure_pa')
+                                "exceed the well's choke_downstream_pressure_pa")
         cv = q_out_m3_s / math.sqrt(dp / p.density_kg_m3)
         u = min(max(100.0 * cv / p.choke_cv_max_m2, 1.0), 100.0)
         if ctrl['ki_pct_pa_s'] > 0.0:
@@ -74,7 +74,7 @@ class _Choke:
         return u
 
     def at(self, j: int, t_s: float, choke_pressure_pa: float, dt_s: float) -> float:
-        """Opening for step ``j`` at ``t_s`` given the latest choke pressure."""
+        """Return the opening for step ``j`` at ``t_s`` given the latest choke pressure."""
         if self.fixed is not None:
             return float(self.fixed[j])
         ctrl = self.sc.choke_controller

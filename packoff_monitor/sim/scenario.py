@@ -62,7 +62,7 @@ class Schedule:
 
     @classmethod
     def constant(cls, value: float) -> 'Schedule':
-        """A schedule that is ``value`` at all times."""
+        """Return a schedule that is ``value`` at all times."""
         return cls(np.array([0.0]), np.array([float(value)]))
 
 
@@ -92,7 +92,7 @@ class Incident:
         A label for people, default ``<type>_<k>``.
     """
 
-    type: str
+    type: str  # noqa: A003 (the SPEC word)
     start_s: float
     ramp_s: float
     hold_s: Optional[float]
@@ -109,7 +109,7 @@ class Incident:
                    self.start_s + self.ramp_s + self.hold_s + self.release_s)
 
     def envelope(self, t_s):
-        """The strength s(t) in [0, 1] at time(s) ``t_s`` (s)."""
+        """Return the strength s(t) in [0, 1] at time(s) ``t_s`` (s)."""
         t = np.asarray(t_s, dtype=float)
         up = np.clip((t - self.start_s) / max(self.ramp_s, 1e-9), 0.0, 1.0)
         if self.hold_s is None:
@@ -435,7 +435,7 @@ def scenario_from_dict(raw: Any, source: str = '<memory>', base_dir: Any = '.',
 
 
 def _well_raw(well: Well) -> dict:
-    """The SPEC keys of ``well`` as a well-file mapping."""
+    """Return the SPEC keys of ``well`` as a well-file mapping."""
     return {'name': well.name, 'vertical_depth_m': well.vertical_depth_m,
             'drillstring': {'inner_diameter_m': well.drillstring_inner_diameter_m,
                             'outer_diameter_m': well.drillstring_outer_diameter_m},

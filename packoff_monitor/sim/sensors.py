@@ -45,6 +45,7 @@ def add_noise(clean, mask, relative_std, rng, noisy_columns):
     relative_std : float
         sigma = relative_std * |mean over the reference| of each column [-].
     rng : numpy.random.Generator
+        Source of the noise (seeded by the caller).
     noisy_columns : ndarray of bool, shape (m,)
         Columns that get noise (others are copied).
 

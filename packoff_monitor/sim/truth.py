@@ -50,7 +50,7 @@ class TruthIncident:
         The scenario's magnitude keys (SI).
     """
 
-    type: str
+    type: str  # noqa: A003 (the SPEC word)
     name: str
     start_s: float
     end_s: float
@@ -83,18 +83,18 @@ class Truth:
     magnitude: dict
 
     def active(self, t_s: float) -> tuple:
-        """The incidents acting at time ``t_s`` (s)."""
+        """Return the incidents acting at time ``t_s`` (s)."""
         return tuple(i for i in self.incidents if i.start_s <= t_s < i.end_s)
 
     def packoff_segment(self, t_s: float) -> Optional[int]:
-        """The segment of the pack-off acting at ``t_s`` (s), or None."""
+        """Return the segment of the pack-off acting at ``t_s`` (s), or None."""
         for inc in self.active(t_s):
             if inc.type == 'pack_off':
                 return inc.segment
         return None
 
     def to_json_dict(self, *, every: int = 1, meta: Optional[dict] = None) -> dict:
-        """The sidecar's content; the series are decimated by ``every``."""
+        """Return the sidecar's content; the series are decimated by ``every``."""
         sl = slice(None, None, max(int(every), 1))
         return {
             'format': TRUTH_FORMAT,
@@ -111,7 +111,7 @@ class Truth:
 
 
 def truth_path(bag_path) -> Path:
-    """The sidecar of ``bag_path``: ``<bag>.truth.json`` beside the bag."""
+    """Return the sidecar path of ``bag_path``: ``<bag>.truth.json`` beside the bag."""
     p = Path(str(bag_path).rstrip('/'))
     return p.with_name(p.name + '.truth.json')
 
