@@ -43,7 +43,7 @@ def test_converges_to_true_theta(model):
     tail = est.values[t > 400]
     np.testing.assert_allclose(tail[:, :7].mean(axis=0), theta, atol=0.02)
     assert tail[:, 7].mean() == pytest.approx(2e-4, abs=2e-5)
-    assert np.all(est.valid)
+    assert np.all(est.valid[t > 60.0]) and not np.any(est.valid[t < 59.0])
 
 
 def test_tracks_theta_with_time_constant(model):
@@ -52,7 +52,7 @@ def test_tracks_theta_with_time_constant(model):
     theta = np.ones((len(t), 7))
     theta[t >= 50.0, 1] = 1.2
     s = synthetic_series(model, t, 1000 * L_MIN, theta, noise_rel=0.0)
-    obs = AdaptiveObserver(model, ObserverConfig(theta_time_constant_s=20.0))
+    obs = AdaptiveObserver(model, ObserverConfig(theta_time_constant_s=20.0))  # τ = 20 s
     est = obs.run(s)
     k = np.searchsorted(t, 70.0)
     assert est.values[k, 1] == pytest.approx(1.0 + 0.2 * (1 - np.exp(-1)), abs=0.005)
@@ -86,7 +86,7 @@ def test_bad_samples_hold_and_never_raise(model):
     """NaN, inf, pumps off and a wrong shape: valid False, parameters held."""
     t = np.arange(0.0, 10.0, 0.1)
     s = synthetic_series(model, t, 800 * L_MIN, np.ones(7), seed=SEED)
-    obs = AdaptiveObserver(model)
+    obs = AdaptiveObserver(model, ObserverConfig(warmup_s=0.0))
     obs.run(s.between(0, 50))
     before = obs.state().theta.copy()
     bad = s.matrix[50].copy()

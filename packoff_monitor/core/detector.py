@@ -52,9 +52,10 @@ class DetectorConfig:
     confirm_samples : int
         Consecutive samples of g above h before an alarm is raised.
     clear_samples : int
-        Consecutive samples of g below ``clear_fraction`` h before it is
-        cleared. At 600 (60 s at 10 Hz) a raise/clear/raise within 60 s is
-        one alarm by construction.
+        Samples of g below ``clear_fraction`` h before an alarm is cleared;
+        samples between that level and h pause the count, a sample above h
+        restarts it. At 600 (60 s at 10 Hz) a raise/clear/raise within 60 s
+        is one alarm by construction.
     clear_fraction : float
         Hysteresis: the clearing level as a fraction of h [-].
     sample_rate_hz : float
@@ -92,7 +93,7 @@ class DetectorConfig:
     p_fa: float = 1.0e-6
     confirm_samples: int = 100
     clear_samples: int = 600
-    clear_fraction: float = 0.5
+    clear_fraction: float = 0.8
     sample_rate_hz: float = 10.0
     nominal_flow_m3_s: float = 1.0e-3 * 1000.0 / 60.0
     detect_on_location: bool = True
@@ -101,7 +102,7 @@ class DetectorConfig:
     choke_change_pct: float = 2.0
     settle_s: float = 90.0
     flow_correction: bool = True
-    rereference_after_change: bool = True
+    rereference_after_change: bool = False
     significance_sigma: float = 3.0
     magnitude_time_constant_s: float = 10.0
     directions: dict = field(default_factory=lambda: dict(DEFAULT_DIRECTIONS))
@@ -399,8 +400,9 @@ class Detector:
 
     *Confirmation and clearing.* ``confirm_samples`` consecutive samples
     above raise the alarm (the paper's 100 samples = 10 s);
-    ``clear_samples`` consecutive samples with both g below
-    ``clear_fraction`` h clear it (hysteresis).
+    ``clear_samples`` samples with both g below ``clear_fraction`` h
+    clear it (hysteresis; samples between that level and h pause the count,
+    samples above h restart it).
 
     *Isolation (eq. 9, 11).* While above, the shift μ̂_1 - μ0 of Θ_D
     (Δq̂ scaled by q_nom) is compared with the columns of Υ_D by the
@@ -451,6 +453,8 @@ class Detector:
         self._lookback = max(1, int(round(config.change_lookback_s / self._dt)))
         self._a_mag = 1.0 - math.exp(-self._dt / config.magnitude_time_constant_s)
         self._a_q = 1.0 - math.exp(-1.0 / config.window_samples)
+        self._k1_a = float(model.k1_pa[2])
+        self._k2_a = float(model.k2_pa_s2_m6[2])
         self._learning = None
         self.baseline = None
         self.set_baseline(baseline)
@@ -464,9 +468,14 @@ class Detector:
     def _reset_state(self):
         b = self.baseline
         n_a = self.model.n_annulus
-        self._q_ring = np.full(self._lookback + self._k_mean, np.nan)
-        self._u_ring = np.full(self._lookback + self._k_mean, np.nan)
-        self._ring_i = 0
+        self._raw_ring = [(0.0, 0.0)] * self._k_mean      # last second of (q_p, u_c)
+        self._raw_sum = [0.0, 0.0]
+        self._raw_i = 0
+        self._raw_n = 0
+        self._mean_ring = [None] * self._lookback       # 1 s means, change_lookback_s back
+        self._mean_i = 0
+        self._corr = None
+        self._corr_q = math.nan
         self._hold_until = -math.inf
         self._holding = False
         self._pre_dev = None
@@ -548,9 +557,25 @@ class Detector:
             h_i=float(b.h_i) if b else math.nan, onset_s=onset, event=event, message=msg,
             learning=learning, holding=holding)
 
-    def _mean_of_ring(self, ring, start):
-        idx = (self._ring_i - start - np.arange(self._k_mean)) % len(ring)
-        return float(np.mean(ring[idx]))
+    def _input_change(self, q_p, u_c):
+        """(|Δq̄|, |Δū|) of the 1 s means over ``change_lookback_s``; O(1)."""
+        old = self._raw_ring[self._raw_i]
+        self._raw_ring[self._raw_i] = (q_p, u_c)
+        self._raw_i = (self._raw_i + 1) % self._k_mean
+        if self._raw_n >= self._k_mean:
+            self._raw_sum[0] += q_p - old[0]
+            self._raw_sum[1] += u_c - old[1]
+        else:
+            self._raw_sum[0] += q_p
+            self._raw_sum[1] += u_c
+            self._raw_n += 1
+        now = (self._raw_sum[0] / self._raw_n, self._raw_sum[1] / self._raw_n)
+        then = self._mean_ring[self._mean_i]
+        self._mean_ring[self._mean_i] = now
+        self._mean_i = (self._mean_i + 1) % self._lookback
+        if then is None:
+            return 0.0, 0.0
+        return abs(now[0] - then[0]), abs(now[1] - then[1])
 
     def isolate(self, delta_d) -> str:
         """Incident type of a Θ_D shift (eq. 9, 11, whitened; plausibility rule).
@@ -619,15 +644,8 @@ class Detector:
         q_p = v[self._idx_q]
         u_c = v[self._idx_u] if math.isfinite(v[self._idx_u]) else 0.0
         # Known operational changes.
-        self._q_ring[self._ring_i] = q_p
-        self._u_ring[self._ring_i] = u_c
-        self._ring_i = (self._ring_i + 1) % len(self._q_ring)
-        q_now = self._mean_of_ring(self._q_ring, 1)
-        q_then = self._mean_of_ring(self._q_ring, 1 + self._lookback)
-        u_now = self._mean_of_ring(self._u_ring, 1)
-        u_then = self._mean_of_ring(self._u_ring, 1 + self._lookback)
-        changing = (abs(q_now - q_then) > cfg.flow_change_m3_s
-                    or abs(u_now - u_then) > cfg.choke_change_pct)
+        dq, du = self._input_change(q_p, u_c)
+        changing = dq > cfg.flow_change_m3_s or du > cfg.choke_change_pct
         if changing:
             if not self._holding and self._dev_n >= self._lookback:
                 self._pre_dev = self._dev_ring[self._dev_i].copy()    # oldest
@@ -635,15 +653,17 @@ class Detector:
         holding = t < self._hold_until
         if not math.isfinite(self._q_level):
             self._q_level = q_p
-        if not holding:
-            self._q_level += self._a_q * (q_p - self._q_level)
+        self._q_level += self._a_q * (q_p - self._q_level)
         # μ0 with the calibrated flow dependence.
         mu_d = b.mu0_d + self._offset_d
         mu_i = b.mu0_i + self._offset_i
         if cfg.flow_correction:
-            corr = self.model.expected_theta(self._q_level) - self._theta_ref
-            mu_d = mu_d + np.concatenate([corr[:3], [0.0]])
-            mu_i = mu_i + corr[3:]
+            if not abs(self._q_level - self._corr_q) < 1.0e-3 * cfg.nominal_flow_m3_s:
+                corr = self.model.expected_theta(self._q_level) - self._theta_ref
+                self._corr = (np.concatenate([corr[:3], [0.0]]), corr[3:])
+                self._corr_q = self._q_level
+            mu_d = mu_d + self._corr[0]
+            mu_i = mu_i + self._corr[1]
         self._glrt_d.push(x_d)
         self._glrt_i.push(x_i)
         if self._holding and not holding:
@@ -667,7 +687,7 @@ class Detector:
             self._dev_i = (self._dev_i + 1) % self._lookback
             self._dev_n += 1
         # Magnitude (eq. 15).
-        f_a = float(self.model.friction_pa(q_p)[2])
+        f_a = self._k2_a * q_p * q_p + self._k1_a
         self._mag += self._a_mag * ((x_d[2] - mu_d[2]) * f_a - self._mag)
         above = g_d > b.h_d or (cfg.detect_on_location and g_i > b.h_i)
         low = g_d < cfg.clear_fraction * b.h_d and (
@@ -695,7 +715,10 @@ class Detector:
                 self._quiet = 0
                 event = 'raised'
         else:
-            self._quiet = self._quiet + 1 if low else 0
+            if low:
+                self._quiet += 1
+            elif above:
+                self._quiet = 0
             if self._quiet >= cfg.clear_samples:
                 act = self._active
                 self._active = None

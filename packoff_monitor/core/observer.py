@@ -56,18 +56,22 @@ class ObserverConfig:
     min_flow_m3_s : float
         Below this pump flow the friction is not observable: adaptation holds
         and estimates are marked invalid, m³/s (100 L/min).
+    warmup_s : float
+        Estimates are marked invalid for this long after the first good
+        sample (start-up transients of the filters), s.
     momentum_gain_1_s : float
         Weight of the lumped momentum balance (the q_b row, eq. 3b first
         term) in the adaptation of θ̂_d, θ̂_b, θ̂_a, 1/s; 0 disables it.
     """
 
     sample_rate_hz: float = 10.0
-    theta_time_constant_s: float = 20.0
-    segment_time_constant_s: float = 20.0
+    theta_time_constant_s: float = 5.0
+    segment_time_constant_s: float = 5.0
     state_gain_1_s: float = 1.0
     flow_time_constant_s: float = 10.0
     nominal_flow_m3_s: float = 1.0e-3 * 1000.0 / 60.0
     min_flow_m3_s: float = 1.0e-3 * 100.0 / 60.0
+    warmup_s: float = 60.0
     momentum_gain_1_s: float = 0.0
 
 
@@ -149,6 +153,8 @@ class ObserverState:
         θ̂ [-].
     x_hat : ndarray, shape (3,)
         p̂_p (Pa), p̂_c (Pa), q̂_b (m³/s).
+    n_good : int
+        Good samples processed (warm-up).
     flow_lp_m3_s : float
         Low-passed q_c - q_bpp - q_p, m³/s (NaN before the first sample).
     choke_lp_pa : float
@@ -159,6 +165,7 @@ class ObserverState:
 
     theta: np.ndarray
     x_hat: np.ndarray
+    n_good: int = 0
     flow_lp_m3_s: float = math.nan
     choke_lp_pa: float = math.nan
     delta_q_m3_s: float = 0.0
@@ -211,6 +218,11 @@ class AdaptiveObserver:
     characteristic g_c is used only where the choke flow is not measured
     (NaN), in the p̂_c row.
 
+    *Gains.* τ = 5 s (not longer): the GLRT window (10 s) does the
+    averaging; longer observer time constants make the estimates strongly
+    autocorrelated, so μ0 learned over a baseline has few independent
+    samples and g under H0 grows heavy tails (false alarms).
+
     *Bad samples.* A sample with a non-finite value, or with pump flow below
     ``min_flow_m3_s``, holds all states and parameters; its estimate
     repeats the last values with ``valid = False``. update() never raises on
@@ -246,12 +258,12 @@ class AdaptiveObserver:
         self._flow_lp = math.nan
         self._pc_lp = math.nan
         self._dq = 0.0
-        self._last = None
+        self._n_good = 0
 
     def state(self) -> ObserverState:
         """A copy of the internal state."""
-        return ObserverState(self._theta.copy(), self._x.copy(), self._flow_lp, self._pc_lp,
-                             self._dq)
+        return ObserverState(self._theta.copy(), self._x.copy(), self._n_good, self._flow_lp,
+                             self._pc_lp, self._dq)
 
     @classmethod
     def from_state(cls, model: HydraulicsModel, config: ObserverConfig,
@@ -263,6 +275,7 @@ class AdaptiveObserver:
         obs._flow_lp = float(state.flow_lp_m3_s)
         obs._pc_lp = float(state.choke_lp_pa)
         obs._dq = float(state.delta_q_m3_s)
+        obs._n_good = int(state.n_good)
         return obs
 
     def with_theta(self, theta) -> 'AdaptiveObserver':
@@ -327,7 +340,8 @@ class AdaptiveObserver:
             pc_prev = self._pc_lp
             self._pc_lp += self._a_lp * (p_c - self._pc_lp)
             self._dq = self._flow_lp + self._ca * (self._pc_lp - pc_prev) / dt
-        return self._output(q_p, u_c), True
+        self._n_good += 1
+        return self._output(q_p, u_c), self._n_good * dt > cfg.warmup_s
 
     def _output(self, q_p, u_c) -> np.ndarray:
         return np.concatenate([self._theta, [self._dq], self._x, [q_p, u_c]])

@@ -1,0 +1,227 @@
+"""Detector: baseline, confirmation, isolation, localization, magnitude, operational changes.
+
+Data come from the core's own model (:mod:`packoff_monitor.core.synthetic`),
+0.1 % noise as in the paper's Sec. 4; incidents are written as changes of θ
+and Δq, so every expected number follows from the injected change.
+"""
+
+import numpy as np
+import pytest
+
+from packoff_monitor.core.detector import (Baseline, DEFAULT_DIRECTIONS, Detector,
+                                           DetectorConfig, INCIDENTS, learn_baseline)
+from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
+from packoff_monitor.core.observer import AdaptiveObserver, Estimate
+from packoff_monitor.core.pipeline import diagnose
+from packoff_monitor.core.synthetic import (example_calibration, paper_well,
+                                            synthetic_series)
+from packoff_monitor.errors import DataError
+
+SEED = 1234
+L_MIN = 1.0e-3 / 60.0
+Q0 = 1000 * L_MIN
+DT = 0.1
+
+
+@pytest.fixture(scope='module')
+def model():
+    """Paper well, example calibration."""
+    well = paper_well()
+    return HydraulicsModel(well, example_calibration(well))
+
+
+def _packoff_theta(model, t, segment, start_s, peak_pa, q=Q0, rise_s=60.0, hold_s=120.0):
+    """θ of a pack-off in ``segment`` ramping to ``peak_pa`` extra friction and back."""
+    th = np.ones((len(t), len(model.terms)))
+    env = np.clip((t - start_s) / rise_s, 0, 1) * np.clip(
+        (start_s + 2 * rise_s + hold_s - t) / rise_s, 0, 1)
+    f = model.friction_pa(q)
+    th[:, 2 + segment] += peak_pa * env / f[2 + segment]
+    th[:, 2] += peak_pa * env / f[2]
+    return th, env
+
+
+@pytest.fixture(scope='module')
+def quiet(model):
+    """1200 s fault-free at 1000 L/min: estimates and baseline (100-900 s)."""
+    t = np.arange(0.0, 1200.0, DT)
+    s = synthetic_series(model, t, Q0, np.ones(7), seed=SEED)
+    est = AdaptiveObserver(model).run(s)
+    return est, learn_baseline(est, 100.0, 900.0)
+
+
+def test_baseline_thresholds(quiet):
+    """Filtered estimates are not IID: the Weibull h lies far above χ²_r/2."""
+    _, b = quiet
+    assert b.chi2_d == pytest.approx(16.688, abs=1e-3)    # chi2.isf(1e-6, 4) / 2
+    assert b.h_d > 2 * b.chi2_d and b.h_i > 2 * b.chi2_i
+    assert b.mu0_d.shape == (4,) and b.s_i.shape == (4, 4)
+    np.testing.assert_allclose(b.mu0_d[:3], 1.0, atol=0.01)
+
+
+def test_no_alarm_without_incident(model, quiet):
+    """Fault-free data raise nothing (also outside the learned interval)."""
+    est, b = quiet
+    run = Detector(model, DetectorConfig(), b).run(est)
+    assert run.events == []
+    assert set(run.level) == {'ok'} or np.mean(run.level != 'ok') < 0.01
+
+
+@pytest.mark.parametrize('segment', [1, 2, 3, 4])
+def test_packoff_detected_localised_and_sized(model, quiet, segment):
+    """A +1 bar pack-off ramping in over 60 s: raised within 60 s, right segment, size ±15 %."""
+    _, b = quiet
+    t = np.arange(0.0, 1500.0, DT)
+    th, env = _packoff_theta(model, t, segment, 1000.0, 1.0e5)
+    s = synthetic_series(model, t, Q0, th, seed=SEED + segment)
+    run = Detector(model, DetectorConfig(), b).run(AdaptiveObserver(model).run(s))
+    raised = [e for e in run.events if e.event == 'raised']
+    assert len(raised) == 1
+    e = raised[0]
+    assert e.incident == 'pack_off' and e.segment == segment
+    assert 1000.0 < e.t_s < 1060.0
+    k = np.searchsorted(t, 1000.0 + 60.0 + 120.0)          # end of the plateau
+    assert run.magnitude_pa[k] == pytest.approx(1.0e5, rel=0.15)
+    assert [ev.event for ev in run.events] == ['raised', 'cleared']
+
+
+def _baseline_for_isolation(sd):
+    """A baseline with diagonal S = diag(sd²) for Θ_D and Θ_I."""
+    s = np.diag(np.asarray(sd, dtype=float) ** 2)
+    return Baseline(mu0_d=np.array([1.0, 1.0, 1.0, 0.0]), s_d=s, mu0_i=np.ones(4),
+                    s_i=np.eye(4) * 1e-4, weibull_d=(1.0, 1.0), weibull_i=(1.0, 1.0),
+                    h_d=10.0, h_i=10.0, chi2_d=16.7, chi2_i=16.7, p_fa=1e-6,
+                    window_samples=100, start_s=0.0, end_s=1.0, flow_ref_m3_s=Q0,
+                    n_samples=1000)
+
+
+def test_isolation_picks_each_column(model):
+    """A noisy shift along each column of Υ_D is isolated as that incident.
+
+    Shift: 0.1 × column (Δq̂ column in units of q_nom), noise 0.3 σ with σ from
+    the quiet fixture's order of magnitude (θ: 0.003-0.01, Δq̂: 3e-6 m³/s).
+    """
+    rng = np.random.default_rng(SEED)
+    sd = np.array([0.003, 0.001, 0.008, 3e-6])
+    det = Detector(model, DetectorConfig(), _baseline_for_isolation(sd))
+    scale = np.array([1.0, 1.0, 1.0, Q0])
+    for name in INCIDENTS:
+        col = np.array(DEFAULT_DIRECTIONS[name]) * scale
+        for _ in range(20):
+            delta = 0.1 * col + 0.3 * sd * rng.standard_normal(4)
+            assert det.isolate(delta) == name
+
+
+def test_localization_picks_each_segment(model):
+    """A noisy rise of θ̂_ai is localised to segment i (Υ_I = I, eq. 12)."""
+    rng = np.random.default_rng(SEED + 1)
+    det = Detector(model, DetectorConfig(), _baseline_for_isolation([0.01] * 4))
+    for i in range(4):
+        for _ in range(20):
+            delta = 0.01 * rng.standard_normal(4)
+            delta[i] += 0.1
+            assert det.localize(delta) == i + 1
+
+
+def test_stream_batch_and_chunks_agree(model, quiet):
+    """run() in one pass, run() on chunks and update() per sample give the same outputs."""
+    _, b = quiet
+    t = np.arange(0.0, 1300.0, DT)
+    th, _ = _packoff_theta(model, t, 2, 1000.0, 1.0e5, hold_s=30.0)
+    est = AdaptiveObserver(model).run(synthetic_series(model, t, Q0, th, seed=SEED))
+    one = Detector(model, DetectorConfig(), b).run(est)
+    det = Detector(model, DetectorConfig(), b)
+    parts = [det.run(est.slice(a, c)) for a, c in ((0, 5000), (5000, 10333), (10333, len(t)))]
+    np.testing.assert_array_equal(np.concatenate([p.g_d for p in parts]), one.g_d)
+    np.testing.assert_array_equal(np.concatenate([p.level for p in parts]), one.level)
+    assert [e.t_s for p in parts for e in p.events] == [e.t_s for e in one.events]
+    det = Detector(model, DetectorConfig(), b)
+    g = np.array([det.update(e).g_d for e in est])
+    np.testing.assert_array_equal(g, one.g_d)
+
+
+def test_online_learning_equals_offline(model, quiet):
+    """start_learning / stop_learning learns what learn_baseline learns."""
+    est, b = quiet
+    det = Detector(model)
+    out = None
+    for e in est:
+        if e.t_s == pytest.approx(100.0):
+            det.start_learning(e.t_s)
+        out = det.update(e)
+        assert out.level == 'ok' and out.incident == 'none'
+        if e.t_s == pytest.approx(900.0):
+            assert out.learning
+            base = det.stop_learning()
+    np.testing.assert_allclose(base.mu0_d, b.mu0_d, rtol=1e-12)
+    assert base.h_d == pytest.approx(b.h_d, rel=1e-9)
+    assert not out.learning and det.baseline is base
+    with pytest.raises(DataError):
+        det.stop_learning()
+
+
+def test_baseline_roundtrip(tmp_path, quiet):
+    """save() / load() as YAML and JSON."""
+    _, b = quiet
+    for name in ('b.yaml', 'b.json'):
+        b.save(tmp_path / name)
+        back = Baseline.load(tmp_path / name)
+        np.testing.assert_allclose(back.s_d, b.s_d)
+        assert back.h_i == b.h_i and back.weibull_d == b.weibull_d
+    (tmp_path / 'bad.yaml').write_text('mu0_d: [1, 2]\n')
+    with pytest.raises(DataError, match="bad.yaml: missing key 's_d'"):
+        Baseline.load(tmp_path / 'bad.yaml')
+
+
+def test_bad_estimates_never_raise(model, quiet):
+    """NaN, wrong shape and invalid estimates repeat the last verdict."""
+    est, b = quiet
+    det = Detector(model, DetectorConfig(), b)
+    det.run(est.slice(0, 2000))
+    v = est.values[2000].copy()
+    v[0] = np.nan
+    for e in (Estimate(200.0, v, True), Estimate(200.0, v[:3], True),
+              Estimate(200.0, est.values[2000], False)):
+        assert det.update(e).level == 'ok'
+
+
+def _reynolds_model(well):
+    """Friction ∝ q^1.8 (smooth-pipe turbulence), calibrated with eq. (2) on a sweep."""
+    base = HydraulicsModel(well, example_calibration(well))
+
+    def theta_true(q):
+        # true friction / eq.-(2) friction of the example calibration
+        f2 = base.friction_pa(q)
+        f_true = base.friction_pa(Q0) * (np.asarray(q)[..., None] / Q0) ** 1.8
+        return f_true / f2
+
+    levels = np.repeat(np.arange(300, 1101, 100) * L_MIN, 1500)     # as bags/calibration_sweep
+    t = np.arange(len(levels)) * DT
+    sweep = synthetic_series(base, t, levels, theta_true(levels), seed=SEED)
+    return base, HydraulicsModel(well, fit_calibration(sweep, well)), theta_true
+
+
+def test_flow_step_is_not_an_alarm_and_incident_after_it_is(model):
+    """Pump 1000 → 1100 L/min at 1300 s (ramp 20 s) with q^1.8 friction.
+
+    Without an incident nothing is raised. A +1 bar pack-off in segment 2 starting
+    150 s after the ramp ends is raised and isolated; one starting at the ramp is
+    raised too (it keeps developing after the hold).
+    """
+    well = paper_well()
+    base, fitted, theta_true = _reynolds_model(well)
+    t = np.arange(0.0, 2200.0, DT)
+    q = Q0 + 100 * L_MIN * np.clip((t - 1300.0) / 20.0, 0, 1)
+    th = theta_true(q)
+    for start, expect in ((None, 0), (1470.0, 1), (1300.0, 1)):
+        th_run = th.copy()
+        if start is not None:
+            extra, _ = _packoff_theta(base, t, 2, start, 1.0e5, q=1100 * L_MIN, hold_s=200.0)
+            th_run = th_run + (extra - 1.0)
+        s = synthetic_series(base, t, q, th_run, seed=SEED + 7)
+        d = diagnose(s, fitted, baseline_interval_s=(100.0, 1200.0))
+        raised = [e for e in d.events if e.event == 'raised']
+        assert len(raised) == expect, [(e.t_s, e.incident) for e in raised]
+        if expect:
+            assert raised[0].incident == 'pack_off' and raised[0].segment == 2
+            assert raised[0].t_s < start + 200.0
