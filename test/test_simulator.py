@@ -171,9 +171,10 @@ def test_packoff_raises_pressures_below_not_above_and_hits_target():
     assert np.all(drop[t < 50.0] == 0.0) and np.all(np.abs(drop[t > 201.0]) < 1.0)
     # the truth drop is what the annulus sensors across the pack-off see
     assert drop[t.searchsorted(160.0)] == pytest.approx(delta[PA1 + 1], rel=0.01)
-    # incipient: the drop grows monotonically while the area closes
+    # incipient: the drop grows steadily while the area closes, half-way at mid-ramp
     ramp = drop[(t > 50.0) & (t < 110.0)]
     assert np.all(np.diff(ramp) > 0.0)
+    assert drop[t.searchsorted(80.0)] == pytest.approx(1.0e5, rel=0.05)
 
 
 def test_restriction_loss_coefficient_inverse():

@@ -147,8 +147,10 @@ def simulate(scenario: Scenario) -> SimResult:
                 a_min = open_fraction_for_loss(k_max)
             else:
                 a_min = mag['open_area_fraction']
-            eff.update(face=face, k=restriction_loss_coefficient(1.0 - env * (1.0 - a_min)),
-                       open_area_fraction=a_min)
+                k_max = float(restriction_loss_coefficient(a_min))
+            # the loss coefficient (so the drop at constant flow) follows the envelope;
+            # the open area closes as open_fraction_for_loss(env * k_max)
+            eff.update(face=face, k=env * k_max, open_area_fraction=a_min)
         elif inc.type == 'bit_nozzle_plugging':
             eff['area'] = par.nozzle_area_m2 * (1.0 - env * mag['plugged_area_fraction'])
         else:
