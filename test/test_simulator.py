@@ -3,6 +3,8 @@
 import math
 from pathlib import Path
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import numpy as np
 from packoff_monitor.errors import ScenarioError
 from packoff_monitor.sim import load_scenario, scenario_from_dict, simulate
@@ -175,6 +177,24 @@ def test_packoff_raises_pressures_below_not_above_and_hits_target():
     ramp = drop[(t > 50.0) & (t < 110.0)]
     assert np.all(np.diff(ramp) > 0.0)
     assert drop[t.searchsorted(80.0)] == pytest.approx(1.0e5, rel=0.05)
+
+
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(depth_m=st.floats(5.0, 2530.0), drop_bar=st.floats(0.5, 5.0))
+def test_packoff_of_any_depth_and_size_hits_its_target(depth_m, drop_bar):
+    res = _run(duration_s=60.0, sample_rate_hz=2.0, incidents=[
+        {'type': 'pack_off', 'depth_m': depth_m, 'start_s': 10.0, 'ramp_s': 10.0,
+         'pressure_drop_pa': drop_bar * BAR}])
+    well = res.scenario.well
+    inc = res.truth.incidents[0]
+    assert inc.segment == well.segment_of_depth(depth_m)
+    assert inc.peak_pressure_drop_pa == pytest.approx(drop_bar * BAR, rel=2e-3)
+    delta = res.clean.matrix[-1] - res.clean.matrix[0]
+    for i, sensor_m in enumerate(well.annulus_sensor_depths_m):
+        if sensor_m < depth_m - 1e-6:     # above the pack-off: unchanged
+            assert abs(delta[PA1 + i]) < 0.01 * BAR
+        else:                             # below: raised by the drop
+            assert delta[PA1 + i] == pytest.approx(drop_bar * BAR, rel=0.01)
 
 
 def test_restriction_loss_coefficient_inverse():

@@ -138,12 +138,19 @@ def simulate(scenario: Scenario) -> SimResult:
         j0 = min(j0, len(t_all) - 1)
         mag = inc.magnitude
         eff = {'inc': inc, 'env': env}
+        nominal = None
+        if inc.type != 'bit_nozzle_plugging':
+            nominal = model.steady(base(j0, choke.initial(float(pump[j0] + bpp[j0]))
+                                        if choke.fixed is None else float(choke.fixed[j0])),
+                                   state)
         if inc.type == 'pack_off':
             face = grid.face_of_depth(inc.depth_m)
             if 'pressure_drop_pa' in mag:
-                q_nom = max(float(pump[j0]), 1e-6)
+                q_nom = max(abs(float(nominal.q_a[face])), 1e-6)
+                rho = float(model.liquid_density(0.5 * (nominal.p_a[face]
+                                                        + nominal.p_a[face + 1])))
                 k_max = (2.0 * mag['pressure_drop_pa'] * grid.area_a_m2[face] ** 2
-                         / (par.density_kg_m3 * q_nom ** 2))
+                         / (rho * q_nom ** 2))
                 a_min = open_fraction_for_loss(k_max)
             else:
                 a_min = mag['open_area_fraction']
@@ -154,9 +161,6 @@ def simulate(scenario: Scenario) -> SimResult:
         elif inc.type == 'bit_nozzle_plugging':
             eff['area'] = par.nozzle_area_m2 * (1.0 - env * mag['plugged_area_fraction'])
         else:
-            nominal = model.steady(base(j0, choke.initial(float(pump[j0] + bpp[j0]))
-                                        if choke.fixed is None else float(choke.fixed[j0])),
-                                   state)
             node = grid.node_of_depth(inc.depth_m)
             eff['node'] = node
             if inc.type == 'lost_circulation':
