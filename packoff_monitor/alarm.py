@@ -91,7 +91,7 @@ def location_status(out) -> Status:
 
 
 def alarm_key(out) -> tuple:
-    """What makes the alarm "change" (SPEC: published on every change)."""
+    """Return what makes the alarm "change" (SPEC: published on every change)."""
     return (out.level, out.incident, out.segment)
 
 

@@ -300,8 +300,315 @@ class ChannelData:
     values: np.ndarray
 
 
+class _NoIndex(Exception):
+    """The MCAP file cannot be read through its index (the caller falls back)."""
+
+
+_MCAP_MAGIC = b'\x89MCAP0\r\n'
+_FOOTER_LEN = 1 + 8 + 20
+
+
+def _zstd_decompress(data: bytes) -> bytes:
+    """Decompress one zstd frame with the module rosbags itself uses."""
+    try:
+        from compression import zstd  # Python >= 3.14
+    except ImportError:
+        from backports import zstd
+    return zstd.decompress(data)
+
+
+def _mcap_string(buf, pos: int) -> tuple:
+    """Read an MCAP string at ``pos``; return (text, next position)."""
+    n = int.from_bytes(buf[pos:pos + 4], 'little')
+    return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
+
+
+def _mcap_summary(buf) -> tuple:
+    """Channels (id -> topic) and chunk indexes of an MCAP file, from its summary section."""
+    size = len(buf)
+    if size < 8 + _FOOTER_LEN + 8 or bytes(buf[:8]) != _MCAP_MAGIC \
+            or bytes(buf[size - 8:]) != _MCAP_MAGIC:
+        raise _NoIndex('no footer')
+    foot = size - 8 - _FOOTER_LEN
+    if buf[foot] != 0x02:
+        raise _NoIndex('no footer record')
+    summary_start = int.from_bytes(buf[foot + 9:foot + 17], 'little')
+    if summary_start == 0:
+        raise _NoIndex('no summary section')
+    channels, chunks = {}, []
+    pos = summary_start
+    while pos < foot:
+        op = buf[pos]
+        length = int.from_bytes(buf[pos + 1:pos + 9], 'little')
+        body = pos + 9
+        if op == 0x04:
+            cid = int.from_bytes(buf[body:body + 2], 'little')
+            topic, _ = _mcap_string(buf, body + 4)
+            channels[cid] = topic
+        elif op == 0x08:
+            start_off = int.from_bytes(buf[body + 16:body + 24], 'little')
+            map_len = int.from_bytes(buf[body + 32:body + 36], 'little')
+            idx = {}
+            for k in range(body + 36, body + 36 + map_len, 10):
+                idx[int.from_bytes(buf[k:k + 2], 'little')] = \
+                    int.from_bytes(buf[k + 2:k + 10], 'little')
+            chunks.append((start_off, idx))
+        pos = body + length
+    chunks.sort()
+    return channels, chunks
+
+
+def _gather_values(buf: np.ndarray, data_at: np.ndarray, msgtype: str) -> np.ndarray:
+    """Values of fixed-layout CDR messages whose data start at ``data_at`` in ``buf``."""
+    if msgtype == FLOAT64:
+        at = data_at + 4
+    else:
+        strlen = _gather(buf, data_at + 12, 4).view('<u4').ravel().astype(np.int64)
+        end = 16 + strlen
+        at = data_at + end + ((-(end - 4)) % 8)
+    if len(at) and (at.max() + 8 > len(buf) or np.any(buf[data_at + 1] != 1)):
+        raise _NoIndex('unexpected message layout')
+    return _gather(buf, at, 8).view('<f8').ravel().copy()
+
+
+def _read_mcap_indexed(mcap_path: Path, topic_types: Mapping[str, str], progress) -> dict:
+    """Read the values of ``topic_types`` from one MCAP file through its message index.
+
+    The chunk index in the summary section names, per chunk, where each
+    channel's message index lies; a message index lists (log time, offset)
+    pairs, so the values are gathered from each decompressed chunk with
+    numpy and no per-message Python. Raises :class:`_NoIndex` when the file
+    has no usable index (the caller then iterates with rosbags).
+    """
+    import mmap
+    with open(mcap_path, 'rb') as fh:
+        try:
+            mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+        except ValueError:
+            raise _NoIndex('empty file') from None
+    try:
+        buf = memoryview(mm)
+        channels, chunks = _mcap_summary(buf)
+        want = {cid: t for cid, t in channels.items() if t in topic_types}
+        times = {t: [] for t in topic_types}
+        values = {t: [] for t in topic_types}
+        for n_done, (start, idx) in enumerate(chunks):
+            cids = [c for c in idx if c in want]
+            if not cids:
+                continue
+            if buf[start] != 0x06:
+                raise _NoIndex('chunk index points at no chunk')
+            body = start + 9
+            uncompressed = int.from_bytes(buf[body + 16:body + 24], 'little')
+            compression, pos = _mcap_string(buf, body + 28)
+            n_rec = int.from_bytes(buf[pos:pos + 8], 'little')
+            raw = bytes(buf[pos + 8:pos + 8 + n_rec])
+            if compression == 'zstd':
+                data = _zstd_decompress(raw)
+            elif compression == '':
+                data = raw
+            else:
+                raise _NoIndex(f'chunk compression {compression!r}')
+            if len(data) != uncompressed:
+                raise _NoIndex('chunk size mismatch')
+            chunk = np.frombuffer(data, dtype=np.uint8)
+            for cid in cids:
+                off = idx[cid]
+                if buf[off] != 0x07:
+                    raise _NoIndex('message index points at no index')
+                n_bytes = int.from_bytes(buf[off + 11:off + 15], 'little')
+                pairs = np.frombuffer(bytes(buf[off + 15:off + 15 + n_bytes]), dtype='<u8')
+                pairs = pairs.reshape(-1, 2)
+                rec_at = pairs[:, 1].astype(np.int64)
+                if len(rec_at) and (rec_at.max() + 31 > len(chunk)
+                                    or np.any(chunk[rec_at] != 0x05)):
+                    raise _NoIndex('message index points at no message')
+                topic = want[cid]
+                times[topic].append(pairs[:, 0].astype(np.int64))
+                values[topic].append(_gather_values(chunk, rec_at + 31, topic_types[topic]))
+            if progress is not None and n_done % 20 == 0:
+                progress(n_done / max(len(chunks), 1))
+        out = {}
+        for t in topic_types:
+            tt = np.concatenate(times[t]) if times[t] else np.zeros(0, np.int64)
+            vv = np.concatenate(values[t]) if values[t] else np.zeros(0)
+            if np.any(np.diff(tt) < 0):
+                order = np.argsort(tt, kind='stable')
+                tt, vv = tt[order], vv[order]
+            out[t] = (tt, vv)
+        return out
+    finally:
+        del buf
+        mm.close()
+
+
+def _walk_records(buf, pos: int, end: int, stop_at_message: bool):
+    """Yield (opcode, body start, body end) of the MCAP records in ``buf[pos:end]``."""
+    while pos + 9 <= end:
+        op = buf[pos]
+        body = pos + 9
+        stop = body + int.from_bytes(buf[pos + 1:body], 'little')
+        if stop > end:
+            return
+        if op == 0x05 and stop_at_message:
+            return
+        yield op, body, stop
+        pos = stop
+
+
+def _scan_mcap(mcap_path: Path, topic_types: Mapping[str, str]) -> tuple:
+    """Read a damaged (e.g. truncated) MCAP file from its start, as far as it is intact.
+
+    Walks the top-level records without the summary section: schemas and
+    channels (also those inside chunks), chunks and the message indexes after
+    them. A chunk counts only once its message indexes are complete.
+
+    Returns
+    -------
+    data : dict
+        topic -> (log_time_ns, values).
+    start_ns : int or None
+        The first log time read.
+    stopped_ns : int or None
+        The last log time of the intact part.
+    """
+    raw_file = Path(mcap_path).read_bytes()
+    buf = memoryview(raw_file)
+    if bytes(buf[:8]) != _MCAP_MAGIC:
+        raise BagError(f'{mcap_path}: not an MCAP file')
+    schemas, channels = {}, {}
+    times = {t: [] for t in topic_types}
+    values = {t: [] for t in topic_types}
+    start_ns = stopped_ns = None
+    pending = None   # (decompressed chunk, start, end, {cid: pairs})
+
+    def note_defs(data, a, b, stop_at_message):
+        for op, body, stop in _walk_records(data, a, b, stop_at_message):
+            if op == 0x03:
+                sid = int.from_bytes(data[body:body + 2], 'little')
+                schemas[sid], _ = _mcap_string(data, body + 2)
+            elif op == 0x04:
+                cid = int.from_bytes(data[body:body + 2], 'little')
+                sid = int.from_bytes(data[body + 2:body + 4], 'little')
+                topic, _ = _mcap_string(data, body + 4)
+                channels[cid] = (topic, sid)
+
+    def commit(chunk_info):
+        nonlocal start_ns, stopped_ns
+        data, t_first, t_last, index = chunk_info
+        chunk = np.frombuffer(data, dtype=np.uint8)
+        if any(cid not in channels for cid in index):
+            note_defs(memoryview(data), 0, len(data), False)
+        for cid, pairs in index.items():
+            topic, sid = channels.get(cid, (None, None))
+            if topic not in topic_types:
+                continue
+            if schemas.get(sid, topic_types[topic]) != topic_types[topic]:
+                raise BagError(f'{mcap_path}: topic {topic} has type {schemas[sid]}, '
+                               f'expected {topic_types[topic]}')
+            times[topic].append(pairs[:, 0].astype(np.int64))
+            values[topic].append(_gather_values(chunk, pairs[:, 1].astype(np.int64) + 31,
+                                                topic_types[topic]))
+        start_ns = t_first if start_ns is None else min(start_ns, t_first)
+        stopped_ns = t_last if stopped_ns is None else max(stopped_ns, t_last)
+
+    for op, body, stop in _walk_records(buf, 8, len(buf), False):
+        if op in (0x03, 0x04):
+            note_defs(buf, body - 9, stop, False)
+        elif op == 0x06:
+            if pending is not None:
+                commit(pending)
+            t_first = int.from_bytes(buf[body:body + 8], 'little')
+            t_last = int.from_bytes(buf[body + 8:body + 16], 'little')
+            compression, pos = _mcap_string(buf, body + 28)
+            n_rec = int.from_bytes(buf[pos:pos + 8], 'little')
+            try:
+                if compression == 'zstd':
+                    data = _zstd_decompress(bytes(buf[pos + 8:pos + 8 + n_rec]))
+                elif compression == '':
+                    data = bytes(buf[pos + 8:pos + 8 + n_rec])
+                else:
+                    break
+            except Exception:  # noqa: B902 (a damaged frame raises the codec's own error)
+                pending = None
+                break
+            note_defs(memoryview(data), 0, len(data), True)
+            pending = (data, t_first, t_last, {})
+        elif op == 0x07 and pending is not None:
+            cid = int.from_bytes(buf[body:body + 2], 'little')
+            n_bytes = int.from_bytes(buf[body + 2:body + 6], 'little')
+            pending[3][cid] = np.frombuffer(bytes(buf[body + 6:body + 6 + n_bytes]),
+                                            dtype='<u8').reshape(-1, 2)
+        elif op in (0x0F, 0x02):
+            break
+    else:
+        # The walk ended on an incomplete record: the last chunk's indexes may be cut.
+        pending = None
+    if pending is not None:
+        commit(pending)
+    out = {}
+    for t in topic_types:
+        tt = np.concatenate(times[t]) if times[t] else np.zeros(0, np.int64)
+        vv = np.concatenate(values[t]) if values[t] else np.zeros(0)
+        order = np.argsort(tt, kind='stable')
+        out[t] = (tt[order], vv[order])
+    return out, start_ns, stopped_ns
+
+
+def _fast_read(path: Path, topic_types: Mapping[str, str], progress):
+    """Bulk read of the fixed-layout rig topics of an MCAP bag; None if not possible."""
+    if any(m not in (FLOAT64, FLUID_PRESSURE) for m in topic_types.values()):
+        return None
+    files = sorted(path.glob('*.mcap')) if path.is_dir() else []
+    if not files:
+        return None
+    parts = []
+    try:
+        for f in files:
+            parts.append(_read_mcap_indexed(f, topic_types, progress))
+    except (_NoIndex, OSError, ValueError, IndexError):
+        return None
+    data = {}
+    for t in topic_types:
+        tt = np.concatenate([p[t][0] for p in parts])
+        vv = np.concatenate([p[t][1] for p in parts])
+        if len(parts) > 1 and np.any(np.diff(tt) < 0):
+            order = np.argsort(tt, kind='stable')
+            tt, vv = tt[order], vv[order]
+        data[t] = ChannelData(tt, vv)
+    return data
+
+
+def _read_damaged(path: Path, topic_types: Mapping[str, str]) -> tuple:
+    """Recover what a bag that rosbags cannot open holds, up to its damage."""
+    files = sorted(path.glob('*.mcap')) if path.is_dir() else (
+        [path] if path.suffix == '.mcap' else [])
+    if not files:
+        raise BagError(f'{path}: cannot open bag, and it holds no MCAP file to recover')
+    parts, starts, stops = [], [], []
+    for f in files:
+        data, start_ns, stopped_ns = _scan_mcap(f, topic_types)
+        parts.append(data)
+        if start_ns is not None:
+            starts.append(start_ns)
+            stops.append(stopped_ns)
+    if not starts:
+        raise BagError(f'{path}: bag is damaged before its first complete chunk')
+    data = {}
+    for t in topic_types:
+        tt = np.concatenate([p[t][0] for p in parts])
+        vv = np.concatenate([p[t][1] for p in parts])
+        if len(tt) == 0:
+            raise BagError(f'{path}: topic {t} is not in the intact part of the bag')
+        data[t] = ChannelData(tt, vv)
+    start_ns = min(starts)
+    damage = (f'{path}: bag is damaged (truncated or corrupt); read up to log time '
+              f'{(max(stops) - start_ns) * 1e-9:.1f} s')
+    return data, start_ns, damage
+
+
 def read_channels(path, topic_types: Mapping[str, str], *,
-                  stop_on_damage: bool = False, progress=None) -> tuple:
+                  stop_on_damage: bool = False, progress=None, fast: bool = True) -> tuple:
     """Read the values of the given topics from a bag, decoded in bulk.
 
     Parameters
@@ -315,6 +622,10 @@ def read_channels(path, topic_types: Mapping[str, str], *,
         damage instead of raising.
     progress : callable or None
         Called now and then with the fraction (0-1) of messages read.
+    fast : bool
+        Read an intact, indexed MCAP bag through its message index (no
+        per-message work); otherwise, or if that is not possible (a truncated
+        file, a writer that leaves out the index), iterate with rosbags.
 
     Returns
     -------
@@ -325,7 +636,12 @@ def read_channels(path, topic_types: Mapping[str, str], *,
     damage : str or None
         The one-line damage message when ``stop_on_damage`` kept a partial read.
     """
-    present = bag_topics(path)
+    try:
+        present = bag_topics(path)
+    except BagError:
+        if not stop_on_damage:
+            raise
+        return _read_damaged(Path(path), topic_types)
     for topic, msgtype in topic_types.items():
         if topic not in present:
             raise BagError(f'{path}: topic {topic} is not in the bag')
@@ -333,6 +649,12 @@ def read_channels(path, topic_types: Mapping[str, str], *,
             raise BagError(f'{path}: topic {topic} has type {present[topic]}, '
                            f'expected {msgtype}')
     start_ns, total = _start_and_count(path, topic_types)
+    if fast:
+        data = _fast_read(Path(path), topic_types, progress)
+        if data is not None and sum(len(d.log_time_ns) for d in data.values()) == total:
+            if progress is not None:
+                progress(1.0)
+            return data, start_ns, None
     times = {t: [] for t in topic_types}
     raws = {t: [] for t in topic_types}
     chunks_t = {t: [] for t in topic_types}
@@ -428,7 +750,9 @@ def read_rig_series(path, n_annulus: int, *, sample_rate_hz: float = 10.0,
     for t in topics:
         if len(data[t].log_time_ns) == 0:
             raise BagError(f'{path}: topic {t} has no messages')
-    end_ns = max(int(data[t].log_time_ns[-1]) for t in topics)
+    last = [int(data[t].log_time_ns[-1]) for t in topics]
+    # A damaged bag ends where its first channel ends: no channel is held past the damage.
+    end_ns = min(last) if damage else max(last)
     period_ns = int(round(1e9 / sample_rate_hz))
     n = (end_ns - start_ns) // period_ns + 1
     grid_ns = start_ns + np.arange(n, dtype=np.int64) * period_ns
@@ -462,7 +786,7 @@ def multiarray_prefix(labels) -> bytes:
 
 
 def diagnostic_array(stamp_ns: int, statuses) -> object:
-    """A typestore DiagnosticArray from :class:`packoff_monitor.alarm.Status` records."""
+    """Build a typestore DiagnosticArray from :class:`packoff_monitor.alarm.Status` records."""
     types = TYPESTORE.types
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     header = types['std_msgs/msg/Header'](

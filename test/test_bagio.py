@@ -150,3 +150,55 @@ def test_diagnosis_bag_round_trip(tmp_path):
             assert msg.status[0].level == b'\x02'
             assert msg.status[0].values[0].value == 'pack_off'
     np.testing.assert_array_equal(rows, values)
+
+
+def _long_series(n=30000, n_annulus=4):
+    rng = np.random.default_rng(SEED + 1)
+    return RigSeries(t_s=np.arange(n) * 0.1,
+                     matrix=rng.uniform(1e5, 1e7, size=(n, 7 + n_annulus)),
+                     start_ns=10**18)
+
+
+def test_indexed_fast_read_equals_rosbags_iteration(tmp_path):
+    series = _long_series()
+    path = bagio.write_rig_bag(tmp_path / 'rig', series, frame_id='rig_floor')
+    topics = {bagio.absolute(c.topic): c.msgtype for c in channels(4)}
+    fast, start_fast, _ = bagio.read_channels(path, topics, fast=True)
+    slow, start_slow, _ = bagio.read_channels(path, topics, fast=False)
+    assert start_fast == start_slow == series.start_ns
+    for t in topics:
+        np.testing.assert_array_equal(fast[t].log_time_ns, slow[t].log_time_ns)
+        np.testing.assert_array_equal(fast[t].values, slow[t].values)
+    assert bagio._fast_read(path, topics, None) is not None  # the index path was taken
+
+
+def test_truncated_bag_is_read_up_to_the_damage(tmp_path):
+    series = _long_series()
+    path = bagio.write_rig_bag(tmp_path / 'rig', series)
+    mcap = next(path.glob('*.mcap'))
+    size = mcap.stat().st_size
+    with open(mcap, 'r+b') as fh:
+        fh.truncate(size // 2)
+    with pytest.raises(BagError, match='cannot open bag'):
+        bagio.read_rig_series(path, 4)
+    got = bagio.read_rig_series(path, 4, stop_on_damage=True)
+    assert 'damaged' in got.damage and 'read up to log time' in got.damage
+    n = len(got.series)
+    assert 0.3 * len(series) < n < 0.6 * len(series)
+    np.testing.assert_array_equal(got.series.matrix, series.matrix[:n])
+
+
+def test_corrupt_and_empty_bags(tmp_path):
+    path = bagio.write_rig_bag(tmp_path / 'rig', _long_series(n=3000))
+    mcap = next(path.glob('*.mcap'))
+    data = bytearray(mcap.read_bytes())
+    data[:8] = b'not-mcap'
+    mcap.write_bytes(bytes(data))
+    for stop_on_damage in (False, True):
+        with pytest.raises(BagError) as err:
+            bagio.read_rig_series(path, 4, stop_on_damage=stop_on_damage)
+        assert str(path) in str(err.value) and '\n' not in str(err.value)
+    empty = tmp_path / 'empty'
+    empty.mkdir()
+    with pytest.raises(BagError, match='cannot open bag'):
+        bagio.read_rig_series(empty, 4)

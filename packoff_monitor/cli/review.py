@@ -2,7 +2,7 @@
 
 ::
 
-    python -m packoff_monitor review BAG... --well WELL.yaml --calibration CAL.yaml \\
+    python -m packoff_monitor review BAG... --well WELL.yaml --calibration CAL.yaml
            [--baseline START_S:END_S] --out DIR
 
 Runs the same pipeline as the ``observer`` and ``detector`` nodes, without
@@ -269,12 +269,11 @@ def write_report(path, name, well, series, diag, truth) -> None:
              'q_bpp (back-pressure pump)': series.column('backpressure_pump_flow_m3_s')}
     spans, truth_mag = [], None
     if truth is not None:
-        for inc in getattr(truth, 'incidents', ()):
-            spans.append(TruthSpan(incident=inc.incident, start_s=inc.start_s,
-                                   end_s=inc.end_s, segment=getattr(inc, 'segment', None)))
-        t_mag = getattr(truth, 'packoff_t_s', None)
-        if t_mag is not None and len(t_mag):
-            truth_mag = (np.asarray(t_mag), np.asarray(truth.packoff_pressure_drop_pa))
+        spans = [TruthSpan(incident=inc.type, start_s=inc.start_s, end_s=inc.end_s,
+                           segment=inc.segment if inc.type == 'pack_off' else None)
+                 for inc in truth.incidents]
+        if any(inc.type == 'pack_off' for inc in truth.incidents):
+            truth_mag = (np.asarray(truth.t_s), np.asarray(truth.packoff_pressure_drop_pa))
     run = diag.run
     seg = np.where(run.segment > 0, run.segment, np.nan).astype(float)
     base = diag.baseline
