@@ -96,7 +96,7 @@ class _OutputView:
 
 
 def _output_at(k, run, well, onset_s) -> _OutputView:
-    """The detector's state at sample ``k`` of a batch run."""
+    """Rebuild the detector's state at sample ``k`` of a batch run."""
     level = str(run.level[k])
     incident = str(run.incident[k])
     seg = int(run.segment[k]) if run.segment[k] else None
@@ -167,7 +167,7 @@ def health_messages(diag, series, sample_rate_hz: float) -> list:
 
 
 def events_jsonl(events) -> list:
-    """The ``events.jsonl`` records: a cleared event names the incident it clears."""
+    """Build the ``events.jsonl`` records: a cleared event names the incident it clears."""
     records, active = [], None
     for e in events:
         rec = event_record(e)
@@ -184,7 +184,7 @@ def events_jsonl(events) -> list:
 
 
 def _truth(bag):
-    """The simulator's ground truth for ``bag``, or None when it has none."""
+    """Return the simulator's ground truth for ``bag``, or None when it has none."""
     try:
         from packoff_monitor.sim import load_truth
     except ImportError:
