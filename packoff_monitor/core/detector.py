@@ -30,10 +30,24 @@ THETA_D_LABELS = ('theta_d', 'theta_b', 'theta_a', 'delta_q_m3_s')
 #: Change directions of Θ_D = [θ̂_d, θ̂_b, θ̂_a, Δq̂ / q_nom] per incident (columns of
 #: Υ_D, eq. 9), in relative units: θ [-], flow difference as a fraction of the
 #: nominal flow. See :class:`DetectorConfig` for where each column comes from.
+#:
+#: Paper Table 1 / eq. (9) gives sign patterns; these are what each incident
+#: does to the estimates on the simulated vertical paper well (docs/method.md,
+#: "Isolation directions"), scaled so the defining component is ±1 (±2 for θ_b
+#: of a washout, whose bit flow drop ε gives Δθ_b ≈ -2ε):
+#:
+#: * lost circulation: Δq̂ = -ε (defining); the annulus above the loss zone
+#:   carries less flow, θ̂_a ≈ -ε (secondary, depends on the loss depth);
+#: * washout: θ̂_b ≈ -2ε (defining, the leak short-circuits the bit), θ̂_d and
+#:   θ̂_a drop over the parts below the leak (secondary), Δq̂ = 0;
+#: * gas influx: Δq̂ > 0 (defining); θ̂_a *drops* - the gas lightens the
+#:   annulus and the hydrostatic correction of y_a assumes liquid, which
+#:   outweighs the friction of the faster flow (the paper's Table 1 has +);
+#: * bit nozzle plugging: θ̂_b up only; pack-off: θ̂_a up only, Δq̂ = 0.
 DEFAULT_DIRECTIONS = {
-    'lost_circulation': (0.0, 0.0, -2.0, -1.0),
-    'drillstring_washout': (-0.3, -2.0, -0.3, 0.0),
-    'gas_influx': (0.0, 0.0, -1.0, 1.0),
+    'lost_circulation': (0.0, 0.0, -0.45, -1.0),
+    'drillstring_washout': (-0.8, -2.0, -0.5, 0.0),
+    'gas_influx': (0.0, 0.0, -0.45, 1.0),
     'bit_nozzle_plugging': (0.0, 1.0, 0.0, 0.0),
     'pack_off': (0.0, 0.0, 1.0, 0.0),
 }
@@ -409,7 +423,10 @@ class Detector:
     whitened test of :func:`direction_scores`, among the incidents that are
     *plausible*: every component the direction relies on (|Υ| ≥ half its
     largest entry) must have moved in that direction by more than
-    ``significance_sigma`` fault-free standard deviations. The incident
+    ``significance_sigma`` fault-free standard deviations, and no component
+    with a non-zero entry may have moved significantly against it (a
+    pack-off's rising θ̂_a rules out lost circulation and gas influx, whatever
+    a pressure transient does to Δq̂). The incident
     reported at confirmation is the majority over the run above threshold.
     *Localization (eq. 12-13)* does the same on Θ_I with Υ_I = I; the
     segment is the majority over the run's pack-off samples.
@@ -590,7 +607,9 @@ class Detector:
                                   self._s_inv_d_scaled)
         sig = self.config.significance_sigma
         signs = np.sign(self._dirs_d)
-        plausible = np.all(~self._major | (z[:, None] * signs > sig), axis=0)
+        moved = z[:, None] * signs
+        plausible = (np.all(~self._major | (moved > sig), axis=0)
+                     & np.all((signs == 0) | (moved > -sig), axis=0))
         cand = np.where(plausible, scores, -np.inf)
         if not np.any(np.isfinite(cand)):
             cand = scores

@@ -62,6 +62,10 @@ class ObserverConfig:
     momentum_gain_1_s : float
         Weight of the lumped momentum balance (the q_b row, eq. 3b first
         term) in the adaptation of θ̂_d, θ̂_b, θ̂_a, 1/s; 0 disables it.
+    storage : str
+        Compressibility term of Δq̂: ``'well'`` (drillstring and annulus,
+        from all pressure sensors) or ``'choke'`` (annulus from p_c only, as
+        eq. 1b).
     """
 
     sample_rate_hz: float = 10.0
@@ -73,6 +77,7 @@ class ObserverConfig:
     min_flow_m3_s: float = 1.0e-3 * 100.0 / 60.0
     warmup_s: float = 60.0
     momentum_gain_1_s: float = 0.0
+    storage: str = 'well'
 
 
 @dataclass(frozen=True)
@@ -207,16 +212,20 @@ class AdaptiveObserver:
     weight ``momentum_gain_1_s`` is 0 by default.
 
     *Flow difference.* Δq̂ := q̂_c - q̂_p uses the *measured* choke flow and
-    the annulus mass balance (eq. 1b solved for the flow out of the bit):
+    the mass balance of the whole circulation path (eq. 1a + 1b, with the
+    pressures averaged along the path rather than lumped at p_p and p_c):
 
-        q_out,bit = q_c - q_bpp + (V_a / β_a) dp_c/dt,
+        q_c - q_bpp - q_p + (V_d/β) dp̄_d/dt + (V_a/β) dp̄_a/dt = q_influx - q_loss,
 
-    Δq̂ = LP(q_c - q_bpp - q_p) + (V_a / β_a) d/dt LP(p_c), LP a first-order
-    low-pass of ``flow_time_constant_s``. The compressibility term keeps
-    pressure transients (a forming pack-off compresses the annulus, a choke
-    move decompresses it) from appearing as a flow difference. The choke
-    characteristic g_c is used only where the choke flow is not measured
-    (NaN), in the p̂_c row.
+    p̄_d = (p_p + p_d)/2 and p̄_a the length-weighted trapezoid mean of
+    p_a,1..p_a,N and p_c. Δq̂ = LP(q_c - q_bpp - q_p) + d/dt LP(Σ V p̄ / β),
+    LP a first-order low-pass of ``flow_time_constant_s``. The storage terms
+    keep pressure transients from appearing as a flow difference: a
+    pack-off at 800 m compresses the annulus below it without moving p_c,
+    a washout decompresses the drillstring; with eq. (1b)'s p_c alone
+    (``storage='choke'``) both showed as tens of σ of Δq̂ on the simulator.
+    The choke characteristic g_c is used only where the choke flow is not
+    measured (NaN), in the p̂_c row.
 
     *Gains.* τ = 5 s (not longer): the GLRT window (10 s) does the
     averaging; longer observer time constants make the estimates strongly
@@ -249,6 +258,18 @@ class AdaptiveObserver:
         self._cd = model.drillstring_compliance_m3_pa
         self._m = model.integrated_density_kg_m4
         self._f_nom_total = float(np.sum(self._f_nom[:3]))
+        # Weights of the stored volume Σ (V/β) p̄ (trapezoid over the sensors).
+        depths = np.append(model.sensor_depths_m, 0.0)
+        h = model.well.vertical_depth_m
+        w = np.zeros(len(SCALAR_CHANNELS) + model.n_annulus)
+        w[_PP] += 0.5 * self._cd
+        w[_COL['drillstring_pressure_pa']] += 0.5 * self._cd
+        cols = list(range(len(SCALAR_CHANNELS), len(w))) + [_PC]
+        for i in range(model.n_annulus):
+            frac = (depths[i] - depths[i + 1]) / h
+            w[cols[i]] += 0.5 * self._ca * frac
+            w[cols[i + 1]] += 0.5 * self._ca * frac
+        self._w_store = w
         self.reset()
 
     def reset(self) -> None:
@@ -333,15 +354,21 @@ class AdaptiveObserver:
         raw = q_c - q_bpp - q_p
         if not math.isfinite(self._flow_lp):
             self._flow_lp = raw
-            self._pc_lp = p_c
+            self._pc_lp = self._stored(row)
             self._dq = raw
         else:
             self._flow_lp += self._a_lp * (raw - self._flow_lp)
             pc_prev = self._pc_lp
-            self._pc_lp += self._a_lp * (p_c - self._pc_lp)
-            self._dq = self._flow_lp + self._ca * (self._pc_lp - pc_prev) / dt
+            self._pc_lp += self._a_lp * (self._stored(row) - self._pc_lp)
+            self._dq = self._flow_lp + (self._pc_lp - pc_prev) / dt
         self._n_good += 1
         return self._output(q_p, u_c), self._n_good * dt > cfg.warmup_s
+
+    def _stored(self, row) -> float:
+        """Σ (V/β) p̄ over drillstring and annulus, m³ (up to a constant)."""
+        if self.config.storage == 'choke':
+            return self._ca * row[_PC]
+        return float(self._w_store @ row)
 
     def _output(self, q_p, u_c) -> np.ndarray:
         return np.concatenate([self._theta, [self._dq], self._x, [q_p, u_c]])

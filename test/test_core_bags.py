@@ -1,0 +1,130 @@
+"""The core on simulated wells: the bundled paper bag and short incident runs.
+
+Golden results (SPEC targets): on ``bags/paper_packoff`` (the paper's Sec. 4
+run) three pack-off alarms, segments 1, 2, 3 in order, each raised within
+60 s of the restriction starting, no other alarm (the flow change at
+4200 s included), magnitude within 15 % of the simulator's noise-free
+pressure drop at each peak. Short simulated runs of the other four incidents
+(in memory, no bag I/O) are each raised and isolated as their own type.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
+from packoff_monitor.core.pipeline import diagnose
+from packoff_monitor.well import load_well
+
+BAGS = Path(__file__).resolve().parent.parent / 'bags'
+WELL = BAGS / 'paper_well.yaml'
+
+sim = pytest.importorskip('packoff_monitor.sim')
+
+
+def _read(name, n_annulus):
+    bagio = pytest.importorskip('packoff_monitor.bagio')
+    path = BAGS / name
+    if not (path / 'metadata.yaml').exists():
+        pytest.skip(f'{path} not present')
+    return bagio.read_rig_series(path, n_annulus)
+
+
+@pytest.fixture(scope='module')
+def well():
+    """The paper well."""
+    return load_well(WELL)
+
+
+@pytest.fixture(scope='module')
+def model(well):
+    """Calibrated on the bundled fault-free flow sweep (or its scenario, simulated)."""
+    if (BAGS / 'calibration_sweep' / 'metadata.yaml').exists():
+        series = _read('calibration_sweep', well.n_annulus)
+    else:
+        series = sim.simulate(sim.load_scenario(BAGS / 'calibration_sweep.scenario.yaml')).series
+    cal = fit_calibration(series, well)
+    assert min(cal.r_squared.values()) > 0.99
+    return HydraulicsModel(well, cal)
+
+
+@pytest.fixture(scope='module')
+def paper(well, model):
+    """Diagnosis of bags/paper_packoff with the default tuning, and its truth."""
+    series = _read('paper_packoff', well.n_annulus)
+    truth = sim.load_truth(BAGS / 'paper_packoff')
+    return diagnose(series, model, baseline_interval_s=(300.0, 2400.0)), truth
+
+
+def test_paper_bag_three_packoffs_in_order(paper):
+    """Exactly three alarms: pack_off in segments 1, 2, 3, each within 60 s of onset."""
+    d, truth = paper
+    raised = [e for e in d.events if e.event == 'raised']
+    incidents = [i for i in truth.incidents if i.type == 'pack_off']
+    assert [(e.incident, e.segment) for e in raised] == [('pack_off', 1), ('pack_off', 2),
+                                                          ('pack_off', 3)]
+    for e, inc in zip(raised, incidents):
+        assert inc.segment == e.segment
+        assert inc.start_s < e.t_s <= inc.start_s + 60.0
+        assert inc.start_s <= e.onset_s < e.t_s
+    # every alarm is cleared once the restriction is gone, before the next one
+    cleared = [e for e in d.events if e.event == 'cleared']
+    assert len(cleared) == 3
+    for c, inc in zip(cleared, incidents):
+        assert inc.end_s < c.t_s < inc.end_s + 300.0
+
+
+def test_paper_bag_no_alarm_at_flow_change(paper):
+    """The pump goes 1000 → 1100 L/min at 4200 s: confirmation is held, nothing raised."""
+    d, _ = paper
+    run = d.run
+    sel = (run.t_s > 4150.0) & (run.t_s < 4700.0)
+    assert set(run.level[sel]) == {'ok'}
+    assert np.any(run.holding[sel])
+
+
+def test_paper_bag_magnitude_at_peaks(paper):
+    """F̂_po (eq. 15) within 15 % of the simulator's noise-free pressure drop at each peak."""
+    d, truth = paper
+    for inc in (i for i in truth.incidents if i.type == 'pack_off'):
+        sel = (truth.t_s >= inc.start_s) & (truth.t_s < inc.end_s)
+        k = np.flatnonzero(sel)[np.argmax(truth.packoff_pressure_drop_pa[sel])]
+        t_peak, peak = truth.t_s[k], truth.packoff_pressure_drop_pa[k]
+        j = np.searchsorted(d.run.t_s, t_peak)
+        assert d.run.magnitude_pa[j] == pytest.approx(peak, rel=0.15), inc.name
+
+
+def test_paper_bag_thresholds(paper):
+    """Weibull thresholds above the χ² ones (estimates are filtered, not IID; paper Table 2)."""
+    d, _ = paper
+    b = d.baseline
+    assert b.h_d > b.chi2_d and b.h_i > b.chi2_i
+    assert b.chi2_d == pytest.approx(16.688, abs=1e-3)   # chi2.isf(1e-6, 4) / 2
+
+
+SHORT = {
+    'lost_circulation': {'depth_m': 2400.0, 'loss_flow_l_min': 30.0},
+    'drillstring_washout': {'depth_m': 1500.0, 'leak_flow_l_min': 30.0},
+    'gas_influx': {'depth_m': 2530.0, 'influx_kg_s': 0.03},
+    'bit_nozzle_plugging': {'depth_m': 2530.0, 'plugged_area_fraction': 0.1},
+}
+START_S = 650.0
+
+
+@pytest.mark.parametrize('kind', sorted(SHORT))
+def test_short_incident_isolated_as_its_type(model, kind):
+    """900 s at 1000 L/min, baseline 100-600 s, the incident ramps in from 650 s over 60 s."""
+    raw = {'description': kind, 'well': 'paper_well.yaml', 'duration_s': 900.0,
+           'sample_rate_hz': 10.0, 'seed': 11,
+           'noise': {'relative_std': 0.001, 'reference_s': [100.0, 600.0]},
+           'pump_flow_l_min': 1000.0, 'backpressure_pump_flow_l_min': 0.0,
+           'choke': {'opening_pct': 50.0},
+           'incidents': [dict(type=kind, start_s=START_S, ramp_s=60.0, hold_s=150.0,
+                              release_s=30.0, **SHORT[kind])]}
+    result = sim.simulate(sim.scenario_from_dict(raw, base_dir=BAGS))
+    d = diagnose(result.series, model, baseline_interval_s=(100.0, 600.0))
+    raised = [e for e in d.events if e.event == 'raised']
+    assert [e.incident for e in raised] == [kind]
+    assert START_S < raised[0].t_s < START_S + 60.0
+    assert raised[0].segment is None
