@@ -639,7 +639,7 @@ def read_channels(path, topic_types: Mapping[str, str], *,
     try:
         present = bag_topics(path)
     except BagError:
-        if not stop_on_damage:
+        if not stop_on_damage or not Path(path).exists():
             raise
         return _read_damaged(Path(path), topic_types)
     for topic, msgtype in topic_types.items():
