@@ -820,6 +820,8 @@ def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
         ``packoff/alarm`` and ``packoff/location`` messages (on change and at 1 Hz).
     diagnostics : list of (t_s, list of Status)
         ``/diagnostics`` messages.
+    compress : bool
+        zstd chunk compression.
     """
     stamps = start_ns + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
     prefix = multiarray_prefix(labels)
