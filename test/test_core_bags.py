@@ -11,11 +11,10 @@ pressure drop at each peak. Short simulated runs of the other four incidents
 from pathlib import Path
 
 import numpy as np
-import pytest
-
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.well import load_well
+import pytest
 
 BAGS = Path(__file__).resolve().parent.parent / 'bags'
 WELL = BAGS / 'paper_well.yaml'
@@ -33,7 +32,7 @@ def _read(name, n_annulus):
 
 @pytest.fixture(scope='module')
 def well():
-    """The paper well."""
+    """Return the paper well."""
     return load_well(WELL)
 
 
@@ -62,8 +61,8 @@ def test_paper_bag_three_packoffs_in_order(paper):
     d, truth = paper
     raised = [e for e in d.events if e.event == 'raised']
     incidents = [i for i in truth.incidents if i.type == 'pack_off']
-    assert [(e.incident, e.segment) for e in raised] == [('pack_off', 1), ('pack_off', 2),
-                                                          ('pack_off', 3)]
+    expected = [('pack_off', 1), ('pack_off', 2), ('pack_off', 3)]
+    assert [(e.incident, e.segment) for e in raised] == expected
     for e, inc in zip(raised, incidents):
         assert inc.segment == e.segment
         assert inc.start_s < e.t_s <= inc.start_s + 60.0

@@ -6,8 +6,6 @@ and Δq, so every expected number follows from the injected change.
 """
 
 import numpy as np
-import pytest
-
 from packoff_monitor.core.detector import (Baseline, DEFAULT_DIRECTIONS, Detector,
                                            DetectorConfig, INCIDENTS, learn_baseline)
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
@@ -16,6 +14,7 @@ from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.core.synthetic import (example_calibration, paper_well,
                                             synthetic_series)
 from packoff_monitor.errors import DataError
+import pytest
 
 SEED = 1234
 L_MIN = 1.0e-3 / 60.0
@@ -25,7 +24,7 @@ DT = 0.1
 
 @pytest.fixture(scope='module')
 def model():
-    """Paper well, example calibration."""
+    """Return the paper well's model with the example calibration."""
     well = paper_well()
     return HydraulicsModel(well, example_calibration(well))
 
@@ -86,7 +85,7 @@ def test_packoff_detected_localised_and_sized(model, quiet, segment):
 
 
 def _baseline_for_isolation(sd):
-    """A baseline with diagonal S = diag(sd²) for Θ_D and Θ_I."""
+    """Return a baseline with diagonal S = diag(sd²) for Θ_D and Θ_I."""
     s = np.diag(np.asarray(sd, dtype=float) ** 2)
     return Baseline(mu0_d=np.array([1.0, 1.0, 1.0, 0.0]), s_d=s, mu0_i=np.ones(4),
                     s_i=np.eye(4) * 1e-4, weibull_d=(1.0, 1.0), weibull_i=(1.0, 1.0),
@@ -131,7 +130,7 @@ def test_stream_batch_and_chunks_agree(model, quiet):
     est = AdaptiveObserver(model).run(synthetic_series(model, t, Q0, th, seed=SEED))
     one = Detector(model, DetectorConfig(), b).run(est)
     det = Detector(model, DetectorConfig(), b)
-    parts = [det.run(est.slice(a, c)) for a, c in ((0, 5000), (5000, 10333), (10333, len(t)))]
+    parts = [det.run(est.between(a, c)) for a, c in ((0, 5000), (5000, 10333), (10333, len(t)))]
     np.testing.assert_array_equal(np.concatenate([p.g_d for p in parts]), one.g_d)
     np.testing.assert_array_equal(np.concatenate([p.level for p in parts]), one.level)
     assert [e.t_s for p in parts for e in p.events] == [e.t_s for e in one.events]
@@ -177,7 +176,7 @@ def test_bad_estimates_never_raise(model, quiet):
     """NaN, wrong shape and invalid estimates repeat the last verdict."""
     est, b = quiet
     det = Detector(model, DetectorConfig(), b)
-    det.run(est.slice(0, 2000))
+    det.run(est.between(0, 2000))
     v = est.values[2000].copy()
     v[0] = np.nan
     for e in (Estimate(200.0, v, True), Estimate(200.0, v[:3], True),

@@ -1,11 +1,10 @@
 """GLRT (eq. 7-8), thresholds (eq. 14) and the direction tests (eq. 11)."""
 
 import numpy as np
-import pytest
-from scipy import stats
-
 from packoff_monitor.core.glrt import (chi2_threshold, direction_scores, fit_weibull,
                                        glrt_batch, MovingGlrt, WeibullFit)
+import pytest
+from scipy import stats
 
 SEED = 20150601
 
@@ -85,7 +84,7 @@ def test_weibull_fit_recovers_known_parameters():
 
 
 def test_weibull_threshold_is_eq14():
-    """h = β(-ln P_FA)^(1/α) is the (1 - P_FA) quantile of weibull_min."""
+    """Threshold h = β(-ln P_FA)^(1/α) is the (1 - P_FA) quantile of weibull_min."""
     w = WeibullFit(shape=1.3, scale=140.0)
     assert w.threshold(1e-6) == pytest.approx(
         stats.weibull_min.isf(1e-6, 1.3, scale=140.0), rel=1e-12)

@@ -1,14 +1,13 @@
 """Friction model (eq. 2), regressands (eq. 1e-1h) and calibration."""
 
 import numpy as np
-import pytest
-
 from packoff_monitor.core.hydraulics import (Calibration, fit_calibration, FRICTION_TERMS,
                                              HydraulicsModel)
 from packoff_monitor.core.synthetic import (example_calibration, paper_well,
                                             synthetic_series)
 from packoff_monitor.errors import CalibrationError
 from packoff_monitor.rig import RigSeries
+import pytest
 
 SEED = 4242
 L_MIN = 1.0e-3 / 60.0

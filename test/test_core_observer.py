@@ -1,13 +1,12 @@
 """Adaptive observer (eq. 3-4) on data generated from its own model."""
 
 import numpy as np
-import pytest
-
 from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.core.observer import (AdaptiveObserver, estimate_labels, ObserverConfig)
 from packoff_monitor.core.synthetic import (example_calibration, paper_well,
                                             synthetic_series)
 from packoff_monitor.rig import RigSample
+import pytest
 
 SEED = 7
 L_MIN = 1.0e-3 / 60.0
@@ -15,7 +14,7 @@ L_MIN = 1.0e-3 / 60.0
 
 @pytest.fixture(scope='module')
 def model():
-    """The paper's well with the example calibration."""
+    """Return the paper's well with the example calibration."""
     well = paper_well()
     return HydraulicsModel(well, example_calibration(well))
 

@@ -11,14 +11,13 @@ import math
 from pathlib import Path
 
 import numpy as np
-import yaml
-
 from packoff_monitor.core.glrt import (chi2_threshold, direction_scores, fit_weibull,
                                        glrt_batch, MovingGlrt)
 from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.core.observer import Estimate, estimate_labels, EstimateSeries
 from packoff_monitor.errors import DataError
 from packoff_monitor.text import incident_message
+import yaml
 
 #: Incidents the type test (eq. 11) chooses among, in the column order of Υ_D.
 INCIDENTS = ('lost_circulation', 'drillstring_washout', 'gas_influx', 'bit_nozzle_plugging',
@@ -529,7 +528,7 @@ class Detector:
 
     @property
     def learning(self) -> bool:
-        """True between :meth:`start_learning` and :meth:`stop_learning`."""
+        """Tell whether learning runs (from start_learning to stop_learning)."""
         return self._learning is not None
 
     def stop_learning(self) -> Baseline:

@@ -86,7 +86,7 @@ class MovingGlrt:
 
     @property
     def full(self) -> bool:
-        """True once M samples are in the window."""
+        """Tell whether M samples are in the window."""
         return self._n >= self.window
 
     def push(self, x) -> None:
@@ -107,7 +107,7 @@ class MovingGlrt:
         return self._sum / self._n + self.ref
 
     def g(self, mu0) -> float:
-        """g(k) against ``mu0`` (shape (r,)); 0 until the window is full."""
+        """Evaluate the decision function at ``mu0`` (shape (r,)); 0 until the window is full."""
         if not self.full:
             return 0.0
         d = self._sum / self.window + self.ref - mu0
@@ -130,7 +130,7 @@ class WeibullFit:
     scale: float
 
     def threshold(self, p_fa: float) -> float:
-        """h = β_0 (-ln P_FA)^(1/α_0) (eq. 14)."""
+        """Return the threshold h = β_0 (-ln P_FA)^(1/α_0) (eq. 14)."""
         return float(self.scale * (-math.log(p_fa)) ** (1.0 / self.shape))
 
 

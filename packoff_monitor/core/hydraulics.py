@@ -27,11 +27,10 @@ from pathlib import Path
 from typing import Mapping
 
 import numpy as np
-import yaml
-
 from packoff_monitor.errors import CalibrationError
 from packoff_monitor.rig import RigSample, RigSeries, SCALAR_CHANNELS
 from packoff_monitor.well import GRAVITY_M_S2, load_yaml, Well, yaml_float
+import yaml
 
 _COL = {c.key: j for j, c in enumerate(SCALAR_CHANNELS)}
 _N_SCALAR = len(SCALAR_CHANNELS)
@@ -288,7 +287,7 @@ class HydraulicsModel:
         return np.multiply.outer(q * q, self.k2_pa_s2_m6) + self.k1_pa
 
     def measured_friction_pa(self, matrix) -> np.ndarray:
-        """The regressands y_j of eq. (1e-1h) from measured pressures.
+        """Compute the regressands y_j of eq. (1e-1h) from measured pressures.
 
         Parameters
         ----------
@@ -452,8 +451,8 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
                                 rel_tol=rel_tol)
     m = np.asarray(series.matrix, dtype=float)
     model_terms = FRICTION_TERMS(well.n_annulus)
-    dummy = Calibration(k1_pa={t: 0.0 for t in model_terms},
-                        k2_pa_s2_m6={t: 0.0 for t in model_terms})
+    dummy = Calibration(k1_pa=dict.fromkeys(model_terms, 0.0),
+                        k2_pa_s2_m6=dict.fromkeys(model_terms, 0.0))
     model = HydraulicsModel(well, dummy)
     rows_q, rows_y, rows = [], [], []
     for a, b in levels:
@@ -515,5 +514,5 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
 
 
 def sample_matrix(sample: RigSample) -> np.ndarray:
-    """A :class:`RigSample` as one row, shape (7 + N_a,), channels order."""
+    """Return a :class:`RigSample` as one row, shape (7 + N_a,), channels order."""
     return sample.as_vector()

@@ -121,29 +121,29 @@ class EstimateSeries:
     valid: np.ndarray = field(default=None)
 
     def __post_init__(self):
-        """Default ``valid`` to all True."""
+        """Set ``valid`` to all True when not given."""
         if self.valid is None:
             object.__setattr__(self, 'valid', np.ones(len(self.t_s), dtype=bool))
 
     def __len__(self) -> int:
-        """Number of samples."""
+        """Return the number of samples."""
         return len(self.t_s)
 
     def column(self, label: str) -> np.ndarray:
-        """The column named ``label``, a view."""
+        """Return the column named ``label``, a view."""
         return self.values[:, self.labels.index(label)]
 
     def estimate(self, k: int) -> Estimate:
-        """Sample ``k`` as an :class:`Estimate`."""
+        """Return sample ``k`` as an :class:`Estimate`."""
         return Estimate(float(self.t_s[k]), self.values[k].copy(), bool(self.valid[k]))
 
     def __iter__(self):
-        """Iterate over :class:`Estimate` records."""
+        """Iterate over the samples as :class:`Estimate` records."""
         for k in range(len(self)):
             yield self.estimate(k)
 
-    def slice(self, start: int, stop: int) -> 'EstimateSeries':
-        """Samples ``start:stop`` (copies)."""
+    def between(self, start: int, stop: int) -> 'EstimateSeries':
+        """Return samples ``start:stop`` (copies), as :meth:`RigSeries.between`."""
         return EstimateSeries(self.t_s[start:stop].copy(), self.values[start:stop].copy(),
                               self.labels, self.valid[start:stop].copy())
 
@@ -282,14 +282,14 @@ class AdaptiveObserver:
         self._n_good = 0
 
     def state(self) -> ObserverState:
-        """A copy of the internal state."""
+        """Return a copy of the internal state."""
         return ObserverState(self._theta.copy(), self._x.copy(), self._n_good, self._flow_lp,
                              self._pc_lp, self._dq)
 
     @classmethod
     def from_state(cls, model: HydraulicsModel, config: ObserverConfig,
                    state: ObserverState) -> 'AdaptiveObserver':
-        """An observer continuing from ``state``."""
+        """Return an observer continuing from ``state``."""
         obs = cls(model, config)
         obs._theta = np.array(state.theta, dtype=float)
         obs._x = np.array(state.x_hat, dtype=float)

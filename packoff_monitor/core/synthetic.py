@@ -22,7 +22,7 @@ PAPER_WELL = {
 
 
 def paper_well() -> Well:
-    """The paper's 2530 m vertical well with four annulus sensors."""
+    """Return the paper's 2530 m vertical well with four annulus sensors."""
     return well_from_dict(PAPER_WELL, source='<paper well>')
 
 
