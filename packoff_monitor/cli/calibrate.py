@@ -18,6 +18,7 @@ import sys
 from packoff_monitor.cli.common import add_remap_argument, fail, parse_remaps
 from packoff_monitor.errors import PackoffError
 from packoff_monitor.text import bar, l_min
+from packoff_monitor.validate import screen_series
 
 TERM_NAMES = {'d': 'drillstring', 'b': 'bit', 'a': 'annulus (whole)'}
 
@@ -59,6 +60,8 @@ def main(argv=None) -> int:
         series = bagio.read_rig_series(args.bag, well.n_annulus,
                                        sample_rate_hz=args.sample_rate,
                                        remap=parse_remaps(args.remap))
+        series = screen_series(series, str(args.bag), warn=lambda line: print(
+            f'calibrate: warning: {line}', file=sys.stderr))
         cal = fit_calibration(series, well, steady_min_s=args.steady_min_s)
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)

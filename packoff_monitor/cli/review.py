@@ -26,6 +26,7 @@ from packoff_monitor.alarm import (alarm_key, event_record, HARDWARE_ID, inciden
 from packoff_monitor.cli.common import add_remap_argument, fail, parse_remaps, Progress
 from packoff_monitor.errors import PackoffError
 from packoff_monitor.text import bar, incident_message
+from packoff_monitor.validate import screen_series
 
 
 def parse_interval(text: str) -> tuple:
@@ -208,7 +209,8 @@ def review_bag(bag, well, model, args, out_root) -> BagSummary:
     read = bagio.read_rig_series(bag, well.n_annulus, sample_rate_hz=args.sample_rate,
                                  remap=parse_remaps(args.remap), stop_on_damage=True,
                                  progress=Progress(f'{name}: reading', enabled=not args.quiet))
-    series = read.series
+    series = screen_series(read.series, str(bag),
+                           warn=lambda line: print(f'review: warning: {line}', file=sys.stderr))
     if read.damage:
         print(f'{name}: warning: {read.damage}; reviewing the '
               f'{series.t_s[-1]:.0f} s before it', file=sys.stderr)
