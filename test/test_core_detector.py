@@ -197,7 +197,7 @@ def _reynolds_model(well):
     levels = np.repeat(np.arange(300, 1101, 100) * L_MIN, 1500)     # as bags/calibration_sweep
     t = np.arange(len(levels)) * DT
     sweep = synthetic_series(base, t, levels, theta_true(levels), seed=SEED)
-    return base, HydraulicsModel(well, fit_calibration(sweep, well)), theta_true
+    return base, HydraulicsModel(well, fit_calibration(sweep, well, compressible=False)), theta_true
 
 
 def test_flow_step_is_not_an_alarm_and_incident_after_it_is(model):

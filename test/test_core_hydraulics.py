@@ -49,7 +49,7 @@ def test_fit_calibration_recovers_known_coefficients():
     truth = example_calibration(well)
     model = HydraulicsModel(well, truth)
     series = _sweep(model, [300, 500, 700, 900, 1100])
-    cal = fit_calibration(series, well)
+    cal = fit_calibration(series, well, compressible=False)
     for t in ('d', 'b', 'a'):
         assert cal.k2_pa_s2_m6[t] == pytest.approx(truth.k2_pa_s2_m6[t], rel=0.01)
         assert cal.r_squared[t] > 0.999
@@ -74,13 +74,14 @@ def test_calibration_roundtrip(tmp_path):
     """save() then load() gives the same coefficients."""
     well = paper_well()
     cal = fit_calibration(_sweep(HydraulicsModel(well, example_calibration(well)),
-                                 [400, 700, 1000]), well)
+                                 [400, 700, 1000]), well, compressible=False)
     path = tmp_path / 'cal.yaml'
     cal.save(path)
     back = Calibration.load(path)
     assert back.k1_pa == cal.k1_pa and back.k2_pa_s2_m6 == cal.k2_pa_s2_m6
     assert back.choke == cal.choke and back.residual_pa == cal.residual_pa
     assert back.flow_levels_m3_s == cal.flow_levels_m3_s
+    assert back.compressible_hydrostatics is False
 
 
 def test_calibration_load_errors_name_file_and_key(tmp_path):

@@ -33,6 +33,8 @@ from packoff_monitor.well import GRAVITY_M_S2, load_yaml, Well, yaml_float
 import yaml
 
 _COL = {c.key: j for j, c in enumerate(SCALAR_CHANNELS)}
+#: Pressure at which the well file's density holds, Pa.
+ATMOSPHERIC_PA = 101325.0
 _N_SCALAR = len(SCALAR_CHANNELS)
 
 
@@ -104,6 +106,9 @@ class Calibration:
         :meth:`HydraulicsModel.expected_theta`).
     well_name : str
         The well the sweep was run on.
+    compressible_hydrostatics : bool
+        The hydrostatics the coefficients were fitted with (see
+        :class:`HydraulicsModel`); the model uses the same.
     """
 
     k1_pa: dict
@@ -114,6 +119,7 @@ class Calibration:
     flow_levels_m3_s: tuple = ()
     residual_pa: dict = field(default_factory=dict)
     well_name: str = ''
+    compressible_hydrostatics: bool = True
 
     @property
     def terms(self) -> tuple:
@@ -125,6 +131,7 @@ class Calibration:
         """Plain-type mapping, as written by :meth:`save`."""
         return {
             'well_name': self.well_name,
+            'compressible_hydrostatics': bool(self.compressible_hydrostatics),
             'k1_pa': {k: float(v) for k, v in self.k1_pa.items()},
             'k2_pa_s2_m6': {k: float(v) for k, v in self.k2_pa_s2_m6.items()},
             'choke': {'opening_pct': [float(v) for v in self.choke.opening_pct],
@@ -203,7 +210,8 @@ class Calibration:
                                        'value per fit.flow_levels_m3_s')
         return cls(k1_pa=k1, k2_pa_s2_m6=k2, choke=ChokeCharacteristic(u, g), r_squared=r2,
                    residual_rms_pa=rms, flow_levels_m3_s=levels, residual_pa=resid,
-                   well_name=str(raw.get('well_name', '')))
+                   well_name=str(raw.get('well_name', '')),
+                   compressible_hydrostatics=bool(raw.get('compressible_hydrostatics', True)))
 
     @classmethod
     def load(cls, path) -> 'Calibration':
@@ -226,15 +234,27 @@ class HydraulicsModel:
         Geometry, sensors, fluid.
     calibration : Calibration
         Friction coefficients for every term of ``FRICTION_TERMS(well.n_annulus)``.
-
     Raises
     ------
     CalibrationError
         If the calibration lacks a term of this well.
+
+    Notes
+    -----
+    Eq. (1e-1h) take the hydrostatic head ρ g Δh with a constant density.
+    Water is compressible (β = 2.2 GPa): at 250 bar it is 1.1 % denser
+    than at the surface, and a choke move of 5 bar changes the head of the
+    2530 m column by ~6 kPa - 1 % of the annulus friction, several σ of
+    θ̂_a. With ``calibration.compressible_hydrostatics`` (default) each column's head uses
+    ρ(p̄) = ρ0 (1 + (p̄ - p_atm)/β) at the mean of its two end pressures, so
+    choke moves and flow changes do not show as friction changes. The
+    constant part is absorbed in k_j1 by the calibration, which uses the
+    same model.
     """
 
     def __init__(self, well: Well, calibration: Calibration):
         self.well = well
+        self.compressible = bool(calibration.compressible_hydrostatics)
         self.calibration = calibration
         self.terms = FRICTION_TERMS(well.n_annulus)
         missing = [t for t in self.terms if t not in calibration.k1_pa]
@@ -307,7 +327,17 @@ class HydraulicsModel:
         upper = np.concatenate([p_a[..., 1:], p_c[..., None]], axis=-1)
         y = np.concatenate([(p_p - p_d)[..., None], (p_d - p_a[..., 0])[..., None],
                             (p_a[..., 0] - p_c)[..., None], p_a - upper], axis=-1)
-        return y + self.hydrostatic_pa
+        if not self.compressible:
+            return y + self.hydrostatic_pa
+        # ρ(p) = ρ0 (1 + (p - p_atm)/β) at the mean pressure of each column.
+        seg = self.hydrostatic_pa[3:] * (1.0 + (0.5 * (p_a + upper) - ATMOSPHERIC_PA)
+                                         / self.well.bulk_modulus_pa)
+        ds = self.hydrostatic_pa[0] * (1.0 + (0.5 * (p_p + p_d) - ATMOSPHERIC_PA)
+                                       / self.well.bulk_modulus_pa)
+        zero = np.zeros_like(ds)
+        hyd = np.concatenate([ds[..., None], zero[..., None],
+                              seg.sum(axis=-1)[..., None], seg], axis=-1)
+        return y + hyd
 
     def choke_flow_m3_s(self, opening_pct, choke_pressure_pa):
         """q_c = g_c(u_c) sqrt(|p_c - p_c,0|) (eq. 1b), m³/s; NaN without a choke table."""
@@ -412,7 +442,7 @@ def find_steady_levels(series: RigSeries, *, steady_min_s: float = 60.0,
 
 def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0,
                     settle_s: float = 30.0, rel_tol: float = 0.01,
-                    min_levels: int = 3) -> Calibration:
+                    min_levels: int = 3, compressible: bool = True) -> Calibration:
     """Fit eq. (2) per friction term, and g_c, on the steady levels of a flow sweep.
 
     Parameters
@@ -427,6 +457,8 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
         See :func:`find_steady_levels`.
     min_levels : int
         Minimum number of distinct steady flow levels.
+    compressible : bool
+        Fit with compressible hydrostatics (:class:`HydraulicsModel`, Notes).
 
     Returns
     -------
@@ -452,7 +484,8 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
     m = np.asarray(series.matrix, dtype=float)
     model_terms = FRICTION_TERMS(well.n_annulus)
     dummy = Calibration(k1_pa=dict.fromkeys(model_terms, 0.0),
-                        k2_pa_s2_m6=dict.fromkeys(model_terms, 0.0))
+                        k2_pa_s2_m6=dict.fromkeys(model_terms, 0.0),
+                        compressible_hydrostatics=compressible)
     model = HydraulicsModel(well, dummy)
     rows_q, rows_y, rows = [], [], []
     for a, b in levels:
@@ -510,7 +543,7 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
         residual_rms_pa={t: float(rms[j]) for j, t in enumerate(model_terms)},
         flow_levels_m3_s=tuple(float(v) for v in q),
         residual_pa={t: tuple(float(v) for v in resid[:, j]) for j, t in enumerate(model_terms)},
-        well_name=well.name)
+        well_name=well.name, compressible_hydrostatics=compressible)
 
 
 def sample_matrix(sample: RigSample) -> np.ndarray:

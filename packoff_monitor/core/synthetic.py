@@ -31,7 +31,8 @@ def example_calibration(well: Well) -> Calibration:
 
     Drillstring ~6 bar, bit ~40 bar, annulus ~1.5 bar at 1000 L/min, the annulus
     split over the segments in proportion to their length. k_j1 is a small
-    offset (10 % of the friction at 1000 L/min).
+    offset (10 % of the friction at 1000 L/min). Incompressible hydrostatics,
+    as :func:`synthetic_series` generates.
     """
     q = 1.0e-3 * 1000.0 / 60.0
     f_nom = {'d': 6.0e5, 'b': 40.0e5, 'a': 1.5e5}
@@ -42,7 +43,8 @@ def example_calibration(well: Well) -> Calibration:
     k1 = {t: 0.1 * f for t, f in f_nom.items()}
     k2 = {t: 0.9 * f / q ** 2 for t, f in f_nom.items()}
     terms = FRICTION_TERMS(well.n_annulus)
-    return Calibration(k1_pa={t: k1[t] for t in terms}, k2_pa_s2_m6={t: k2[t] for t in terms})
+    return Calibration(k1_pa={t: k1[t] for t in terms}, k2_pa_s2_m6={t: k2[t] for t in terms},
+                       compressible_hydrostatics=False)
 
 
 def synthetic_series(model: HydraulicsModel, t_s, flow_m3_s, theta, *, noise_rel=1.0e-3,
