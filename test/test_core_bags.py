@@ -127,3 +127,35 @@ def test_short_incident_isolated_as_its_type(model, kind):
     assert [e.incident for e in raised] == [kind]
     assert START_S < raised[0].t_s < START_S + 60.0
     assert raised[0].segment is None
+
+
+def _ops_run(model, pump, choke, incidents=()):
+    raw = {'description': 'operational changes', 'well': 'paper_well.yaml',
+           'duration_s': 1150.0, 'sample_rate_hz': 10.0, 'seed': 5,
+           'noise': {'relative_std': 0.001, 'reference_s': [100.0, 600.0]},
+           'pump_flow_l_min': pump, 'backpressure_pump_flow_l_min': 0.0, 'choke': choke,
+           'incidents': list(incidents)}
+    result = sim.simulate(sim.scenario_from_dict(raw, base_dir=BAGS))
+    d = diagnose(result.series, model, baseline_interval_s=(100.0, 600.0))
+    return [e for e in d.events if e.event == 'raised']
+
+
+def test_pump_and_choke_moves_raise_nothing(model):
+    """Pump 1000 → 1100 → 900 L/min and choke 50 → 45 → 55 % (known changes): no alarm."""
+    pump = {'steps': [[0, 1000], [650, 1100], [880, 900]], 'ramp_s': 30.0}
+    choke = {'opening_pct': {'steps': [[0, 50], [700, 45], [950, 55]], 'ramp_s': 5.0}}
+    assert _ops_run(model, pump, choke) == []
+
+
+def test_packoff_right_after_a_flow_change_is_raised(model):
+    """A pack-off (2 bar, segment 2) starting 30 s after a pump ramp ends is still raised.
+
+    Confirmation is held for ``settle_s`` = 90 s after the ramp (650-680 s), so the
+    alarm comes at most ~90 + 10 s + the confirmation after the onset.
+    """
+    pump = {'steps': [[0, 1000], [650, 1100]], 'ramp_s': 30.0}
+    inc = {'type': 'pack_off', 'depth_m': 1600.0, 'start_s': 710.0, 'ramp_s': 90.0,
+           'hold_s': 200.0, 'release_s': 60.0, 'pressure_drop_pa': 2.0e5}
+    raised = _ops_run(model, pump, {'opening_pct': 50.0}, [inc])
+    assert [(e.incident, e.segment) for e in raised] == [('pack_off', 2)]
+    assert 770.0 < raised[0].t_s < 800.0
