@@ -1,0 +1,55 @@
+# packoff_monitor: parameters of the observer and detector nodes.
+#
+#   ros2 run packoff_monitor observer --ros-args --params-file packoff_monitor.params.yaml
+#   ros2 run packoff_monitor detector --ros-args --params-file packoff_monitor.params.yaml
+#
+# Installed as share/packoff_monitor/config/packoff_monitor.params.yaml. One file serves
+# both nodes ("/**" matches any node name); a node ignores the keys it does not use.
+# SI units (SPEC.md). The defaults below are the ones the offline review uses, so that a
+# bag replayed through the nodes and the same bag reviewed offline give the same diagnosis.
+# `ros2 param describe /packoff_observer <name>` shows each parameter's unit and range.
+/**:
+  ros__parameters:
+    # --- both nodes ---------------------------------------------------------------------
+    well_file: /etc/packoff_monitor/well.yaml          # required: the well file (SPEC.md)
+    calibration_file: /etc/packoff_monitor/calibration.yaml   # required: from `calibrate`
+    sample_rate_hz: 10.0            # Hz, zero-order-hold sampling of the rig topics
+    nominal_flow_m3_s: 0.016666666666666666   # m3/s (1000 L/min)
+    hardware_id: rig                # hardware_id of the /diagnostics statuses
+    diagnostics_period_s: 1.0       # s (wall), /diagnostics and the alarm heartbeat
+
+    # --- observer: adaptive observer tuning (eq. 3) --------------------------------------
+    theta_time_constant_s: 5.0      # s, theta_d, theta_b, theta_a at the nominal flow
+    segment_time_constant_s: 5.0    # s, theta_a,i
+    state_gain_1_s: 1.0             # 1/s, K_x
+    flow_time_constant_s: 10.0      # s, low-pass of the flow difference
+    min_flow_m3_s: 0.0016666666666666668   # m3/s (100 L/min): below, estimates are invalid
+    warmup_s: 60.0                  # s, estimates invalid after start
+    momentum_gain_1_s: 0.0          # 1/s
+    # --- observer: inputs ---------------------------------------------------------------
+    stale_timeout_s: 1.0            # s, an input older than this is stale on /diagnostics
+    input_best_effort: false        # true: best-effort subscriptions (match any publisher)
+    input_queue_depth: 1000         # messages per rig topic subscription
+    sim_sample_delay_s: 1.0         # s of sim time, only with use_sim_time (replay)
+
+    # --- detector: GLRT, confirmation, isolation (Sec. 3) --------------------------------
+    window_samples: 100             # samples, GLRT window M
+    p_fa: 1.0e-06                   # [-], false-alarm probability of the thresholds
+    confirm_samples: 100            # samples above threshold before an alarm (10 s)
+    clear_samples: 600              # samples below the clearing level before it clears
+    clear_fraction: 0.8             # [-], clearing level / threshold
+    detect_on_location: true        # also raise on the location test
+    change_lookback_s: 10.0         # s
+    flow_change_m3_s: 0.00016666666666666666   # m3/s (10 L/min): a known flow change
+    choke_change_pct: 2.0           # %, a known choke move
+    settle_s: 90.0                  # s, confirmation held after a known change
+    flow_correction: true
+    rereference_after_change: false
+    significance_sigma: 3.0         # [-]
+    magnitude_time_constant_s: 10.0 # s, low-pass of the pack-off magnitude
+    # --- detector: baseline (mu0, S, thresholds) ----------------------------------------
+    baseline_file: /var/lib/packoff_monitor/baseline.yaml   # loaded if present, else written
+    learn_baseline_on_start: true   # without a baseline file: learn over baseline_learn_s
+    baseline_learn_s: [300.0, 2400.0]   # s after the first estimate (review's default)
+    baseline_learn_duration_s: 2100.0   # s, learning time of packoff/learn_baseline
+    estimate_timeout_s: 2.0         # s (wall), estimates older than this are stale

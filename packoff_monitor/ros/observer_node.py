@@ -1,0 +1,244 @@
+"""The ``observer`` node: rig topics in, adaptive-observer estimates out.
+
+Subscribes to the SPEC.md input topics (relative names, so a namespace or a
+remapping moves them; N_a from the well file), holds the latest value of
+each channel, forms a zero-order-hold sample at every ``1 / sample_rate_hz``
+of the node clock (:mod:`packoff_monitor.ros.sampling`: the same samples as
+the offline review forms from a bag, also under ``use_sim_time`` with a
+replayed ``/clock``), runs :class:`AdaptiveObserver` and publishes
+``packoff/estimates``. Input health goes to ``/diagnostics``.
+
+``packoff/estimates`` (std_msgs/Float64MultiArray): ``layout.dim[0].label``
+names the elements comma-separated, ``dim[0].size = stride = n``. The
+elements are the observer's labels
+(:func:`packoff_monitor.core.observer.estimate_labels`) followed by
+
+* ``time_s``: the sample time, s since the first sample of this run
+  (the offline review's ``t_s`` when a bag is replayed);
+* ``valid``: 1.0 if the estimate is valid, else 0.0;
+* ``start_time_s``: ROS time of ``time_s = 0``, s since the epoch.
+"""
+
+import math
+
+from diagnostic_msgs.msg import DiagnosticArray
+from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
+from packoff_monitor.core.observer import AdaptiveObserver
+from packoff_monitor.rig import channels, FLUID_PRESSURE, RigSample
+from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, quiet_publisher,
+                                        quiet_subscription, run_node, status, STREAM_QOS)
+from packoff_monitor.ros.params import ConfigError, declare, OBSERVER, observer_config
+from packoff_monitor.ros.sampling import Sampler
+from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure
+from packoff_monitor.well import load_well
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import FluidPressure
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+
+NODE_NAME = 'packoff_observer'
+
+#: Extra elements after the observer's labels in ``packoff/estimates``.
+EXTRA_LABELS = ('time_s', 'valid', 'start_time_s')
+
+
+def estimates_message(labels, values, t_s: float, valid: bool,
+                      start_time_s: float) -> Float64MultiArray:
+    """Build ``packoff/estimates`` from one estimate (see the module docstring)."""
+    names = tuple(labels) + EXTRA_LABELS
+    msg = Float64MultiArray()
+    n = len(names)
+    msg.layout.dim = [MultiArrayDimension(label=','.join(names), size=n, stride=n)]
+    msg.data = [float(v) for v in values] + [float(t_s), 1.0 if valid else 0.0,
+                                             float(start_time_s)]
+    return msg
+
+
+class _Input:
+    """Book-keeping of one input topic for /diagnostics."""
+
+    __slots__ = ('topic', 'count', 'bad', 'last_rx_ns', 'last_value')
+
+    def __init__(self, topic):
+        self.topic = topic
+        self.count = 0
+        self.bad = 0
+        self.last_rx_ns = None
+        self.last_value = math.nan
+
+
+class ObserverNode(Node):
+    """Thin adapter around :class:`AdaptiveObserver` (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        """Declare parameters, build the observer, subscribe and publish."""
+        super().__init__(NODE_NAME, **kwargs)
+        p = declare(self, OBSERVER)
+        self._p = p
+        try:
+            well = load_well(p['well_file'])
+            model = HydraulicsModel(well, Calibration.load(p['calibration_file']))
+            self._observer = AdaptiveObserver(model, observer_config(p))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        self._hardware_id = p['hardware_id']
+        self._channels = channels(well.n_annulus)
+        self._sim = bool(self.get_parameter('use_sim_time').value)
+        period_ns = int(round(1e9 / p['sample_rate_hz']))
+        self._sampler = Sampler(len(self._channels), period_ns, sim=self._sim,
+                                delay_ns=int(round(p['sim_sample_delay_s'] * 1e9)))
+        self._inputs = [_Input(c.topic) for c in self._channels]
+        self._n_samples = 0
+        self._n_valid = 0
+        self._n_errors = 0
+        self._last_error = ''
+        self._samples_window = 0
+        self._valid_now = False
+        self._pub = self.create_publisher(Float64MultiArray, 'packoff/estimates', STREAM_QOS,
+                                          event_callbacks=quiet_publisher())
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                               DIAGNOSTICS_QOS)
+        qos = QoSProfile(depth=p['input_queue_depth'], history=HistoryPolicy.KEEP_LAST,
+                         reliability=(ReliabilityPolicy.BEST_EFFORT if p['input_best_effort']
+                                      else ReliabilityPolicy.RELIABLE))
+        self._subs = []
+        for j, ch in enumerate(self._channels):
+            msg_type = FluidPressure if ch.msgtype == FLUID_PRESSURE else Float64
+            self._subs.append(self.create_subscription(
+                msg_type, ch.topic, self._make_callback(j, ch.msgtype == FLUID_PRESSURE), qos,
+                raw=True, event_callbacks=quiet_subscription()))
+        if self._sim:
+            # Best effort matches any /clock publisher (ros2 bag play's is best effort).
+            clock_qos = QoSProfile(depth=max(10000, p['input_queue_depth']),
+                                   reliability=ReliabilityPolicy.BEST_EFFORT)
+            self._clock_sub = self.create_subscription(
+                ClockMsg, '/clock', self._on_clock, clock_qos,
+                event_callbacks=quiet_subscription())
+        else:
+            self._timer = self.create_timer(period_ns * 1e-9, self._on_timer)
+        self._diag_timer = self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f'observing {well.name}: {len(self._channels)} inputs, '
+            f'{p["sample_rate_hz"]:g} Hz, {"sim" if self._sim else "live"} time, '
+            f'publishing {self._pub.topic_name}')
+
+    # ------------------------------------------------------------------ inputs
+    def _make_callback(self, j: int, is_pressure: bool):
+        """Subscription callback of channel ``j`` (raw CDR bytes, decoded here: cheap)."""
+        decode = decode_fluid_pressure if is_pressure else decode_float64
+        inp = self._inputs[j]
+        sampler = self._sampler
+        sim = self._sim
+        clock = self.get_clock()
+
+        def callback(raw, info):
+            try:
+                value = decode(raw)
+                if sim:
+                    sampler.push(j, info['source_timestamp'], value)
+                    inp.last_rx_ns = sampler.clock_ns
+                else:
+                    now_ns = clock.now().nanoseconds
+                    sampler.push(j, now_ns, value)
+                    inp.last_rx_ns = now_ns
+                inp.count += 1
+                inp.last_value = value
+                if value != value or value in (math.inf, -math.inf):
+                    inp.bad += 1
+                if not sim:
+                    self._advance(now_ns)
+            except Exception as exc:  # noqa: B902 - a node never dies of bad data
+                self._note_error(f'{self._channels[j].topic}: {exc}')
+        return callback
+
+    def _on_clock(self, msg, info):
+        """Sim time: a /clock message advances the sampling."""
+        try:
+            t_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+            if self._sampler.clock(info['source_timestamp'], t_ns):
+                self.get_logger().warning('/clock went backwards: starting a new run')
+                self._observer.reset()
+            self._advance(None)
+        except Exception as exc:  # noqa: B902
+            self._note_error(f'/clock: {exc}')
+
+    def _on_timer(self):
+        """Live time: form the samples that are due."""
+        try:
+            self._advance(self.get_clock().now().nanoseconds)
+        except Exception as exc:  # noqa: B902
+            self._note_error(f'sampling: {exc}')
+
+    def _note_error(self, text: str) -> None:
+        self._n_errors += 1
+        self._last_error = text
+        self.get_logger().error(text, throttle_duration_sec=5.0)
+
+    # ------------------------------------------------------------------ samples
+    def _advance(self, now_ns) -> None:
+        """Form the due samples, run the observer, publish the estimates."""
+        sampler = self._sampler
+        for t_ns, values in sampler.ready(now_ns):
+            t_s = (t_ns - sampler.start_ns) * 1e-9
+            est = self._observer.update(RigSample.from_vector(t_s, values))
+            self._n_samples += 1
+            self._samples_window += 1
+            self._valid_now = bool(est.valid)
+            if est.valid:
+                self._n_valid += 1
+            self._pub.publish(estimates_message(self._observer.labels, est.values, t_s,
+                                                est.valid, sampler.start_ns * 1e-9))
+
+    # ------------------------------------------------------------------ health
+    def _publish_diagnostics(self) -> None:
+        """One status per input topic and one for the observer, on /diagnostics."""
+        try:
+            now = self.get_clock().now()
+            now_ns = now.nanoseconds
+            stale_ns = self._p['stale_timeout_s'] * 1e9
+            out = []
+            for inp in self._inputs:
+                name = f'packoff_monitor/observer/input/{inp.topic}'
+                topic = self.resolve_topic_name(inp.topic)
+                values = [('topic', topic), ('messages', inp.count), ('bad_values', inp.bad),
+                          ('last_value', inp.last_value)]
+                if inp.last_rx_ns is None:
+                    level, text = 'error', f'no message received on {topic}'
+                else:
+                    age_s = (now_ns - inp.last_rx_ns) * 1e-9
+                    values.append(('age_s', age_s))
+                    if not math.isfinite(inp.last_value):
+                        level, text = 'error', f'last value on {topic} is {inp.last_value}'
+                    elif age_s > stale_ns * 1e-9:
+                        level, text = 'stale', f'{topic} stale for {age_s:.1f} s'
+                    else:
+                        level, text = 'ok', 'receiving'
+                out.append(status(name, level, text, self._hardware_id, values))
+            rate = self._samples_window / self._p['diagnostics_period_s']
+            self._samples_window = 0
+            if self._n_samples == 0:
+                level, text = 'warn', 'no sample formed yet'
+            elif not self._valid_now:
+                level, text = 'warn', 'estimates invalid (warm-up, pumps off or bad input)'
+            else:
+                level, text = 'ok', 'estimating'
+            if self._n_errors:
+                level, text = 'error', f'{self._n_errors} callback error(s), last: ' \
+                    f'{self._last_error}'
+                self._n_errors = 0
+            out.append(status('packoff_monitor/observer', level, text, self._hardware_id, [
+                ('samples', self._n_samples), ('valid_samples', self._n_valid),
+                ('sample_rate_hz', rate), ('time_mode', 'sim' if self._sim else 'live'),
+                ('start_time_s', None if self._sampler.start_ns is None
+                 else self._sampler.start_ns * 1e-9)]))
+            self._diag_pub.publish(diagnostic_array(now.to_msg(), out))
+        except Exception as exc:  # noqa: B902
+            self._note_error(f'diagnostics: {exc}')
+
+
+def main(args=None) -> int:
+    """Run the observer node (``ros2 run packoff_monitor observer``)."""
+    return run_node(ObserverNode, args, 'observer')
