@@ -9,7 +9,8 @@ import numpy as np
 from packoff_monitor.core.detector import (Baseline, DEFAULT_DIRECTIONS, Detector,
                                            DetectorConfig, INCIDENTS, learn_baseline)
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
-from packoff_monitor.core.observer import AdaptiveObserver, Estimate
+from packoff_monitor.core.observer import (AdaptiveObserver, Estimate, estimate_labels,
+                                           EstimateSeries)
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.core.synthetic import (example_calibration, paper_well,
                                             synthetic_series)
@@ -224,3 +225,65 @@ def test_flow_step_is_not_an_alarm_and_incident_after_it_is(model):
         if expect:
             assert raised[0].incident == 'pack_off' and raised[0].segment == 2
             assert raised[0].t_s < start + 200.0
+
+
+def _iid_estimates(n, seed, q_m3_s=Q0, u_pct=50.0):
+    """IID Gaussian estimates around θ = 1, Δq̂ = 0 (σ_θ = 0.01, σ_Δq = 1e-5 m³/s)."""
+    rng = np.random.default_rng(seed)
+    v = np.zeros((n, 13))
+    v[:, :7] = 1.0 + 0.01 * rng.standard_normal((n, 7))
+    v[:, 7] = 1e-5 * rng.standard_normal(n)
+    v[:, 11] = q_m3_s
+    v[:, 12] = u_pct
+    return EstimateSeries(np.arange(n) * DT, v, estimate_labels(4))
+
+
+def test_no_chattering_one_alarm_for_an_interrupted_packoff(model):
+    """On 40 s, off 20 s, on 40 s: one raised (in the first burst), one cleared ≥ 60 s later."""
+    est = _iid_estimates(6000, SEED + 20)
+    b = learn_baseline(est, 0.0, 200.0)
+    on = ((est.t_s >= 300) & (est.t_s < 340)) | ((est.t_s >= 360) & (est.t_s < 400))
+    est.values[on, 2] += 0.05      # θ̂_a, 5 σ
+    est.values[on, 4] += 0.05      # θ̂_a2
+    run = Detector(model, DetectorConfig(), b).run(est)
+    assert [(e.event, e.incident, e.segment) for e in run.events] == [
+        ('raised', 'pack_off', 2), ('cleared', 'pack_off', 2)]
+    assert 300 < run.events[0].t_s < 320
+    assert run.events[1].t_s >= 400 + 60
+    assert run.events[1].message.startswith('Cleared: PACK-OFF')
+
+
+def test_hold_keeps_an_active_alarm_and_blocks_a_new_one(model):
+    """A pump step holds confirmation (level ok, holding) but an active alarm stays ERROR."""
+    est = _iid_estimates(8000, SEED + 21)
+    b = learn_baseline(est, 0.0, 200.0)
+    t = est.t_s
+    q = est.values[:, 11]
+    q[t >= 500] = 1100 * L_MIN                     # known step at 500 s
+    shift = (t >= 300) & (t < 560)                 # incident active across the step
+    est.values[shift, 1] += 0.05                   # θ̂_b: bit nozzle plugging
+    run = Detector(model, DetectorConfig(), b).run(est)
+    k = np.searchsorted(t, [400.0, 520.0, 650.0])
+    assert run.level[k[0]] == 'error' and run.incident[k[0]] == 'bit_nozzle_plugging'
+    assert run.holding[k[1]] and run.level[k[1]] == 'error'
+    assert [e.event for e in run.events] == ['raised', 'cleared']
+    # the same step without an incident: holding, nothing raised
+    est2 = _iid_estimates(8000, SEED + 22)
+    est2.values[t >= 500, 11] = 1100 * L_MIN
+    est2.values[(t >= 500) & (t < 520), 0] += 0.2  # transient of θ̂_d during the step
+    run2 = Detector(model, DetectorConfig(), b).run(est2)
+    assert run2.events == [] and run2.holding[k[1]] and not run2.holding[k[2]]
+
+
+def test_without_baseline_ok_and_learning_flag(model):
+    """No baseline: ok/none; learning: ok/none with learning = True."""
+    est = _iid_estimates(700, SEED + 23)
+    det = Detector(model)
+    out = det.update(est.estimate(0))
+    assert (out.level, out.incident, out.learning, out.message) == ('ok', 'none', False,
+                                                                     'No incident')
+    det.start_learning(0.1)
+    outs = [det.update(e) for e in est]
+    assert all(o.learning and o.level == 'ok' for o in outs)
+    b = det.stop_learning()
+    assert b.n_samples == 700 and det.update(est.estimate(5)).learning is False
