@@ -234,6 +234,7 @@ class HydraulicsModel:
         Geometry, sensors, fluid.
     calibration : Calibration
         Friction coefficients for every term of ``FRICTION_TERMS(well.n_annulus)``.
+
     Raises
     ------
     CalibrationError
