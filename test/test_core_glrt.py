@@ -1,5 +1,7 @@
 """GLRT (eq. 7-8), thresholds (eq. 14) and the direction tests (eq. 11)."""
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import numpy as np
 from packoff_monitor.core.glrt import (chi2_threshold, direction_scores, fit_weibull,
                                        glrt_batch, MovingGlrt, WeibullFit)
@@ -100,3 +102,23 @@ def test_direction_scores_pick_the_shifted_direction():
         for _ in range(20):
             delta = 5.0 * dirs[:, i] + rng.multivariate_normal(np.zeros(4), s) * 0.3
             assert int(np.argmax(direction_scores(delta, dirs, s_inv))) == i
+
+
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(cuts=st.lists(st.integers(min_value=1, max_value=399), max_size=6),
+       window=st.integers(min_value=1, max_value=120))
+def test_streaming_in_any_chunks_equals_batch(cuts, window):
+    """Pushing samples in any chunking gives the batch g to 1e-9 (O(1) running sums)."""
+    rng = np.random.default_rng(SEED + 5)
+    x = 5.0 + rng.standard_normal((400, 3))
+    s_inv = np.linalg.inv(_random_cov(rng, 3))
+    mu0 = np.full(3, 5.0)
+    ref = glrt_batch(x, mu0, s_inv, window)
+    glrt = MovingGlrt(s_inv, window, mu0)
+    bounds = [0] + sorted(set(cuts)) + [400]
+    got = []
+    for a, b in zip(bounds, bounds[1:]):
+        for k in range(a, b):
+            glrt.push(x[k])
+            got.append(glrt.g(mu0))
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9)

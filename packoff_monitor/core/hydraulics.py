@@ -271,10 +271,39 @@ class HydraulicsModel:
         self.hydrostatic_pa = np.concatenate([
             [rho_g * depths[0], 0.0, -rho_g * depths[0]], -rho_g * (depths[:-1] - depths[1:])])
         self.n_annulus = well.n_annulus
+        self._y_matrix, self._y_offset_pa = self._regressand_map()
         levels = np.asarray(calibration.flow_levels_m3_s, dtype=float)
         self._levels = levels
         self._resid = np.array([calibration.residual_pa.get(t, np.zeros(len(levels)))
                                 for t in self.terms]).reshape(len(self.terms), len(levels))
+
+    def _regressand_map(self):
+        """Write y = A @ row + c (eq. 1e-1h; compressible heads are linear in p too)."""
+        n_a = self.n_annulus
+        n_ch = _N_SCALAR + n_a
+        a_mat = np.zeros((3 + n_a, n_ch))
+        c = np.zeros(3 + n_a)
+        k = 1.0 / (2.0 * self.well.bulk_modulus_pa) if self.compressible else 0.0
+        scale = (1.0 - ATMOSPHERIC_PA * 2.0 * k)
+        pp, pd, pc = (_COL['pump_pressure_pa'], _COL['drillstring_pressure_pa'],
+                      _COL['choke_pressure_pa'])
+        # y_d = p_p - p_d + H_d (1 + ((p_p + p_d)/2 - p_atm)/β)
+        h_d = self.hydrostatic_pa[0]
+        a_mat[0, pp] += 1.0 + h_d * k
+        a_mat[0, pd] += -1.0 + h_d * k
+        c[0] = h_d * scale
+        a_mat[1, pd] += 1.0
+        a_mat[1, _N_SCALAR] -= 1.0
+        for i in range(n_a):
+            lo = _N_SCALAR + i
+            up = _N_SCALAR + i + 1 if i + 1 < n_a else pc
+            h_i = self.hydrostatic_pa[3 + i]
+            a_mat[3 + i, lo] += 1.0 + h_i * k
+            a_mat[3 + i, up] += -1.0 + h_i * k
+            c[3 + i] = h_i * scale
+        a_mat[2] = a_mat[3:].sum(axis=0)     # the annulus is the sum of its segments
+        c[2] = c[3:].sum()
+        return a_mat, c
 
     @property
     def drillstring_compliance_m3_pa(self) -> float:
@@ -321,24 +350,7 @@ class HydraulicsModel:
             y_j, Pa.
         """
         m = np.asarray(matrix, dtype=float)
-        p_p = m[..., _COL['pump_pressure_pa']]
-        p_c = m[..., _COL['choke_pressure_pa']]
-        p_d = m[..., _COL['drillstring_pressure_pa']]
-        p_a = m[..., _N_SCALAR:]
-        upper = np.concatenate([p_a[..., 1:], p_c[..., None]], axis=-1)
-        y = np.concatenate([(p_p - p_d)[..., None], (p_d - p_a[..., 0])[..., None],
-                            (p_a[..., 0] - p_c)[..., None], p_a - upper], axis=-1)
-        if not self.compressible:
-            return y + self.hydrostatic_pa
-        # ρ(p) = ρ0 (1 + (p - p_atm)/β) at the mean pressure of each column.
-        seg = self.hydrostatic_pa[3:] * (1.0 + (0.5 * (p_a + upper) - ATMOSPHERIC_PA)
-                                         / self.well.bulk_modulus_pa)
-        ds = self.hydrostatic_pa[0] * (1.0 + (0.5 * (p_p + p_d) - ATMOSPHERIC_PA)
-                                       / self.well.bulk_modulus_pa)
-        zero = np.zeros_like(ds)
-        hyd = np.concatenate([ds[..., None], zero[..., None],
-                              seg.sum(axis=-1)[..., None], seg], axis=-1)
-        return y + hyd
+        return m @ self._y_matrix.T + self._y_offset_pa
 
     def choke_flow_m3_s(self, opening_pct, choke_pressure_pa):
         """q_c = g_c(u_c) sqrt(|p_c - p_c,0|) (eq. 1b), m³/s; NaN without a choke table."""
