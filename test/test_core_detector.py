@@ -71,8 +71,8 @@ def test_no_alarm_without_incident(model, quiet):
 def test_packoff_detected_localised_and_sized(model, quiet, segment):
     """A +1 bar pack-off ramping in over 60 s: raised within 60 s, right segment, size ±15 %."""
     _, b = quiet
-    t = np.arange(0.0, 1500.0, DT)
-    th, env = _packoff_theta(model, t, segment, 1000.0, 1.0e5)
+    t = np.arange(0.0, 1330.0, DT)
+    th, env = _packoff_theta(model, t, segment, 1000.0, 1.0e5, hold_s=60.0)
     s = synthetic_series(model, t, Q0, th, seed=SEED + segment)
     run = Detector(model, DetectorConfig(), b).run(AdaptiveObserver(model).run(s))
     raised = [e for e in run.events if e.event == 'raised']
@@ -80,7 +80,7 @@ def test_packoff_detected_localised_and_sized(model, quiet, segment):
     e = raised[0]
     assert e.incident == 'pack_off' and e.segment == segment
     assert 1000.0 < e.t_s < 1060.0
-    k = np.searchsorted(t, 1000.0 + 60.0 + 120.0)          # end of the plateau
+    k = np.searchsorted(t, 1000.0 + 60.0 + 60.0)           # end of the plateau
     assert run.magnitude_pa[k] == pytest.approx(1.0e5, rel=0.15)
     assert [ev.event for ev in run.events] == ['raised', 'cleared']
 
@@ -126,12 +126,12 @@ def test_localization_picks_each_segment(model):
 def test_stream_batch_and_chunks_agree(model, quiet):
     """run() in one pass, run() on chunks and update() per sample give the same outputs."""
     _, b = quiet
-    t = np.arange(0.0, 1300.0, DT)
-    th, _ = _packoff_theta(model, t, 2, 1000.0, 1.0e5, hold_s=30.0)
+    t = np.arange(0.0, 1100.0, DT)
+    th, _ = _packoff_theta(model, t, 2, 950.0, 1.0e5, hold_s=10.0)
     est = AdaptiveObserver(model).run(synthetic_series(model, t, Q0, th, seed=SEED))
     one = Detector(model, DetectorConfig(), b).run(est)
     det = Detector(model, DetectorConfig(), b)
-    parts = [det.run(est.between(a, c)) for a, c in ((0, 5000), (5000, 10333), (10333, len(t)))]
+    parts = [det.run(est.between(a, c)) for a, c in ((0, 5000), (5000, 9333), (9333, len(t)))]
     np.testing.assert_array_equal(np.concatenate([p.g_d for p in parts]), one.g_d)
     np.testing.assert_array_equal(np.concatenate([p.level for p in parts]), one.level)
     assert [e.t_s for p in parts for e in p.events] == [e.t_s for e in one.events]
@@ -202,7 +202,7 @@ def _reynolds_model(well):
 
 
 def test_flow_step_is_not_an_alarm_and_incident_after_it_is(model):
-    """Pump 1000 → 1100 L/min at 1300 s (ramp 20 s) with q^1.8 friction.
+    """Pump 1000 → 1100 L/min at 900 s (ramp 20 s) with q^1.8 friction.
 
     Without an incident nothing is raised. A +1 bar pack-off in segment 2 starting
     150 s after the ramp ends is raised and isolated; one starting at the ramp is
@@ -210,16 +210,16 @@ def test_flow_step_is_not_an_alarm_and_incident_after_it_is(model):
     """
     well = paper_well()
     base, fitted, theta_true = _reynolds_model(well)
-    t = np.arange(0.0, 2200.0, DT)
-    q = Q0 + 100 * L_MIN * np.clip((t - 1300.0) / 20.0, 0, 1)
+    t = np.arange(0.0, 1500.0, DT)
+    q = Q0 + 100 * L_MIN * np.clip((t - 900.0) / 20.0, 0, 1)
     th = theta_true(q)
-    for start, expect in ((None, 0), (1470.0, 1), (1300.0, 1)):
+    for start, expect in ((None, 0), (1070.0, 1), (900.0, 1)):
         th_run = th.copy()
         if start is not None:
-            extra, _ = _packoff_theta(base, t, 2, start, 1.0e5, q=1100 * L_MIN, hold_s=200.0)
+            extra, _ = _packoff_theta(base, t, 2, start, 1.0e5, q=1100 * L_MIN, hold_s=150.0)
             th_run = th_run + (extra - 1.0)
         s = synthetic_series(base, t, q, th_run, seed=SEED + 7)
-        d = diagnose(s, fitted, baseline_interval_s=(100.0, 1200.0))
+        d = diagnose(s, fitted, baseline_interval_s=(100.0, 850.0))
         raised = [e for e in d.events if e.event == 'raised']
         assert len(raised) == expect, [(e.t_s, e.incident) for e in raised]
         if expect:

@@ -270,6 +270,11 @@ class AdaptiveObserver:
             w[cols[i]] += 0.5 * self._ca * frac
             w[cols[i + 1]] += 0.5 * self._ca * frac
         self._w_store = w
+        self._y_matrix = model._y_matrix
+        self._y_offset = model._y_offset_pa
+        self._need = np.concatenate([[_PP, _PC, _QP, _COL['drillstring_pressure_pa']],
+                                     np.arange(len(SCALAR_CHANNELS), len(w))]).astype(int)
+        self._out_buf = np.empty(n_terms + 6)
         self.reset()
 
     def reset(self) -> None:
@@ -307,59 +312,59 @@ class AdaptiveObserver:
     def _step(self, row: np.ndarray):
         """Advance one sample; return (values, valid)."""
         cfg = self.config
-        q_p = row[_QP]
-        u_c = row[_UC]
-        good = bool(np.all(np.isfinite(row)))
-        if not good:
-            # Tolerate a missing choke flow or back-pressure pump flow.
-            need = np.concatenate([[_PP, _PC, _QP, _COL['drillstring_pressure_pa']],
-                                   np.arange(len(SCALAR_CHANNELS), len(row))])
-            good = bool(np.all(np.isfinite(row[need])))
-        if not good or not q_p >= cfg.min_flow_m3_s:
+        q_p = float(row[_QP])
+        u_c = float(row[_UC])
+        if not math.isfinite(float(row.sum())):
+            # Tolerate a missing choke flow or back-pressure pump flow only.
+            if not math.isfinite(float(row[self._need].sum())):
+                return self._output(q_p, u_c), False
+        if not q_p >= cfg.min_flow_m3_s:
             return self._output(q_p, u_c), False
         dt = self._dt
         model = self.model
-        p_p, p_c = row[_PP], row[_PC]
-        q_bpp = row[_QBPP] if math.isfinite(row[_QBPP]) else 0.0
-        q_c = row[_QC]
+        p_p, p_c = float(row[_PP]), float(row[_PC])
+        q_bpp = float(row[_QBPP])
+        if not math.isfinite(q_bpp):
+            q_bpp = 0.0
+        q_c = float(row[_QC])
         if not math.isfinite(q_c):
             q_c = float(model.choke_flow_m3_s(u_c, p_c))
-        if not math.isfinite(q_c):
-            q_c = q_p + q_bpp
+            if not math.isfinite(q_c):
+                q_c = q_p + q_bpp
         # Parameter law (eq. 3b-3c), normalised gradient, q_b := q_p.
         f = model.k2_pa_s2_m6 * (q_p * q_p) + model.k1_pa
-        y = model.measured_friction_pa(row)
+        y = self._y_matrix @ row + self._y_offset
         ft = f / self._f_nom
-        a = np.minimum(self._gamma_dt * ft * ft, 1.0)
+        a = self._gamma_dt * ft * ft
+        np.minimum(a, 1.0, out=a)
         theta = self._theta
         theta += a * (y - theta * f) / f
         # States (eq. 3a, 4a).
         x = self._x
-        if not np.all(np.isfinite(x)):
+        if not math.isfinite(x[0] + x[1] + x[2]):
             x[:] = (p_p, p_c, q_p)
+        x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
         k = cfg.state_gain_1_s
-        fric = float(np.dot(theta[:3], f[:3]))
-        x_new = np.array([
-            x[0] + dt * ((q_p - x[2]) / self._cd - k * (x[0] - p_p)),
-            x[1] + dt * ((x[2] + q_bpp - q_c) / self._ca - k * (x[1] - p_c)),
-            x[2] + dt * ((p_p - p_c - fric) / self._m - k * (x[2] - q_p)),
-        ])
+        fric = float(theta[0] * f[0] + theta[1] * f[1] + theta[2] * f[2])
+        x[0] = x0 + dt * ((q_p - x2) / self._cd - k * (x0 - p_p))
+        x[1] = x1 + dt * ((x2 + q_bpp - q_c) / self._ca - k * (x1 - p_c))
+        x[2] = x2 + dt * ((p_p - p_c - fric) / self._m - k * (x2 - q_p))
         if cfg.momentum_gain_1_s > 0.0:
             # -Γ βᵀ (x̂ - x): the q_b row, scaled to a pressure imbalance.
-            imbalance_pa = self._m * k * (x[2] - q_p)
+            imbalance_pa = self._m * k * (x2 - q_p)
             theta[:3] += (cfg.momentum_gain_1_s * dt * ft[:3] * imbalance_pa
                           / self._f_nom_total)
-        self._x = x_new
-        # Flow difference with annulus compressibility.
+        # Flow difference with the storage of the whole well.
         raw = q_c - q_bpp - q_p
+        stored = self._stored(row)
         if not math.isfinite(self._flow_lp):
             self._flow_lp = raw
-            self._pc_lp = self._stored(row)
+            self._pc_lp = stored
             self._dq = raw
         else:
             self._flow_lp += self._a_lp * (raw - self._flow_lp)
             pc_prev = self._pc_lp
-            self._pc_lp += self._a_lp * (self._stored(row) - self._pc_lp)
+            self._pc_lp += self._a_lp * (stored - self._pc_lp)
             self._dq = self._flow_lp + (self._pc_lp - pc_prev) / dt
         self._n_good += 1
         return self._output(q_p, u_c), self._n_good * dt > cfg.warmup_s
@@ -371,7 +376,14 @@ class AdaptiveObserver:
         return float(self._w_store @ row)
 
     def _output(self, q_p, u_c) -> np.ndarray:
-        return np.concatenate([self._theta, [self._dq], self._x, [q_p, u_c]])
+        out = self._out_buf
+        n = self._n_terms
+        out[:n] = self._theta
+        out[n] = self._dq
+        out[n + 1:n + 4] = self._x
+        out[n + 4] = q_p
+        out[n + 5] = u_c
+        return out.copy()
 
     def update(self, sample: RigSample) -> Estimate:
         """Process one sample.
