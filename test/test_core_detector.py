@@ -198,7 +198,8 @@ def _reynolds_model(well):
     levels = np.repeat(np.arange(300, 1101, 100) * L_MIN, 1500)     # as bags/calibration_sweep
     t = np.arange(len(levels)) * DT
     sweep = synthetic_series(base, t, levels, theta_true(levels), seed=SEED)
-    return base, HydraulicsModel(well, fit_calibration(sweep, well, compressible=False)), theta_true
+    fitted = HydraulicsModel(well, fit_calibration(sweep, well, compressible=False))
+    return base, fitted, theta_true
 
 
 def test_flow_step_is_not_an_alarm_and_incident_after_it_is(model):
@@ -280,8 +281,8 @@ def test_without_baseline_ok_and_learning_flag(model):
     est = _iid_estimates(700, SEED + 23)
     det = Detector(model)
     out = det.update(est.estimate(0))
-    assert (out.level, out.incident, out.learning, out.message) == ('ok', 'none', False,
-                                                                     'No incident')
+    expected = ('ok', 'none', False, 'No incident')
+    assert (out.level, out.incident, out.learning, out.message) == expected
     det.start_learning(0.1)
     outs = [det.update(e) for e in est]
     assert all(o.learning and o.level == 'ok' for o in outs)
