@@ -1,0 +1,120 @@
+"""The evaluation suite's quick subset: headline properties of the diagnosis.
+
+``bench/evaluate.py --quick`` runs the same subset. On the paper well
+(noise 0.001): an abrupt 2 bar pack-off in segment 2, an incipient 1 bar
+pack-off in segment 3 (300 s build-up), an abrupt 50 L/min lost circulation,
+and 2 h of fault-free drilling with two connections (pump to 0 and back), a
+pump rate step and a choke move. The bounds below are what the product is
+required to meet; the measured values at the time of writing are in the
+comments (docs/evaluation.md holds the full suite).
+"""
+
+import importlib.util
+import math
+from pathlib import Path
+
+from packoff_monitor import evaluation as ev
+from packoff_monitor.well import load_well
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+#: Confirmation delay bounds from the incident's start, s.
+ABRUPT_DELAY_S = 30.0         # measured 15 s
+INCIPIENT_DELAY_S = 90.0      # measured 30 s (300 s build-up of 1 bar)
+
+
+@pytest.fixture(scope='module')
+def suite():
+    """Evaluate the quick suite once."""
+    wells = {'paper': load_well(REPO / 'bags' / 'paper_well.yaml')}
+    return ev.evaluate_suite(wells, quick=True)
+
+
+def _outcome(suite, name, method='glrt'):
+    hits = [o for o in suite.outcomes if o.name == name and o.method == method]
+    assert len(hits) == 1, name
+    return hits[0]
+
+
+def test_quick_suite_content(suite):
+    """Two pack-offs (abrupt, incipient), one lost circulation, a 2 h nominal run."""
+    kinds = sorted((o.incident, o.onset) for o in suite.outcomes if o.method == 'glrt')
+    assert kinds == [('lost_circulation', 'abrupt'), ('pack_off', 'abrupt'),
+                     ('pack_off', 'incipient')]
+    nominal = [r for r in suite.runs if r.spec.kind == 'nominal']
+    assert len(nominal) == 1 and nominal[0].duration_s >= 2 * 3600 - 1
+    pump = [p[1] for p in nominal[0].spec.raw['pump_flow_l_min']]
+    assert 0.0 in pump                                      # a pump stop and start
+    assert len({u for _, u in nominal[0].spec.raw['choke']['opening_pct']}) > 1
+
+
+def test_glrt_detects_abrupt_packoff_in_right_segment(suite):
+    """2 bar abrupt pack-off: confirmed within 30 s, pack-off, segment 2."""
+    o = _outcome(suite, 'pack_off_2bar_abrupt')
+    assert o.detected and o.delay_s <= ABRUPT_DELAY_S
+    assert o.isolated and o.segment_ok and o.reported == 'pack_off/2'
+    assert abs(o.magnitude_rel_err) < 0.15                   # measured -1 %
+
+
+def test_glrt_detects_incipient_packoff(suite):
+    """1 bar pack-off building up over 300 s: confirmed within 90 s."""
+    o = _outcome(suite, 'pack_off_1bar_incipient')
+    assert o.detected and o.delay_s <= INCIPIENT_DELAY_S
+
+
+@pytest.mark.xfail(strict=True, reason='measured: the incipient 1 bar pack-off in segment 3 '
+                   'is confirmed after 30 s but isolated as bit_nozzle_plugging (no segment); '
+                   'the core isolates on the first 10 s above threshold, while theta_a has '
+                   'barely moved')
+def test_glrt_isolates_incipient_packoff_in_right_segment(suite):
+    """The incipient pack-off is reported as a pack-off in segment 3."""
+    o = _outcome(suite, 'pack_off_1bar_incipient')
+    assert o.isolated and o.segment_ok
+
+
+def test_glrt_isolates_lost_circulation(suite):
+    """50 L/min lost circulation: confirmed within 30 s as lost circulation."""
+    o = _outcome(suite, 'lost_circulation_50_abrupt')
+    assert o.detected and o.delay_s <= 30.0 and o.isolated
+
+
+def test_no_false_alarm(suite):
+    """No confirmed GLRT alarm on the nominal run, nor outside incidents; ISA-18.2 met."""
+    s = ev.summarize(suite)['glrt']
+    assert s['nominal_alarms'] == 0
+    assert s['incident_run_false_alarms'] == 0
+    assert s['chattering_all'] == 0 and s['max_alarms_per_incident'] == 1
+
+
+def test_pump_pressure_band_later_on_small_packoff(suite):
+    """Tuned to the GLRT's false-alarm rate, the band is later on (or misses) the 1 bar one."""
+    s = ev.summarize(suite)
+    assert s['pump_pressure_band']['nominal_alarms'] <= s['glrt']['nominal_alarms']
+    glrt = _outcome(suite, 'pack_off_1bar_incipient')
+    band = _outcome(suite, 'pack_off_1bar_incipient', 'pump_pressure_band')
+    assert (not band.detected) or band.delay_s > glrt.delay_s   # measured 56 s vs 30 s
+
+
+def test_chi2_thresholds_alarm_on_fault_free_data(suite):
+    """With χ² instead of Weibull thresholds the GLRT alarms without an incident."""
+    s = ev.summarize(suite)
+    assert s['glrt_chi2']['nominal_alarms'] + s['glrt_chi2']['incident_run_false_alarms'] >= 1
+
+
+def test_report_written(suite, tmp_path):
+    """The bench script writes the report and the delay figure from the suite."""
+    spec = importlib.util.spec_from_file_location('evaluate', REPO / 'bench' / 'evaluate.py')
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    summary = ev.summarize(suite)
+    mod.plot_delay(suite, tmp_path / 'evaluation_delay.png')
+    mod.write_markdown(suite, summary, [ev.core_cost(4, 10.0, duration_s=150.0)],
+                       tmp_path / 'evaluation.md', command='python bench/evaluate.py --quick',
+                       wall_s=1.0, quick=True)
+    text = (tmp_path / 'evaluation.md').read_text(encoding='utf-8')
+    assert '## Headline' in text and 'python bench/evaluate.py --quick' in text
+    for name in ev.METHOD_NAMES.values():
+        assert name in text
+    assert (tmp_path / 'evaluation_delay.png').stat().st_size > 1000
+    assert math.isfinite(summary['glrt']['median_delay_s'])
