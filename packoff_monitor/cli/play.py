@@ -45,9 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='publish /clock (rosgraph_msgs/Clock) with the log times')
     p.add_argument('--start', type=float, default=0.0, metavar='S',
                    help="start S seconds after the bag's first message (default 0)")
-    p.add_argument('--tail-s', type=float, default=2.0, metavar='S',
-                   help='with --clock: move the clock on by S s after the last message '
-                        '(default 2)')
+    p.add_argument('--tail-s', type=float, default=12.0, metavar='S',
+                   help='with --clock: move the clock on by S s after the last message, so '
+                        'that the observer forms its last samples (default 12)')
     p.add_argument('--remap', action='append', default=[], metavar='FROM:=TO',
                    help="publish the bag's topic FROM as TO (repeatable)")
     p.add_argument('--wait-subscribers', type=int, default=0, metavar='N',

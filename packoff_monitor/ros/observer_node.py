@@ -20,6 +20,7 @@ elements are the observer's labels
 """
 
 import math
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
@@ -88,7 +89,8 @@ class ObserverNode(Node):
         self._sim = bool(self.get_parameter('use_sim_time').value)
         period_ns = int(round(1e9 / p['sample_rate_hz']))
         self._sampler = Sampler(len(self._channels), period_ns, sim=self._sim,
-                                delay_ns=int(round(p['sim_sample_delay_s'] * 1e9)))
+                                delay_ns=int(round(p['sim_sample_delay_s'] * 1e9)),
+                                silence_ns=int(round(p['sim_silence_s'] * 1e9)))
         self._inputs = [_Input(c.topic) for c in self._channels]
         self._n_samples = 0
         self._n_valid = 0
@@ -110,9 +112,12 @@ class ObserverNode(Node):
                 msg_type, ch.topic, self._make_callback(j, ch.msgtype == FLUID_PRESSURE), qos,
                 raw=True, event_callbacks=quiet_subscription()))
         if self._sim:
-            # Best effort matches any /clock publisher (ros2 bag play's is best effort).
+            # Reliable: a lost clock message would move data into the wrong sample.
+            # ros2 bag play publishes /clock best effort: set clock_best_effort there.
             clock_qos = QoSProfile(depth=max(10000, p['input_queue_depth']),
-                                   reliability=ReliabilityPolicy.BEST_EFFORT)
+                                   reliability=(ReliabilityPolicy.BEST_EFFORT
+                                                if p['clock_best_effort']
+                                                else ReliabilityPolicy.RELIABLE))
             self._clock_sub = self.create_subscription(
                 ClockMsg, '/clock', self._on_clock, clock_qos,
                 event_callbacks=quiet_subscription())
@@ -138,7 +143,7 @@ class ObserverNode(Node):
             try:
                 value = decode(raw)
                 if sim:
-                    sampler.push(j, info['source_timestamp'], value)
+                    sampler.push(j, info['source_timestamp'], value, time.monotonic_ns())
                     inp.last_rx_ns = sampler.clock_ns
                 else:
                     now_ns = clock.now().nanoseconds
@@ -181,7 +186,7 @@ class ObserverNode(Node):
     def _advance(self, now_ns) -> None:
         """Form the due samples, run the observer, publish the estimates."""
         sampler = self._sampler
-        for t_ns, values in sampler.ready(now_ns):
+        for t_ns, values in sampler.ready(now_ns, time.monotonic_ns()):
             t_s = (t_ns - sampler.start_ns) * 1e-9
             est = self._observer.update(RigSample.from_vector(t_s, values))
             self._n_samples += 1

@@ -74,11 +74,17 @@ OBSERVER = COMMON + (
     ParamSpec('input_best_effort', False,
               'subscribe to the rig topics best effort (matches any publisher) instead of '
               'reliable'),
-    ParamSpec('input_queue_depth', 1000,
+    ParamSpec('input_queue_depth', 10000,
               'history depth of each rig topic subscription, messages', 1, 1000000),
-    ParamSpec('sim_sample_delay_s', 1.0,
-              'with use_sim_time: a sample at t is formed once /clock passes t + this, '
-              's of sim time', 0.0, 60.0),
+    ParamSpec('clock_best_effort', False,
+              'with use_sim_time: subscribe to /clock best effort (needed for ros2 bag play, '
+              'whose /clock is best effort) instead of reliable'),
+    ParamSpec('sim_silence_s', 5.0,
+              'with use_sim_time: an input silent this long no longer holds samples back '
+              '(with sim_sample_delay_s), s of wall time', 0.0, 600.0),
+    ParamSpec('sim_sample_delay_s', 10.0,
+              'with use_sim_time: a sample at t waits for every input to deliver a newer '
+              'message, but at most until /clock passes t + this, s of sim time', 0.0, 600.0),
 )
 
 #: Detector parameters (the DetectorConfig fields, the baseline and the services).

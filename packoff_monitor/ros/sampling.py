@@ -15,9 +15,15 @@ Two ways of knowing "at or before t" are supported by :class:`Sampler`:
   its DDS *source timestamp* (the publisher's wall time of writing it), and
   so is each clock message. A player publishes ``/clock`` = T just before
   the messages logged at T, so a value belongs to sample t_k exactly when it
-  was written before the first clock message with a time beyond t_k. Sample
-  t_k is formed once the clock has passed t_k + ``delay_ns``, which leaves
-  the executor that long (in sim time) to deliver late messages.
+  was written before the first clock message with a time beyond t_k (call
+  its source time C_k). A reliable topic delivers one writer's messages in
+  order, so once every channel has delivered a message written at or after
+  C_k, nothing more can arrive for sample t_k and it is formed, however late
+  the executor or a DDS retransmission delivered the messages. A channel
+  that stays silent would hold every sample back; a sample is therefore
+  also formed once the clock has passed t_k + ``delay_ns`` *and* every
+  channel it still waits for has been silent for ``silence_ns`` of wall
+  time (a channel that is merely late keeps delivering).
 """
 
 from collections import deque
@@ -81,9 +87,13 @@ class Sampler:
         Grid period, ns (1e9 / sample_rate_hz, rounded).
     sim : bool
         Sim-time mode (see the module docstring); else live mode.
+    silence_ns : int
+        Sim mode only: wall time without a message after which a channel
+        no longer holds samples back (with ``delay_ns``), ns.
     delay_ns : int
-        Sim mode only: how far (sim time) the clock must pass a grid instant
-        before its sample is formed, ns.
+        Sim mode only: a sample is formed at the latest once the clock has
+        passed its time by this much, even if a channel has not delivered a
+        newer message, ns.
 
     Notes
     -----
@@ -93,10 +103,12 @@ class Sampler:
     the first value was written (the latest clock written before it).
     """
 
-    def __init__(self, n_channels: int, period_ns: int, *, sim: bool, delay_ns: int = 0):
+    def __init__(self, n_channels: int, period_ns: int, *, sim: bool, delay_ns: int = 0,
+                 silence_ns: int = 0):
         """Set up an empty sampler."""
         if period_ns <= 0:
             raise ValueError('period_ns must be > 0')
+        self.silence_ns = int(silence_ns)
         self.n_channels = int(n_channels)
         self.period_ns = int(period_ns)
         self.sim = bool(sim)
@@ -106,6 +118,8 @@ class Sampler:
     def reset(self) -> None:
         """Forget every value, the clock and the grid."""
         self._holds = [ChannelHold() for _ in range(self.n_channels)]
+        self._last_key = [-1] * self.n_channels   # newest key received per channel
+        self._last_wall = [None] * self.n_channels  # wall time of the last message, ns
         self._clocks = deque(maxlen=ChannelHold.MAX_ITEMS)   # (source_ns, clock_ns)
         self._first_key = None          # key of the first value received
         self.start_ns = None            # t_0
@@ -119,13 +133,17 @@ class Sampler:
             return None
         return self.start_ns + self._k * self.period_ns
 
-    def push(self, channel: int, key_ns: int, value: float) -> None:
+    def push(self, channel: int, key_ns: int, value: float, wall_ns: int = 0) -> None:
         """Record ``value`` of ``channel``.
 
         ``key_ns`` is the receipt time on the node clock (live mode) or the
-        DDS source timestamp (sim mode), ns.
+        DDS source timestamp (sim mode), ns; ``wall_ns`` the receipt time on
+        a monotonic wall clock (sim mode), ns.
         """
         self._holds[channel].push(int(key_ns), float(value))
+        self._last_wall[channel] = wall_ns
+        if key_ns > self._last_key[channel]:
+            self._last_key[channel] = int(key_ns)
         if self._first_key is None:
             self._first_key = int(key_ns)
             if not self.sim:
@@ -174,7 +192,15 @@ class Sampler:
             clocks.popleft()
         return clocks[0][0] if clocks else None
 
-    def ready(self, now_ns: int = None) -> list:
+    def _silent(self, bound: int, wall_ns) -> bool:
+        """True if every channel not yet past ``bound`` has been silent long enough."""
+        for key, wall in zip(self._last_key, self._last_wall):
+            if key < bound and wall is not None and (
+                    wall_ns is None or wall_ns - wall < self.silence_ns):
+                return False
+        return True
+
+    def ready(self, now_ns: int = None, wall_ns: int = None) -> list:
         """Form every sample that can be formed now.
 
         Parameters
@@ -182,6 +208,8 @@ class Sampler:
         now_ns : int
             Live mode: the node clock now, ns. Ignored in sim mode (the
             latest clock message is used).
+        wall_ns : int
+            Sim mode: the monotonic wall clock now, ns (for ``silence_ns``).
 
         Returns
         -------
@@ -196,10 +224,11 @@ class Sampler:
             limit = self.clock_ns - self.delay_ns
             while True:
                 t = self.start_ns + self._k * self.period_ns
-                if t > limit:
-                    break
                 bound = self._bound_sim(t)
                 if bound is None:
+                    break
+                if min(self._last_key) < bound and (
+                        t > limit or not self._silent(bound, wall_ns)):
                     break
                 values = np.array([h.value_before(bound, inclusive=False)
                                    for h in self._holds])

@@ -1,0 +1,342 @@
+"""The observer and detector nodes as an operator runs them, over real DDS.
+
+Node processes are started with ``python -m packoff_monitor NAME``; bags are
+replayed with ``play --clock`` at 50x with ``use_sim_time``. Each test has
+its own ROS_DOMAIN_ID and localhost discovery, and every wait has a
+deadline (no sleeps to synchronise). The reference is the offline pipeline
+(:func:`packoff_monitor.core.pipeline.diagnose`, what ``review`` runs) on
+the same bag: same incidents and segments, confirmation within 2 s.
+"""
+
+import itertools
+import signal
+import subprocess
+import sys
+
+from packoff_monitor import bagio
+from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
+from packoff_monitor.core.pipeline import diagnose
+from packoff_monitor.ros import harness
+from packoff_monitor.well import load_well
+import pytest
+from std_srvs.srv import Trigger
+
+REPO = harness.REPO
+WELL = REPO / 'bags' / 'paper_well.yaml'
+RATE = 50.0
+_DOMAINS = itertools.count(40)
+
+SHORT_SCENARIO = f"""\
+description: one pack-off in segment 2 after a short fault-free interval
+well: {WELL}
+duration_s: 1300.0
+sample_rate_hz: 10.0
+seed: 7
+noise: {{relative_std: 0.001, reference_s: [100.0, 700.0]}}
+pump_flow_l_min: 1000.0
+backpressure_pump_flow_l_min: 0.0
+choke: {{opening_pct: 50.0}}
+incidents:
+  - {{name: pack_off_1, type: pack_off, depth_m: 1600.0, start_s: 800.0, ramp_s: 60.0,
+     hold_s: 200.0, release_s: 60.0, pressure_drop_pa: 3.0e+5}}
+"""
+SHORT_BASELINE_S = [100.0, 700.0]
+
+
+def run_tool(*args, timeout=300):
+    """Run ``python -m packoff_monitor ARGS`` to completion."""
+    return subprocess.run([sys.executable, '-m', 'packoff_monitor'] + [str(a) for a in args],
+                          cwd=str(REPO), env=harness.node_env(0), capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.fixture(scope='module')
+def calibration(tmp_path_factory):
+    """A calibration fitted on the bundled flow sweep."""
+    out = tmp_path_factory.mktemp('cal') / 'calibration.yaml'
+    proc = run_tool('calibrate', REPO / 'bags' / 'calibration_sweep', '--well', WELL,
+                    '--out', out)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+@pytest.fixture(scope='module')
+def short_bag(tmp_path_factory):
+    """A 1300 s simulated bag with one pack-off in segment 2 at 800 s."""
+    d = tmp_path_factory.mktemp('short')
+    scenario = d / 'short.scenario.yaml'
+    scenario.write_text(SHORT_SCENARIO, encoding='utf-8')
+    proc = run_tool('simulate', scenario, '--out', d / 'short')
+    assert proc.returncode == 0, proc.stderr
+    return d / 'short'
+
+
+def offline_events(bag, calibration, interval):
+    """(event, t_s, incident, segment) of the offline diagnosis of ``bag``."""
+    well = load_well(WELL)
+    model = HydraulicsModel(well, Calibration.load(calibration))
+    series = bagio.read_rig_series(bag, well.n_annulus)
+    diag = diagnose(series, model, baseline_interval_s=tuple(interval))
+    return [(e.event, e.t_s, e.incident, e.segment) for e in diag.events], series.t_s[-1]
+
+
+class Rig:
+    """Observer + detector processes and a watcher on one domain."""
+
+    def __init__(self, tmp_path, calibration, **params):
+        """Write the params file and start the watcher (nodes start with :meth:`start`)."""
+        self.domain = next(_DOMAINS)
+        self.tmp = tmp_path
+        values = {'well_file': str(WELL), 'calibration_file': str(calibration),
+                  'use_sim_time': True, 'input_queue_depth': 100000}
+        values.update(params)
+        self.params = harness.write_params(tmp_path / f'params_{self.domain}.yaml', values)
+        self.watcher = harness.Watcher(self.domain)
+        self.procs = {}
+        self._n = 0
+
+    def start(self, name, *extra):
+        """Start node ``name`` ('observer' or 'detector') with the params file."""
+        self._n += 1
+        log = self.tmp / f'{name}_{self._n}.log'
+        self.procs[name] = harness.start(name, ['--ros-args', '--params-file', self.params]
+                                         + list(extra), domain_id=self.domain, log_path=log)
+        return self.procs[name]
+
+    def wait_ready(self, names=('observer', 'detector'), timeout_s=30.0):
+        """Wait until each named node published its /diagnostics."""
+        prefix = {'observer': 'packoff_monitor/observer', 'detector': 'packoff_monitor/detector'}
+
+        def ready():
+            seen = {s.name for s in self.watcher.diagnostics}
+            return all(any(n.startswith(prefix[k]) for n in seen) for k in names)
+        self.watcher.diagnostics.clear()
+        assert self.watcher.spin_until(ready, timeout_s, self.procs.values()), self.logs()
+
+    def play(self, bag, *extra, timeout_s=600.0):
+        """Play ``bag`` at RATE with /clock; wait for play to end; return it."""
+        log = self.tmp / f'play_{self.domain}_{self._n}.log'
+        proc = harness.start('play', [bag, '--rate', RATE, '--clock', '--wait-subscribers', 1,
+                                      '--queue-depth', 100000] + list(extra),
+                             domain_id=self.domain, log_path=log)
+        self.procs['play'] = proc
+        ok = self.watcher.spin_until(lambda: proc.poll() is not None, timeout_s)
+        assert ok and proc.returncode == 0, log.read_text()
+        return proc
+
+    def wait_time(self, t_s, timeout_s=120.0):
+        """Wait until the detector reports estimate time >= ``t_s`` on /diagnostics."""
+        def reached():
+            for s in reversed(self.watcher.diagnostics):
+                if s.name == 'packoff_monitor/detector/estimates':
+                    v = harness.status_values(s).get('time_s')
+                    return bool(v) and float(v) >= t_s
+            return False
+        assert self.watcher.spin_until(reached, timeout_s, [self.procs['detector']]), \
+            self.logs()
+
+    def stop(self, name, sig=signal.SIGINT):
+        """Stop a node; return its exit code."""
+        return harness.stop(self.procs.pop(name), sig)
+
+    def logs(self) -> str:
+        """The nodes' logs, for assertion messages."""
+        return '\n'.join(p.read_text()[-3000:] for p in sorted(self.tmp.glob('*.log')))
+
+    def close(self):
+        """Stop every process and the watcher."""
+        for name in list(self.procs):
+            self.stop(name)
+        self.watcher.close()
+
+
+@pytest.fixture
+def rig_factory(tmp_path, calibration):
+    """Make :class:`Rig` objects that are torn down after the test."""
+    made = []
+
+    def make(**params):
+        rig = Rig(tmp_path, calibration, **params)
+        made.append(rig)
+        return rig
+    yield make
+    for rig in made:
+        rig.close()
+
+
+def assert_same_diagnosis(online, offline, end_s):
+    """Same raised incidents and segments; confirmation within 2 s of sim time."""
+    raised_on = [e for e in online if e[0] == 'raised']
+    raised_off = [e for e in offline if e[0] == 'raised' and e[1] <= end_s]
+    assert [(e[2], e[3]) for e in raised_on] == [(e[2], e[3]) for e in raised_off], \
+        (online, offline)
+    for a, b in zip(raised_on, raised_off):
+        assert abs(a[1] - b[1]) <= 2.0, (a, b)
+    cleared_on = [e[1] for e in online if e[0] == 'cleared']
+    cleared_off = [e[1] for e in offline if e[0] == 'cleared' and e[1] <= end_s]
+    assert len(cleared_on) == len(cleared_off), (online, offline)
+    for a, b in zip(cleared_on, cleared_off):
+        assert abs(a - b) <= 2.0
+
+
+def test_replay_gives_the_offline_diagnosis(rig_factory, short_bag, calibration):
+    rig = rig_factory(baseline_learn_s=SHORT_BASELINE_S)
+    rig.watcher.watch_estimates()
+    rig.start('observer')
+    rig.start('detector')
+    rig.wait_ready()
+    rig.play(short_bag)
+    offline, end_s = offline_events(short_bag, calibration, SHORT_BASELINE_S)
+    rig.wait_time(end_s)
+    w = rig.watcher
+    assert_same_diagnosis(w.events(), offline, end_s)
+    assert [e[2:4] for e in w.events() if e[0] == 'raised'] == [('pack_off', 2)]
+    # Estimates: the layout names every element; one per sample, none lost.
+    msg = w.estimates[-1][1]
+    labels = msg.layout.dim[0].label.split(',')
+    assert labels[-3:] == ['time_s', 'valid', 'start_time_s']
+    assert msg.layout.dim[0].size == msg.layout.dim[0].stride == len(msg.data) == len(labels)
+    times = [m.data[-3] for _, m in w.estimates]
+    assert times[0] == 0.0 and len(times) >= 13000
+    assert all(abs(b - a - 0.1) < 1e-6 for a, b in zip(times, times[1:]))
+    # Location: segment 2 with its depths while the pack-off was active.
+    located = [harness.status_values(s) for _, s in w.locations
+               if harness.status_values(s)['segment'] == '2']
+    assert located, [s.message for _, s in w.locations]
+    assert float(located[0]['segment_bottom_m']) == 1980.0
+    assert float(located[0]['segment_top_m']) == 1230.0
+    assert w.magnitudes and max(m for _, m in w.magnitudes) > 1.0e5
+    # Alarm content (SPEC.md).
+    raised = [s for _, s in w.alarms if s.level == b'\x02']
+    assert raised, 'no ERROR alarm seen'
+    v = harness.status_values(raised[0])
+    for key in ('incident', 'segment', 'segment_top_m', 'segment_bottom_m', 'magnitude_pa',
+                'g', 'h', 'onset_time', 'acknowledged'):
+        assert key in v
+    assert raised[0].name == 'packoff_monitor/incident'
+    assert raised[0].message.startswith('PACK-OFF in annulus segment 2 (1980-1230 m)')
+    assert '\n' not in raised[0].message
+    # Health: one status per concern, hardware_id set.
+    names = {s.name for s in w.diagnostics}
+    assert 'packoff_monitor/observer' in names
+    assert 'packoff_monitor/observer/input/rig/pump_pressure' in names
+    assert 'packoff_monitor/detector/baseline' in names
+    assert all(s.hardware_id for s in w.diagnostics)
+    # A late subscriber gets the current state at once (transient local).
+    late = harness.Watcher(rig.domain)
+    try:
+        assert late.spin_until(lambda: late.alarms and late.locations, 10.0)
+        assert late.alarms[0][1].name == 'packoff_monitor/incident'
+    finally:
+        late.close()
+
+
+def test_learn_baseline_service_acknowledge_and_restart(rig_factory, short_bag, tmp_path):
+    baseline = tmp_path / 'baseline.yaml'
+    rig = rig_factory(baseline_file=str(baseline), learn_baseline_on_start=False,
+                      baseline_learn_duration_s=500.0)
+    rig.start('observer')
+    rig.start('detector')
+    rig.wait_ready()
+    resp = rig.watcher.call(Trigger, 'packoff/learn_baseline')
+    assert resp is not None and resp.success, resp
+    rig.play(short_bag)
+    rig.wait_time(1290.0)
+    assert baseline.exists(), rig.logs()
+    raised = [e for e in rig.watcher.events() if e[0] == 'raised']
+    assert [e[2:4] for e in raised] == [('pack_off', 2)], rig.watcher.events()
+    # No active alarm at the end: acknowledge refuses.
+    resp = rig.watcher.call(Trigger, 'packoff/acknowledge')
+    assert resp is not None and not resp.success
+    # Restart both nodes: the persisted baseline is used, no new learning.
+    assert rig.stop('detector') == 0
+    assert rig.stop('observer') == 0
+    rig.watcher.alarms.clear()
+    rig.start('observer')
+    rig.start('detector')
+    rig.wait_ready()
+    base = [s for s in rig.watcher.diagnostics if s.name == 'packoff_monitor/detector/baseline']
+    assert base and base[-1].level == b'\x00' and 'loaded from' in base[-1].message
+    rig.play(short_bag, '--start', 600)
+    rig.wait_time(600.0)
+    raised = [e for e in rig.watcher.events() if e[0] == 'raised']
+    assert [e[2:4] for e in raised] == [('pack_off', 2)], rig.watcher.events()
+
+
+def test_acknowledge_active_alarm(rig_factory, short_bag, tmp_path, calibration):
+    """Acknowledge while the pack-off is confirmed: the alarm says so."""
+    well = load_well(WELL)
+    model = HydraulicsModel(well, Calibration.load(calibration))
+    series = bagio.read_rig_series(short_bag, well.n_annulus)
+    base = diagnose(series, model, baseline_interval_s=tuple(SHORT_BASELINE_S)).baseline
+    path = tmp_path / 'offline_baseline.yaml'
+    base.save(path)
+    rig = rig_factory(baseline_file=str(path))
+    rig.start('observer')
+    rig.start('detector')
+    rig.wait_ready()
+    log = tmp_path / 'play_ack.log'
+    play = harness.start('play', [short_bag, '--rate', 10, '--clock', '--start', 700,
+                                  '--wait-subscribers', 1], domain_id=rig.domain,
+                         log_path=log)
+    rig.procs['play'] = play
+    w = rig.watcher
+    assert w.spin_until(lambda: any(s.level == b'\x02' for _, s in w.alarms), 120.0,
+                        [play]), rig.logs()
+    resp = w.call(Trigger, 'packoff/acknowledge')
+    assert resp is not None and resp.success and 'PACK-OFF' in resp.message
+    assert w.spin_until(lambda: harness.status_values(w.alarms[-1][1])['acknowledged']
+                        == 'true', 10.0)
+
+
+def test_full_paper_bag_matches_review(rig_factory, calibration):
+    bag = REPO / 'bags' / 'paper_packoff'
+    rig = rig_factory()
+    rig.start('observer')
+    rig.start('detector')
+    rig.wait_ready()
+    rig.play(bag)
+    offline, end_s = offline_events(bag, calibration, (300.0, 2400.0))
+    rig.wait_time(end_s, timeout_s=180.0)
+    online = rig.watcher.events()
+    assert_same_diagnosis(online, offline, end_s)
+    assert [e[2:4] for e in online if e[0] == 'raised'] == [
+        ('pack_off', 1), ('pack_off', 2), ('pack_off', 3)]
+
+
+@pytest.mark.parametrize('name', ['observer', 'detector'])
+@pytest.mark.parametrize('args, expect', [
+    (None, None),
+    (['-p', 'calibration_file:=/nonexistent/cal.yaml'], '/nonexistent/cal.yaml'),
+    ([], "'well_file' is required"),
+    (['-p', 'sample_rate_hz:=10'], "'sample_rate_hz' must be a floating-point number"),
+])
+def test_bad_parameters_are_refused_in_one_line(name, args, expect, calibration, tmp_path):
+    domain = next(_DOMAINS)
+    base = [] if expect == "'well_file' is required" else [
+        '-p', f'well_file:={WELL}', '-p', f'calibration_file:={calibration}']
+    if args is None:
+        # Out of range: sample_rate_hz (both nodes), p_fa (the detector's).
+        args, expect = ((['-p', 'sample_rate_hz:=0.0'], "'sample_rate_hz' = 0.0 is out of range")
+                        if name == 'observer' else
+                        (['-p', 'p_fa:=2.0'], "'p_fa' = 2.0 is out of range"))
+    proc = subprocess.run([sys.executable, '-m', 'packoff_monitor', name, '--ros-args']
+                          + base + args, cwd=str(REPO), env=harness.node_env(domain),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0
+    assert 'Traceback' not in proc.stderr + proc.stdout
+    lines = [x for x in proc.stderr.splitlines() if 'error' in x]
+    assert len(lines) == 1 and expect in lines[0], proc.stderr
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_ends_nodes_cleanly(rig_factory, sig):
+    rig = rig_factory()
+    obs = rig.start('observer')
+    det = rig.start('detector')
+    rig.wait_ready()
+    assert rig.stop('observer', sig) == 0
+    assert rig.stop('detector', sig) == 0
+    for proc in (obs, det):
+        text = open(proc.log_path, encoding='utf-8').read()
+        assert 'Traceback' not in text, text
