@@ -16,8 +16,8 @@ samples; see :mod:`packoff_monitor.ros.sampling`); after the last message the
 clock is moved on by ``--tail-s`` so that the last samples are formed.
 
 With ``--wait-subscribers N``, playing starts only once every rig input topic
-of the bag (and ``/clock``) has at least N matched subscriptions, or fails
-after ``--wait-s``. Exits 0 at the end of the bag.
+of the bag (or each ``--wait-topic``), and ``/clock``, has at least N matched
+subscriptions, or fails after ``--wait-s``. Exits 0 at the end of the bag.
 """
 
 import argparse
@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="publish the bag's topic FROM as TO (repeatable)")
     p.add_argument('--wait-subscribers', type=int, default=0, metavar='N',
                    help='wait until each rig topic (and /clock) has N subscribers (default 0)')
+    p.add_argument('--wait-topic', action='append', default=[], metavar='TOPIC',
+                   help="with --wait-subscribers: wait on this bag topic (repeatable) instead "
+                        'of every rig topic')
     p.add_argument('--wait-s', type=float, default=10.0, metavar='S',
                    help='give up waiting for subscribers after S s (default 10)')
     p.add_argument('--queue-depth', type=int, default=10000, metavar='N',
@@ -163,7 +166,11 @@ def play(args) -> dict:
     try:
         player = Player(node, topics, remap, args.clock, args.queue_depth)
         if args.wait_subscribers:
-            player.wait_for_subscribers(rig_topics, args.wait_subscribers, args.wait_s)
+            wait_on = [_absolute(t) for t in args.wait_topic] or rig_topics
+            for t in wait_on:
+                if t not in topics:
+                    raise PackoffError(f'--wait-topic: topic {t} is not in {args.bag}')
+            player.wait_for_subscribers(wait_on, args.wait_subscribers, args.wait_s)
         rate = args.rate
         n = 0
         last_clock = None
