@@ -425,8 +425,14 @@ class Detector:
     ``significance_sigma`` fault-free standard deviations, and no component
     with a non-zero entry may have moved significantly against it (a
     pack-off's rising θ̂_a rules out lost circulation and gas influx, whatever
-    a pressure transient does to Δq̂). The incident
-    reported at confirmation is the majority over the run above threshold.
+    a pressure transient does to Δq̂). The incident reported at confirmation
+    is the majority of the *plausible* isolations over the run above
+    threshold (samples where no incident is plausible yet - the change is
+    still small - do not vote; if none voted, the best score of the current
+    sample is taken). While the alarm is active and the run continues, the
+    type is revised to the run's majority once that has more than
+    2 × ``confirm_samples`` votes, and a pack-off's segment to the majority
+    segment; the ``raised`` event keeps the type at confirmation.
     *Localization (eq. 12-13)* does the same on Θ_I with Υ_I = I; the
     segment is the majority over the run's pack-off samples.
 
@@ -469,6 +475,7 @@ class Detector:
         self._lookback = max(1, int(round(config.change_lookback_s / self._dt)))
         self._a_mag = 1.0 - math.exp(-self._dt / config.magnitude_time_constant_s)
         self._a_q = 1.0 - math.exp(-1.0 / config.window_samples)
+        self._last_plausible = False
         self._k1_a = float(model.k1_pa[2])
         self._k2_a = float(model.k2_pa_s2_m6[2])
         self._learning = None
@@ -609,9 +616,8 @@ class Detector:
         moved = z[:, None] * signs
         plausible = (np.all(~self._major | (moved > sig), axis=0)
                      & np.all((signs == 0) | (moved > -sig), axis=0))
-        cand = np.where(plausible, scores, -np.inf)
-        if not np.any(np.isfinite(cand)):
-            cand = scores
+        self._last_plausible = bool(np.any(plausible))
+        cand = np.where(plausible, scores, -np.inf) if self._last_plausible else scores
         return INCIDENTS[int(np.argmax(cand))]
 
     def localize(self, delta_i) -> int:
@@ -718,21 +724,35 @@ class Detector:
                 self._counts, self._seg_counts = {}, {}
             self._run += 1
             incident = self.isolate(delta_d)
-            self._counts[incident] = self._counts.get(incident, 0) + 1
+            if self._last_plausible:
+                self._counts[incident] = self._counts.get(incident, 0) + 1
             if incident == 'pack_off':
                 segment = self.localize(delta_i)
-                self._seg_counts[segment] = self._seg_counts.get(segment, 0) + 1
+                if self._last_plausible:
+                    self._seg_counts[segment] = self._seg_counts.get(segment, 0) + 1
         elif not above:
             self._run = 0
         if self._active is None:
             if self._run >= cfg.confirm_samples:
-                inc = max(self._counts, key=self._counts.get)
+                inc = max(self._counts, key=self._counts.get) if self._counts else incident
                 seg = (max(self._seg_counts, key=self._seg_counts.get)
-                       if inc == 'pack_off' and self._seg_counts else None)
+                       if inc == 'pack_off' and self._seg_counts else segment)
+                if inc != 'pack_off':
+                    seg = None
                 self._active = {'incident': inc, 'segment': seg, 'onset': self._onset}
                 self._quiet = 0
                 event = 'raised'
         else:
+            if above and not holding and self._counts:
+                # Revise the type (and segment) while active: the majority of the
+                # plausible isolations of this run.
+                act = self._active
+                inc = max(self._counts, key=self._counts.get)
+                if inc != act['incident'] and self._counts[inc] > 2 * cfg.confirm_samples:
+                    act['incident'] = inc
+                    act['segment'] = None
+                if act['incident'] == 'pack_off' and self._seg_counts:
+                    act['segment'] = max(self._seg_counts, key=self._seg_counts.get)
             if low:
                 self._quiet += 1
             elif above:
