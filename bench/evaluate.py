@@ -85,6 +85,8 @@ def plot_delay(suite, path: Path) -> None:
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+    colors = dict(zip(ev.METHODS, ('C0', 'C1', 'C3', 'C4')))
     marks = {'glrt': 'o', 'glrt_chi2': 's', 'pump_pressure_band': '^', 'cusum_theta_a': 'v'}
     po = [o for o in suite.outcomes if o.incident == 'pack_off']
     finite = [o.delay_s for o in po if o.detected]
@@ -98,16 +100,24 @@ def plot_delay(suite, path: Path) -> None:
             det = np.array([o.detected for o in sel], dtype=bool)
             if len(sel) == 0:
                 continue
-            line = ax.scatter(x[det], y[det], marker=marks[m], s=22, alpha=0.75,
-                              label=f'{ev.METHOD_NAMES[m]} ({det.sum()}/{len(sel)})')
-            ax.scatter(x[~det], y[~det], marker='x', s=22, alpha=0.75,
-                       color=line.get_facecolor()[0] if len(x[det]) else None)
+            color = colors[m]
+            ax.scatter(x[det], y[det], marker=marks[m], s=22, alpha=0.75, color=color,
+                       label=f'{ev.METHOD_NAMES[m]} ({det.sum()}/{len(sel)})')
+            ax.scatter(x[~det], y[~det], marker='x', s=22, alpha=0.75, color=color)
         ax.axhline(top, color='0.6', lw=0.6, ls=':')
-        ax.text(0.45, top * 1.03, 'missed / masked (x)', fontsize=7, color='0.4')
+        ax.text(0.42, top * 1.05, 'missed or masked (x)', fontsize=7, color='0.4')
         ax.set_xscale('log')
         ax.set_yscale('log')
         ax.set_xticks([0.5, 1, 2, 3, 5])
         ax.set_xticklabels(['0.5', '1', '2', '3', '5'])
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.yaxis.set_major_formatter(ScalarFormatter())
+        ax.yaxis.set_minor_formatter(NullFormatter())
+        ax.set_xlim(0.4, 6.5)
+        ax.set_ylim(top=top * 1.3)
+        yt = [v for v in (5, 10, 20, 30, 60, 100, 200, 300, 600, 1000, 2000) if v < top]
+        ax.set_yticks(yt)
+        ax.set_yticklabels([str(v) for v in yt])
         ramp = ev.TIMING[onset]['ramp_s']
         ax.set_title(f'{onset} pack-offs (build-up {ramp:.0f} s), all wells and noise')
         ax.set_xlabel('pack-off pressure drop at the nominal flow, bar')
@@ -264,6 +274,20 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
         row.append(', '.join(f'{n} × {c}' for c, n in ranked) or '–')
         L.append('| ' + ' | '.join(row) + ' |')
     L.append('')
+    L.append('GLRT confusion (detected incidents; rows: simulated, columns: reported):')
+    L.append('')
+    reported = ['pack_off', 'lost_circulation', 'drillstring_washout', 'gas_influx',
+                'bit_nozzle_plugging']
+    L.append('| simulated \\ reported | ' + ' | '.join(reported) + ' |')
+    L.append('|---|' + '---|' * len(reported))
+    for k in kinds:
+        gl = [o for o in suite.outcomes if o.method == 'glrt' and o.incident == k
+              and o.detected]
+        if not gl:
+            continue
+        cells = [str(sum(1 for o in gl if o.reported.split('/')[0] == c)) for c in reported]
+        L.append(f'| {k} | ' + ' | '.join(cells) + ' |')
+    L.append('')
     # pack-offs by size and onset
     L.append('## Pack-offs by size and onset')
     L.append('')
@@ -371,6 +395,20 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
              f'observer + detector {core_s / 60:.1f} min '
              f'({1e6 * core_s / n:.0f} µs per sample), calibrations '
              f'{suite.calibration_s:.0f} s.')
+    L.append('')
+    L.append('## Limits of this evaluation')
+    L.append('')
+    L.append('- The test bed is the project\'s own distributed well simulator '
+             '(docs/simulator.md), not field data or OLGA; Newtonian fluid, vertical wells, '
+             'white Gaussian sensor noise.')
+    L.append('- The baselines are tuned on the very nominal runs they are scored on, and '
+             'their alarm logic runs on 1 s means (delays to the second); the GLRT runs at '
+             '10 Hz with its own thresholds learned on 5–40 min of each run only.')
+    L.append('- Incidents in one incident run follow one another; an alarm that does not '
+             'clear in time masks the next incident (counted as not detected, marked '
+             '"masked").')
+    L.append('- Fault-free runs hold connections, rate steps and choke moves, but no '
+             'drilling-ahead effects (cuttings load, temperature, changing depth).')
     L.append('')
     L.append('## The suite')
     L.append('')
