@@ -398,7 +398,7 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
     L.append('')
     L.append('## Limits of this evaluation')
     L.append('')
-    L.append('- The test bed is the project\'s own distributed well simulator '
+    L.append('- The test bed is the project’s own distributed well simulator '
              '(docs/simulator.md), not field data or OLGA; Newtonian fluid, vertical wells, '
              'white Gaussian sensor noise.')
     L.append('- The baselines are tuned on the very nominal runs they are scored on, and '
