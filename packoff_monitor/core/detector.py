@@ -98,6 +98,10 @@ class DetectorConfig:
         many fault-free standard deviations (plausibility of an incident).
     magnitude_time_constant_s : float
         Low-pass of F̂_po (eq. 15), s.
+    covariance : str
+        S of eq. (7): ``'sample'`` (the paper: covariance of the estimates)
+        or ``'window'`` (M × covariance of the M-sample moving means, i.e.
+        the long-run covariance of the autocorrelated estimates).
     directions : dict of str to tuple of 4 float
         Columns of Υ_D per incident (see :data:`DEFAULT_DIRECTIONS`).
     """
@@ -118,6 +122,7 @@ class DetectorConfig:
     rereference_after_change: bool = False
     significance_sigma: float = 3.0
     magnitude_time_constant_s: float = 10.0
+    covariance: str = 'sample'
     directions: dict = field(default_factory=lambda: dict(DEFAULT_DIRECTIONS))
 
 
@@ -151,6 +156,9 @@ class Baseline:
         Mean pump flow over the interval, m³/s.
     n_samples : int
         Number of valid estimates used.
+    window_sd_d, window_sd_i : ndarray or None
+        Fault-free standard deviation of the M-sample moving mean of each
+        component (the noise of μ̂_1), for the plausibility test.
     """
 
     mu0_d: np.ndarray
@@ -169,6 +177,8 @@ class Baseline:
     end_s: float
     flow_ref_m3_s: float
     n_samples: int
+    window_sd_d: np.ndarray = None
+    window_sd_i: np.ndarray = None
 
     def to_dict(self) -> dict:
         """Plain-type mapping."""
@@ -207,11 +217,13 @@ class Baseline:
             raise DataError(f'{p}: a baseline file must be a mapping')
         kw = {}
         for name in cls.__dataclass_fields__:
+            if name.startswith('window_sd') and raw.get(name) is None:
+                continue
             if name not in raw:
                 raise DataError(f'{p}: missing key {name!r}')
             v = raw[name]
             try:
-                if name.startswith(('mu0', 's_')):
+                if name.startswith(('mu0', 's_', 'window_sd')):
                     v = np.asarray(v, dtype=float)
                 elif name.startswith('weibull'):
                     v = tuple(float(x) for x in v)
@@ -293,6 +305,10 @@ def _baseline_from_values(vals, idx_d, idx_i, idx_q, config, start_s, end_s) -> 
     xd, xi = vals[:, idx_d], vals[:, idx_i]
     mu_d, mu_i = xd.mean(axis=0), xi.mean(axis=0)
     s_d, s_i = np.cov(xd, rowvar=False), np.atleast_2d(np.cov(xi, rowvar=False))
+    w_sd_d, w_sd_i = _window_sd(xd, m), _window_sd(xi, m)
+    if config.covariance == 'window':
+        s_d = m * _window_cov(xd, m)
+        s_i = m * _window_cov(xi, m)
     g_d = glrt_batch(xd, mu_d, _inv_cov(s_d), m)[m - 1:]
     g_i = glrt_batch(xi, mu_i, _inv_cov(s_i), m)[m - 1:]
     w_d, w_i = fit_weibull(g_d), fit_weibull(g_i)
@@ -302,7 +318,20 @@ def _baseline_from_values(vals, idx_d, idx_i, idx_q, config, start_s, end_s) -> 
                     chi2_d=chi2_threshold(config.p_fa, xd.shape[1]),
                     chi2_i=chi2_threshold(config.p_fa, xi.shape[1]), p_fa=config.p_fa,
                     window_samples=m, start_s=start_s, end_s=end_s,
-                    flow_ref_m3_s=float(vals[:, idx_q].mean()), n_samples=len(vals))
+                    flow_ref_m3_s=float(vals[:, idx_q].mean()), n_samples=len(vals),
+                    window_sd_d=w_sd_d, window_sd_i=w_sd_i)
+
+
+def _window_cov(x, m) -> np.ndarray:
+    """Covariance of the M-sample moving means of ``x`` (shape (n, r))."""
+    c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x - x.mean(axis=0)]), axis=0)
+    means = (c[m:] - c[:-m]) / m
+    return np.atleast_2d(np.cov(means, rowvar=False))
+
+
+def _window_sd(x, m) -> np.ndarray:
+    """Standard deviation of the M-sample moving means, shape (r,)."""
+    return np.sqrt(np.diag(_window_cov(x, m)))
 
 
 @dataclass(frozen=True)
@@ -518,8 +547,11 @@ class Detector:
             return
         self._s_inv_d = _inv_cov(b.s_d)
         self._s_inv_i = _inv_cov(b.s_i)
-        self._sd_d = np.sqrt(np.diag(b.s_d))
-        self._sd_i = np.sqrt(np.diag(b.s_i))
+        m = b.window_samples
+        self._sd_d = (np.asarray(b.window_sd_d) if b.window_sd_d is not None
+                      else np.sqrt(np.diag(b.s_d) / m))
+        self._sd_i = (np.asarray(b.window_sd_i) if b.window_sd_i is not None
+                      else np.sqrt(np.diag(b.s_i) / m))
         sc = self._scale_d
         self._s_inv_d_scaled = _inv_cov(b.s_d * np.outer(sc, sc))
         self._glrt_d = MovingGlrt(self._s_inv_d, b.window_samples, b.mu0_d)
