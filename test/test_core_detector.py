@@ -288,3 +288,17 @@ def test_without_baseline_ok_and_learning_flag(model):
     assert all(o.learning and o.level == 'ok' for o in outs)
     b = det.stop_learning()
     assert b.n_samples == 700 and det.update(est.estimate(5)).learning is False
+
+
+def test_window_covariance_equals_sample_covariance_on_iid_data():
+    """For IID estimates M·cov(window means) = S (the paper's) up to sampling error.
+
+    20000 samples give ~200 independent windows: relative error of a variance
+    ≈ √(2/200) = 10 %; tolerance 30 %. The window-mean σ is σ/√M.
+    """
+    est = _iid_estimates(20000, SEED + 30)
+    sample = learn_baseline(est, 0.0, 2000.0)
+    window = learn_baseline(est, 0.0, 2000.0, DetectorConfig(covariance='window'))
+    np.testing.assert_allclose(np.diag(window.s_d), np.diag(sample.s_d), rtol=0.3)
+    np.testing.assert_allclose(sample.window_sd_d, np.sqrt(np.diag(sample.s_d) / 100), rtol=0.3)
+    assert window.h_d < 3 * window.chi2_d        # close to χ²/2 on IID data
