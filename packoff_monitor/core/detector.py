@@ -82,7 +82,8 @@ class DetectorConfig:
         Inputs are compared with their value this long ago, s.
     flow_change_m3_s : float
         A known operational change: the 1 s mean pump flow moved by more
-        than this within ``change_lookback_s``, m³/s (10 L/min).
+        than this within ``change_lookback_s``, m³/s (5 L/min; the 1 s mean
+        of q_p has ~0.3 L/min of noise at 0.1 %).
     choke_change_pct : float
         ... or the choke opening moved by more than this, %.
     settle_s : float
@@ -115,7 +116,7 @@ class DetectorConfig:
     nominal_flow_m3_s: float = 1.0e-3 * 1000.0 / 60.0
     detect_on_location: bool = True
     change_lookback_s: float = 10.0
-    flow_change_m3_s: float = 1.0e-3 * 10.0 / 60.0
+    flow_change_m3_s: float = 1.0e-3 * 5.0 / 60.0
     choke_change_pct: float = 2.0
     settle_s: float = 90.0
     flow_correction: bool = True
@@ -706,6 +707,7 @@ class Detector:
             if not self._holding and self._dev_n >= self._lookback:
                 self._pre_dev = self._dev_ring[self._dev_i].copy()    # oldest
             self._hold_until = t + cfg.settle_s
+            self._run = 0               # a run that began with the move does not count
         holding = t < self._hold_until
         if not math.isfinite(self._q_level):
             self._q_level = q_p
