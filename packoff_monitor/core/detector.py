@@ -324,14 +324,14 @@ def _baseline_from_values(vals, idx_d, idx_i, idx_q, config, start_s, end_s) -> 
 
 
 def _window_cov(x, m) -> np.ndarray:
-    """Covariance of the M-sample moving means of ``x`` (shape (n, r))."""
+    """Return the covariance of the M-sample moving means of ``x`` (shape (n, r))."""
     c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x - x.mean(axis=0)]), axis=0)
     means = (c[m:] - c[:-m]) / m
     return np.atleast_2d(np.cov(means, rowvar=False))
 
 
 def _window_sd(x, m) -> np.ndarray:
-    """Standard deviation of the M-sample moving means, shape (r,)."""
+    """Return the standard deviation of the M-sample moving means, shape (r,)."""
     return np.sqrt(np.diag(_window_cov(x, m)))
 
 
