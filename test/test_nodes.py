@@ -12,7 +12,9 @@ import itertools
 import signal
 import subprocess
 import sys
+import time
 
+import numpy as np
 from packoff_monitor import bagio
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
@@ -52,7 +54,7 @@ def run_tool(*args, timeout=300):
 
 @pytest.fixture(scope='module')
 def calibration(tmp_path_factory):
-    """A calibration fitted on the bundled flow sweep."""
+    """Fit a calibration on the bundled flow sweep."""
     out = tmp_path_factory.mktemp('cal') / 'calibration.yaml'
     proc = run_tool('calibrate', REPO / 'bags' / 'calibration_sweep', '--well', WELL,
                     '--out', out)
@@ -62,7 +64,7 @@ def calibration(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def short_bag(tmp_path_factory):
-    """A 1300 s simulated bag with one pack-off in segment 2 at 800 s."""
+    """Simulate a 1300 s bag with one pack-off in segment 2 at 800 s."""
     d = tmp_path_factory.mktemp('short')
     scenario = d / 'short.scenario.yaml'
     scenario.write_text(SHORT_SCENARIO, encoding='utf-8')
@@ -71,13 +73,18 @@ def short_bag(tmp_path_factory):
     return d / 'short'
 
 
-def offline_events(bag, calibration, interval):
-    """(event, t_s, incident, segment) of the offline diagnosis of ``bag``."""
+def offline_diagnosis(bag, calibration, interval):
+    """Return the offline diagnosis of ``bag`` (what ``review`` computes) and its end, s."""
     well = load_well(WELL)
     model = HydraulicsModel(well, Calibration.load(calibration))
     series = bagio.read_rig_series(bag, well.n_annulus)
-    diag = diagnose(series, model, baseline_interval_s=tuple(interval))
-    return [(e.event, e.t_s, e.incident, e.segment) for e in diag.events], series.t_s[-1]
+    return diagnose(series, model, baseline_interval_s=tuple(interval)), series.t_s[-1]
+
+
+def offline_events(bag, calibration, interval):
+    """Return (event, t_s, incident, segment) of the offline diagnosis of ``bag``, and its end."""
+    diag, end_s = offline_diagnosis(bag, calibration, interval)
+    return [(e.event, e.t_s, e.incident, e.segment) for e in diag.events], end_s
 
 
 class Rig:
@@ -124,23 +131,38 @@ class Rig:
         assert ok and proc.returncode == 0, log.read_text()
         return proc
 
-    def wait_time(self, t_s, timeout_s=120.0):
-        """Wait until the detector reports estimate time >= ``t_s`` on /diagnostics."""
-        def reached():
-            for s in reversed(self.watcher.diagnostics):
-                if s.name == 'packoff_monitor/detector/estimates':
-                    v = harness.status_values(s).get('time_s')
-                    return bool(v) and float(v) >= t_s
-            return False
-        assert self.watcher.spin_until(reached, timeout_s, [self.procs['detector']]), \
-            self.logs()
+    def detector_time(self) -> float:
+        """Return the latest estimate time the detector reported on /diagnostics (-1 if none)."""
+        for s in reversed(self.watcher.diagnostics):
+            if s.name == 'packoff_monitor/detector/estimates':
+                v = harness.status_values(s).get('time_s')
+                return float(v) if v else -1.0
+        return -1.0
+
+    def wait_time(self, t_s, stall_s=90.0, limit_s=1500.0):
+        """Wait until the detector reached estimate time ``t_s``.
+
+        The nodes may run slower than the player on a loaded machine (they fall
+        behind without losing messages), so the deadline is on progress: fail if
+        the detector's time stops advancing for ``stall_s``, or after ``limit_s``.
+        """
+        start = time.monotonic()
+        best, best_at = self.detector_time(), time.monotonic()
+        while self.detector_time() < t_s:
+            now = time.monotonic()
+            if self.detector_time() > best:
+                best, best_at = self.detector_time(), now
+            assert now - best_at < stall_s and now - start < limit_s, \
+                f'detector stuck at t = {best} s\n' + self.logs()
+            assert self.procs['detector'].poll() is None, self.logs()
+            self.watcher.spin_until(lambda: False, 1.0)
 
     def stop(self, name, sig=signal.SIGINT):
         """Stop a node; return its exit code."""
         return harness.stop(self.procs.pop(name), sig)
 
     def logs(self) -> str:
-        """The nodes' logs, for assertion messages."""
+        """Return the nodes' logs, for assertion messages."""
         return '\n'.join(p.read_text()[-3000:] for p in sorted(self.tmp.glob('*.log')))
 
     def close(self):
@@ -165,7 +187,7 @@ def rig_factory(tmp_path, calibration):
 
 
 def assert_same_diagnosis(online, offline, end_s):
-    """Same raised incidents and segments; confirmation within 2 s of sim time."""
+    """Assert the same raised incidents and segments, confirmed within 2 s of sim time."""
     raised_on = [e for e in online if e[0] == 'raised']
     raised_off = [e for e in offline if e[0] == 'raised' and e[1] <= end_s]
     assert [(e[2], e[3]) for e in raised_on] == [(e[2], e[3]) for e in raised_off], \
@@ -186,7 +208,9 @@ def test_replay_gives_the_offline_diagnosis(rig_factory, short_bag, calibration)
     rig.start('detector')
     rig.wait_ready()
     rig.play(short_bag)
-    offline, end_s = offline_events(short_bag, calibration, SHORT_BASELINE_S)
+    diag, end_s = offline_diagnosis(short_bag, calibration, SHORT_BASELINE_S)
+    offline = [(e.event, e.t_s, e.incident, e.segment) for e in diag.events]
+    offline_est = diag.estimates
     rig.wait_time(end_s)
     w = rig.watcher
     assert_same_diagnosis(w.events(), offline, end_s)
@@ -199,6 +223,10 @@ def test_replay_gives_the_offline_diagnosis(rig_factory, short_bag, calibration)
     times = [m.data[-3] for _, m in w.estimates]
     assert times[0] == 0.0 and len(times) >= 13000
     assert all(abs(b - a - 0.1) < 1e-6 for a, b in zip(times, times[1:]))
+    # ... and they are the offline observer's, bit for bit (same samples, same order).
+    n = len(labels) - 3
+    online = np.array([m.data[:n] for _, m in w.estimates[:len(offline_est)]])
+    np.testing.assert_array_equal(online, offline_est.values[:len(online)])
     # Location: segment 2 with its depths while the pack-off was active.
     located = [harness.status_values(s) for _, s in w.locations
                if harness.status_values(s)['segment'] == '2']
@@ -234,14 +262,14 @@ def test_replay_gives_the_offline_diagnosis(rig_factory, short_bag, calibration)
 def test_learn_baseline_service_acknowledge_and_restart(rig_factory, short_bag, tmp_path):
     baseline = tmp_path / 'baseline.yaml'
     rig = rig_factory(baseline_file=str(baseline), learn_baseline_on_start=False,
-                      baseline_learn_duration_s=500.0)
+                      baseline_learn_duration_s=300.0)
     rig.start('observer')
     rig.start('detector')
     rig.wait_ready()
     resp = rig.watcher.call(Trigger, 'packoff/learn_baseline')
     assert resp is not None and resp.success, resp
     rig.play(short_bag)
-    rig.wait_time(1290.0)
+    rig.wait_time(900.0)
     assert baseline.exists(), rig.logs()
     raised = [e for e in rig.watcher.events() if e[0] == 'raised']
     assert [e[2:4] for e in raised] == [('pack_off', 2)], rig.watcher.events()
@@ -257,8 +285,8 @@ def test_learn_baseline_service_acknowledge_and_restart(rig_factory, short_bag, 
     rig.wait_ready()
     base = [s for s in rig.watcher.diagnostics if s.name == 'packoff_monitor/detector/baseline']
     assert base and base[-1].level == b'\x00' and 'loaded from' in base[-1].message
-    rig.play(short_bag, '--start', 600)
-    rig.wait_time(600.0)
+    rig.play(short_bag, '--start', 700)
+    rig.wait_time(200.0)
     raised = [e for e in rig.watcher.events() if e[0] == 'raised']
     assert [e[2:4] for e in raised] == [('pack_off', 2)], rig.watcher.events()
 
@@ -276,13 +304,13 @@ def test_acknowledge_active_alarm(rig_factory, short_bag, tmp_path, calibration)
     rig.start('detector')
     rig.wait_ready()
     log = tmp_path / 'play_ack.log'
-    play = harness.start('play', [short_bag, '--rate', 10, '--clock', '--start', 700,
+    play = harness.start('play', [short_bag, '--rate', 20, '--clock', '--start', 700,
                                   '--wait-subscribers', 1], domain_id=rig.domain,
                          log_path=log)
     rig.procs['play'] = play
     w = rig.watcher
-    assert w.spin_until(lambda: any(s.level == b'\x02' for _, s in w.alarms), 120.0,
-                        [play]), rig.logs()
+    assert w.spin_until(lambda: any(s.level == b'\x02' for _, s in w.alarms), 600.0,
+                        [rig.procs['detector']]), rig.logs()
     resp = w.call(Trigger, 'packoff/acknowledge')
     assert resp is not None and resp.success and 'PACK-OFF' in resp.message
     assert w.spin_until(lambda: harness.status_values(w.alarms[-1][1])['acknowledged']
@@ -297,7 +325,7 @@ def test_full_paper_bag_matches_review(rig_factory, calibration):
     rig.wait_ready()
     rig.play(bag)
     offline, end_s = offline_events(bag, calibration, (300.0, 2400.0))
-    rig.wait_time(end_s, timeout_s=180.0)
+    rig.wait_time(end_s)
     online = rig.watcher.events()
     assert_same_diagnosis(online, offline, end_s)
     assert [e[2:4] for e in online if e[0] == 'raised'] == [

@@ -36,7 +36,7 @@ def random_log(rng, n_channels=4, n_msgs=400, start_ns=1_700_000_000_000_000_000
 
 
 def offline_samples(log, n_channels, start_ns, end_ns):
-    """The review's samples of ``log`` (bagio.zero_order_hold), shape (n, n_channels)."""
+    """Form the review's samples of ``log`` (bagio.zero_order_hold), (n, n_channels)."""
     grid = start_ns + np.arange((end_ns - start_ns) // PERIOD_NS + 1) * PERIOD_NS
     cols = []
     for j in range(n_channels):

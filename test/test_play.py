@@ -6,9 +6,9 @@ import sys
 
 import numpy as np
 from packoff_monitor import bagio
+from packoff_monitor.rig import RigSeries
 from packoff_monitor.ros import harness
 from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure
-from packoff_monitor.rig import RigSeries
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -23,7 +23,7 @@ _DOMAINS = itertools.count(80)
 
 @pytest.fixture(scope='module')
 def tiny_bag(tmp_path_factory):
-    """A 6 s, 10 Hz rig bag with 2 annulus sensors and recognisable values."""
+    """Write a 6 s, 10 Hz rig bag with 2 annulus sensors and recognisable values."""
     k = np.arange(N)
     matrix = np.column_stack([1.0e7 + k, 2.0e6 + k, 3.0e7 + k, 0.016 + 1e-6 * k,
                               np.zeros(N), 0.016 + 2e-6 * k, np.full(N, 50.0),

@@ -1,4 +1,4 @@
-"""``play``: publish a recorded bag's topics (and ``/clock``) for replay through the nodes.
+r"""``play``: publish a recorded bag's topics (and ``/clock``) for replay through the nodes.
 
 ::
 
@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--wait-subscribers', type=int, default=0, metavar='N',
                    help='wait until each rig topic (and /clock) has N subscribers (default 0)')
     p.add_argument('--wait-topic', action='append', default=[], metavar='TOPIC',
-                   help="with --wait-subscribers: wait on this bag topic (repeatable) instead "
+                   help='with --wait-subscribers: wait on this bag topic (repeatable) instead '
                         'of every rig topic')
     p.add_argument('--wait-s', type=float, default=10.0, metavar='S',
                    help='give up waiting for subscribers after S s (default 10)')
@@ -65,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def message_class(msgtype: str):
-    """The rclpy message class of ``pkg/msg/Name``; BagError if it is not installed."""
+    """Return the rclpy message class of ``pkg/msg/Name``; BagError if not installed."""
     parts = msgtype.split('/')
     if len(parts) != 3 or parts[1] != 'msg':
         raise BagError(f'message type {msgtype!r} is not of the form pkg/msg/Name')

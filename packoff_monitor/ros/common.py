@@ -26,8 +26,9 @@ LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
 #: ``/diagnostics`` as diagnostic_updater publishes it.
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
-#: ``packoff/estimates`` and ``packoff/magnitude``: every sample, none lost while keeping up.
-STREAM_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+#: ``packoff/estimates`` and ``packoff/magnitude``: every sample; deep enough that a detector
+#: running behind a fast replay (up to 10^5 samples, ~3 h at 10 Hz) loses none.
+STREAM_QOS = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def quiet_publisher() -> PublisherEventCallbacks:
@@ -41,7 +42,7 @@ def quiet_subscription() -> SubscriptionEventCallbacks:
 
 
 def level_byte(level) -> bytes:
-    """A DiagnosticStatus level as the message wants it (bytes) from a name or an int."""
+    """Return a DiagnosticStatus level as the message wants it (bytes), from a name or int."""
     if isinstance(level, bytes):
         return level
     if isinstance(level, str):
@@ -50,7 +51,7 @@ def level_byte(level) -> bytes:
 
 
 def fmt(value) -> str:
-    """A value for a KeyValue: numbers plain, None and NaN empty."""
+    """Format a value for a KeyValue: numbers plain, None and NaN empty."""
     if value is None:
         return ''
     if isinstance(value, bool):
@@ -68,7 +69,7 @@ def status(name: str, level, message: str, hardware_id: str, values=()) -> Diagn
 
 
 def status_from_record(rec, extra=()) -> DiagnosticStatus:
-    """A DiagnosticStatus from a :class:`packoff_monitor.alarm.Status` (plus extra pairs)."""
+    """Build a DiagnosticStatus from a :class:`packoff_monitor.alarm.Status` (+ extra pairs)."""
     values = [KeyValue(key=k, value=v) for k, v in rec.values]
     values += [KeyValue(key=k, value=fmt(v)) for k, v in extra]
     return DiagnosticStatus(level=level_byte(rec.level), name=rec.name, message=rec.message,
@@ -76,7 +77,7 @@ def status_from_record(rec, extra=()) -> DiagnosticStatus:
 
 
 def diagnostic_array(stamp, statuses) -> DiagnosticArray:
-    """A DiagnosticArray stamped ``stamp`` (builtin_interfaces/Time)."""
+    """Build a DiagnosticArray stamped ``stamp`` (builtin_interfaces/Time)."""
     msg = DiagnosticArray()
     msg.header.stamp = stamp
     msg.status = list(statuses)

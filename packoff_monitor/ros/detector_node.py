@@ -75,7 +75,7 @@ def parse_estimates(msg, labels) -> Estimate:
 
 
 def idle_output(message: str, learning: bool = False) -> DetectorOutput:
-    """An OK output for times without a verdict (before the first estimate, learning)."""
+    """Return an OK output for times without a verdict (no estimate yet, learning)."""
     return DetectorOutput(t_s=math.nan, level='ok', incident='none', segment=None,
                           segment_top_m=None, segment_bottom_m=None, magnitude_pa=None,
                           g_d=0.0, h_d=math.nan, g_i=0.0, h_i=math.nan, onset_s=None,

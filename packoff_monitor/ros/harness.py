@@ -69,7 +69,7 @@ def stop(proc, sig=signal.SIGINT, timeout_s: float = 10.0) -> int:
 
 
 def status_values(status) -> dict:
-    """The KeyValues of a DiagnosticStatus as a dict."""
+    """Return the KeyValues of a DiagnosticStatus as a dict."""
     return {kv.key: kv.value for kv in status.values}
 
 
@@ -147,7 +147,7 @@ class Watcher:
             self.node.destroy_client(client)
 
     def events(self) -> list:
-        """The alarm's raise/clear events seen: (event, t_s, incident, segment, onset_s)."""
+        """Return the raise/clear events seen: (event, t_s, incident, segment, onset_s)."""
         seen = []
         for _, s in self.alarms:
             v = status_values(s)

@@ -26,11 +26,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver
 from packoff_monitor.rig import channels, FLUID_PRESSURE, RigSample
+from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure
 from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, quiet_publisher,
                                         quiet_subscription, run_node, status, STREAM_QOS)
 from packoff_monitor.ros.params import ConfigError, declare, OBSERVER, observer_config
 from packoff_monitor.ros.sampling import Sampler
-from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure
 from packoff_monitor.well import load_well
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -121,6 +121,9 @@ class ObserverNode(Node):
             self._clock_sub = self.create_subscription(
                 ClockMsg, '/clock', self._on_clock, clock_qos,
                 event_callbacks=quiet_subscription())
+            # Samples held back by a silent input are formed on this timer (wall time).
+            self._timer = self.create_timer(0.2, self._on_wall_timer,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
         else:
             self._timer = self.create_timer(period_ns * 1e-9, self._on_timer)
         self._diag_timer = self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics,
@@ -169,6 +172,13 @@ class ObserverNode(Node):
             self._advance(None)
         except Exception as exc:  # noqa: B902
             self._note_error(f'/clock: {exc}')
+
+    def _on_wall_timer(self):
+        """Sim time: form samples that waited for an input that fell silent."""
+        try:
+            self._advance(None)
+        except Exception as exc:  # noqa: B902
+            self._note_error(f'sampling: {exc}')
 
     def _on_timer(self):
         """Live time: form the samples that are due."""

@@ -142,7 +142,7 @@ DETECTOR = COMMON + (
 
 
 def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
-    """The ParameterDescriptor of a spec (description and range)."""
+    """Build the ParameterDescriptor of a spec (description and range)."""
     desc = ParameterDescriptor(name=spec.name, description=spec.description)
     if spec.low is not None:
         if isinstance(spec.default, bool):
@@ -215,12 +215,12 @@ def declare(node, specs) -> dict:
 
 
 def observer_config(values: dict) -> ObserverConfig:
-    """The ObserverConfig of a node's parameter values."""
+    """Build the ObserverConfig of a node's parameter values."""
     names = {f.name for f in fields(ObserverConfig)}
     return ObserverConfig(**{k: v for k, v in values.items() if k in names})
 
 
 def detector_config(values: dict) -> DetectorConfig:
-    """The DetectorConfig of a node's parameter values (Υ_D stays the default)."""
+    """Build the DetectorConfig of a node's parameter values (Υ_D stays the default)."""
     names = {f.name for f in fields(DetectorConfig)} - {'directions'}
     return DetectorConfig(**{k: v for k, v in values.items() if k in names})

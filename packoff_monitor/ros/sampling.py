@@ -72,7 +72,7 @@ class ChannelHold:
         return math.nan
 
     def __len__(self) -> int:
-        """Number of entries held."""
+        """Return the number of entries held."""
         return len(self._items)
 
 
@@ -193,7 +193,7 @@ class Sampler:
         return clocks[0][0] if clocks else None
 
     def _silent(self, bound: int, wall_ns) -> bool:
-        """True if every channel not yet past ``bound`` has been silent long enough."""
+        """Tell whether every channel not yet past ``bound`` has been silent long enough."""
         for key, wall in zip(self._last_key, self._last_wall):
             if key < bound and wall is not None and (
                     wall_ns is None or wall_ns - wall < self.silence_ns):
