@@ -103,7 +103,7 @@ def test_paper_bag_thresholds(paper):
 
 
 SHORT = {
-    'lost_circulation': {'depth_m': 2400.0, 'loss_flow_l_min': 30.0},
+    'lost_circulation': {'depth_m': 800.0, 'loss_flow_l_min': 20.0},     # shallow, small
     'drillstring_washout': {'depth_m': 1500.0, 'leak_flow_l_min': 30.0},
     'gas_influx': {'depth_m': 2530.0, 'influx_kg_s': 0.03},
     'bit_nozzle_plugging': {'depth_m': 2530.0, 'plugged_area_fraction': 0.1},
