@@ -99,8 +99,8 @@ def event_record(out) -> dict:
     """One ``events.jsonl`` object (SPEC.md) for an output whose ``event`` is set."""
     return {
         'event': out.event,
-        't_s': float(out.t_s),
-        'onset_s': None if out.onset_s is None else float(out.onset_s),
+        't_s': round(float(out.t_s), 3),
+        'onset_s': None if out.onset_s is None else round(float(out.onset_s), 3),
         'incident': out.incident,
         'segment': None if out.segment is None else int(out.segment),
         'segment_top_m': None if out.segment_top_m is None else float(out.segment_top_m),

@@ -73,6 +73,7 @@ class BagSummary:
     events: list
     seconds: float
     damage: str | None
+    peaks: list = ()   # per raised event: largest magnitude while active, Pa, or None
 
 
 @dataclass(frozen=True)
@@ -233,7 +234,8 @@ def review_bag(bag, well, model, args, out_root) -> BagSummary:
     if not args.no_bag:
         write_bag(out / 'diagnosis.mcap', series, diag, well, args.sample_rate)
     return BagSummary(bag=name, duration_s=float(series.t_s[-1]), samples=len(series),
-                      events=records, seconds=time.monotonic() - t0, damage=read.damage)
+                      events=records, seconds=time.monotonic() - t0, damage=read.damage,
+                      peaks=peak_magnitudes(records, diag.run))
 
 
 def write_bag(path, series, diag, well, sample_rate_hz) -> None:
@@ -294,6 +296,21 @@ def write_report(path, name, well, series, diag, truth) -> None:
     plot_report(path, data)
 
 
+def peak_magnitudes(records, run) -> list:
+    """Return the largest pack-off magnitude while each raised alarm was active (Pa or None)."""
+    out = []
+    t = np.asarray(run.t_s)
+    mag = np.asarray(run.magnitude_pa, dtype=float)
+    raised = [r for r in records if r['event'] == 'raised']
+    for r in raised:
+        later = [c['t_s'] for c in records if c['event'] == 'cleared' and c['t_s'] > r['t_s']]
+        end = later[0] if later else t[-1]
+        sel = (t >= r['onset_s']) & (t <= end) & np.isfinite(mag)
+        out.append(float(mag[sel].max()) if r['incident'] == 'pack_off' and sel.any()
+                   else None)
+    return out
+
+
 def print_summary(rows, stream=None) -> None:
     """Print the summary table of a review."""
     stream = stream or sys.stdout
@@ -302,12 +319,13 @@ def print_summary(rows, stream=None) -> None:
     for r in rows:
         raised = [e for e in r.events if e['event'] == 'raised']
         parts = []
-        for e in raised:
+        for k, e in enumerate(raised):
             text = f'{e["incident"]} @ {e["t_s"]:.0f} s'
             if e['segment'] is not None:
                 text += f' seg {e["segment"]}'
-            if e['magnitude_pa'] is not None and e['incident'] == 'pack_off':
-                text += f' {bar(e["magnitude_pa"]):+.1f} bar'
+            peak = r.peaks[k] if k < len(r.peaks) else None
+            if peak is not None:
+                text += f' peak {bar(peak):+.1f} bar'
             parts.append(text)
         dur = f'{r.duration_s / 60:.1f} min'
         print(f'{r.bag:<24}{dur:>10}{len(raised):>8}  {"; ".join(parts) or "-"}', file=stream)
