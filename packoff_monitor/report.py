@@ -135,8 +135,10 @@ def plot_report(path, data: ReportData) -> None:
         ax_td.plot(tt, np.asarray(th)[s], lw=0.8, label=name)
     ax_td.set_ylabel('θ̂ [-]')
     ax_dq = ax_td.twinx()
-    ax_dq.plot(tt, l_min(np.asarray(data.delta_q_m3_s)[s]), color='C4', lw=0.6, alpha=0.8,
+    ax_dq.plot(tt, l_min(np.asarray(data.delta_q_m3_s)[s]), color='C4', lw=0.4, alpha=0.35,
                label='Δq̂')
+    ax_td.set_zorder(ax_dq.get_zorder() + 1)
+    ax_td.patch.set_visible(False)
     ax_dq.set_ylabel('Δq̂ [L/min]', color='C4')
     lines = ax_td.get_legend_handles_labels()
     lines2 = ax_dq.get_legend_handles_labels()
@@ -200,7 +202,7 @@ def plot_report(path, data: ReportData) -> None:
             ax.axvspan(span.start_s / 60.0, span.end_s / 60.0, color='0.6', alpha=0.25, lw=0)
     for span in data.truth:
         label = span.incident + (f' (seg {span.segment})' if span.segment else '')
-        ax_p.text(span.start_s / 60.0, ax_p.get_ylim()[1], label, fontsize=7, va='top',
+        ax_p.text(span.start_s / 60.0, ax_p.get_ylim()[0], label, fontsize=7, va='bottom',
                   rotation=90, color='0.3')
     fig.suptitle(data.title, fontsize=11)
     fig.tight_layout(rect=(0, 0, 1, 0.985))
