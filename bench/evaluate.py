@@ -57,6 +57,12 @@ def _pct(x) -> str:
     return f'{100.0 * x:.0f} %'
 
 
+def _frac(x) -> str:
+    if isinstance(x, float) and math.isnan(x):
+        return '–'
+    return f'{100.0 * x:.1f} %'
+
+
 def _sec(x) -> str:
     return '–' if x is None or (isinstance(x, float) and math.isnan(x)) else f'{x:.0f} s'
 
@@ -162,8 +168,8 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
     L.append('')
     L.append('| method | incidents detected | pack-offs detected | median pack-off delay '
              '| isolation correct | segment correct | false alarms / 24 h (nominal) '
-             '| false alarms in incident runs |')
-    L.append('|---|---|---|---|---|---|---|---|')
+             '| time in alarm (nominal) | false alarms in incident runs |')
+    L.append('|---|---|---|---|---|---|---|---|---|')
     for m in ev.METHODS:
         s = summary[m]
         L.append(f'| {ev.METHOD_NAMES[m]} | {s["detected"]}/{s["n_incidents"]} '
@@ -171,7 +177,7 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
                  f'({_pct(s["packoff_detection_rate"])}) | {_sec(s["median_delay_s"])} '
                  f'| {_pct(s["isolation_accuracy"])} | {_pct(s["segment_accuracy"])} '
                  f'| {s["fa_per_24h"]:.1f} ({s["nominal_alarms"]} in {s["nominal_h"]:.1f} h) '
-                 f'| {s["incident_run_false_alarms"]} |')
+                 f'| {_frac(s["nominal_alarm_fraction"])} | {s["incident_run_false_alarms"]} |')
     L.append('')
     g = summary['glrt']
     L.append(f'GLRT pack-off magnitude F̂_po at the peak: median |error| '
@@ -184,7 +190,8 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
              '"segment correct": over detected pack-offs. Baselines detect but do not '
              'isolate (n/a). "Masked": an earlier alarm of the method was still standing '
              'at the incident’s start, so no new alarm could be raised; it counts as '
-             'not detected. Monitoring starts at the end of the baseline interval '
+             'not detected. "Time in alarm": share of the monitored fault-free time with an '
+             'alarm standing. Monitoring starts at the end of the baseline interval '
              f'({ev.BASELINE_S[1]:.0f} s) for every method.')
     L.append('')
     L.append('## ISA-18.2 alarm targets')

@@ -986,7 +986,8 @@ def summarize(suite: SuiteResult) -> dict:
     ``segment_accuracy``, ``nominal_h``, ``nominal_alarms``, ``fa_per_24h``,
     ``incident_run_false_alarms``, ``max_per_10min`` and ``chattering`` (nominal
     runs), ``chattering_all`` (every run), ``max_alarms_per_incident``,
-    ``incidents_multi_alarm``,
+    ``incidents_multi_alarm``, ``nominal_alarm_fraction`` (of the monitored
+    nominal time spent in alarm),
     ``magnitude_median_abs_rel_err`` (GLRT only).
     """
     out = {}
@@ -1000,6 +1001,9 @@ def summarize(suite: SuiteResult) -> dict:
         iso = [o.isolated for o in det if o.isolated is not None]
         seg = [o.segment_ok for o in po_det if o.segment_ok is not None]
         n_nom = sum(len(r.alarms[m]) for r in nominal)
+        watched = sum(r.duration_s - MONITOR_FROM_S for r in nominal)
+        in_alarm = sum(min(a.cleared_s, r.duration_s) - a.raised_s
+                       for r in nominal for a in r.alarms[m])
         isa = [isa_counts(r.alarms[m]) for r in nominal]
         isa_all = [isa_counts(r.alarms[m]) for r in suite.runs]
         errs = [abs(o.magnitude_rel_err) for o in po if math.isfinite(o.magnitude_rel_err)
@@ -1019,6 +1023,7 @@ def summarize(suite: SuiteResult) -> dict:
             if m in ISOLATING else None,
             'nominal_h': nom_h, 'nominal_alarms': n_nom,
             'fa_per_24h': n_nom / nom_h * 24.0 if nom_h > 0 else math.nan,
+            'nominal_alarm_fraction': in_alarm / watched if watched > 0 else math.nan,
             'incident_run_false_alarms': sum(false_alarms_in_incident_run(r, m)
                                              for r in suite.runs if r.spec.kind == 'incident'),
             'max_per_10min': max([c['max_per_10min'] for c in isa] or [0]),
