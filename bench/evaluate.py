@@ -141,12 +141,19 @@ def run_scale() -> list:
     return [ev.core_cost(n, r) for n, r in SCALE_CASES]
 
 
+def run_meta() -> dict:
+    """Return the date, commit and working-tree state of a run."""
+    return {'date': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC'),
+            'commit': _git('rev-parse', '--short', 'HEAD'),
+            'dirty': bool(_git('status', '--porcelain', '--', 'packoff_monitor'))}
+
+
 def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: float,
-                   quick: bool) -> None:
-    """Write the evaluation report."""
-    now = datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
-    commit = _git('rev-parse', '--short', 'HEAD')
-    dirty = _git('status', '--porcelain', '--', 'packoff_monitor')
+                   quick: bool, meta=None) -> None:
+    """Write the evaluation report (``meta``: :func:`run_meta` of the run, if known)."""
+    here = run_meta()
+    m0 = meta or here
+    now, commit, dirty = m0['date'], m0['commit'], m0['dirty']
     runs = suite.runs
     nom_h = sum(r.duration_s for r in runs if r.spec.kind == 'nominal') / 3600.0
     inc_h = sum(r.duration_s for r in runs if r.spec.kind == 'incident') / 3600.0
@@ -157,6 +164,11 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
     L.append(f'Written by `{command}` on {now}, commit `{commit}`'
              + (' (package files modified in the working tree)' if dirty else '')
              + f'; {wall_s / 60.0:.1f} min wall.' + (' **Quick subset only.**' if quick else ''))
+    if meta is None or meta != here:
+        L.append(f'Page rendered again from the saved results on {here["date"]} at commit '
+                 f'`{here["commit"]}`' + ('' if meta else ' (the run’s own commit was not '
+                                          'recorded; the run was made shortly before, on '
+                                          'the core of that time)') + '.')
     L.append('Rerun it to regenerate this page and `evaluation_delay.png`; everything is '
              'simulated in memory with fixed seeds.')
     L.append('')
@@ -468,16 +480,19 @@ def main(argv=None) -> int:
 
     if args.load:
         with open(args.load, 'rb') as f:
-            suite, scale, wall_s = pickle.load(f)
+            saved = pickle.load(f)
+        suite, scale, wall_s = saved[:3]
+        meta = saved[3] if len(saved) > 3 else None
         suite = ev.score_suite(suite.runs, suite.calibration_s)
     else:
+        meta = run_meta()
         wells = load_wells(args.quick)
         suite = ev.evaluate_suite(wells, quick=args.quick, progress=say, jobs=args.jobs)
         scale = [] if args.no_scale else run_scale()
         wall_s = time.perf_counter() - t0
     if args.save:
         with open(args.save, 'wb') as f:
-            pickle.dump((suite, scale, wall_s), f)
+            pickle.dump((suite, scale, wall_s, meta), f)
     summary = ev.summarize(suite)
     args.out.mkdir(parents=True, exist_ok=True)
     plot_delay(suite, args.out / 'evaluation_delay.png')
@@ -485,7 +500,7 @@ def main(argv=None) -> int:
     if args.jobs > 1:
         cmd += f' --jobs {args.jobs}'
     write_markdown(suite, summary, scale, args.out / 'evaluation.md', command=cmd,
-                   wall_s=wall_s, quick=args.quick)
+                   wall_s=wall_s, quick=args.quick, meta=meta)
     for m in ev.METHODS:
         s = summary[m]
         say(f'{m}: detected {s["detected"]}/{s["n_incidents"]}, pack-offs '
