@@ -9,6 +9,7 @@ from dataclasses import dataclass, field, replace
 import math
 
 import numpy as np
+from scipy.signal import lfilter
 
 from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.rig import RigSample, RigSeries, SCALAR_CHANNELS
@@ -20,6 +21,9 @@ _QP = _COL['pump_flow_m3_s']
 _QBPP = _COL['backpressure_pump_flow_m3_s']
 _QC = _COL['choke_flow_m3_s']
 _UC = _COL['choke_opening_pct']
+
+#: Blocks of the θ̂ recursion end before the cumulative product of (1 - a) drops below this.
+_BLOCK_MIN_PRODUCT = 1.0e-8
 
 
 def estimate_labels(n_annulus: int) -> tuple:
@@ -412,7 +416,10 @@ class AdaptiveObserver:
         """Process a whole series (the batch twin of :meth:`update`).
 
         Continues from the current state, so that running chunks one after
-        another equals one pass.
+        another equals one pass. Vectorised: the bad samples are dropped
+        (they hold every state), θ̂ is evaluated in blocks with cumulative
+        products, the states and flow filters with ``scipy.signal.lfilter``;
+        the result equals a loop of :meth:`update` to rounding (~1e-12).
 
         Parameters
         ----------
@@ -425,13 +432,189 @@ class AdaptiveObserver:
             ``values`` shape (n, n_labels).
         """
         m = np.asarray(series.matrix, dtype=float)
+        t = np.asarray(series.t_s, dtype=float).copy()
+        out, valid = self._run_matrix(m)
+        return EstimateSeries(t, out, self.labels, valid)
+
+    def _run_loop(self, m):
+        """The reference: :meth:`_step` per sample."""
         n = len(m)
         out = np.empty((n, len(self.labels)))
         valid = np.empty(n, dtype=bool)
         for i in range(n):
             out[i], valid[i] = self._step(m[i])
-        return EstimateSeries(np.asarray(series.t_s, dtype=float).copy(), out, self.labels,
-                              valid)
+        return out, valid
+
+    def _run_matrix(self, m):
+        """Batch twin of :meth:`_run_loop`; falls back to it where it cannot be exact."""
+        cfg = self.config
+        n = len(m)
+        nt = self._n_terms
+        width = len(SCALAR_CHANNELS) + self.model.n_annulus
+        if (n == 0 or m.ndim != 2 or m.shape[1] != width or cfg.momentum_gain_1_s > 0.0
+                or not np.all(np.isfinite(self._theta))):
+            return self._run_loop(m)
+        with np.errstate(invalid='ignore', over='ignore'):
+            data_ok = np.isfinite(m.sum(axis=1))
+            data_ok |= np.isfinite(m[:, self._need].sum(axis=1))
+            good = data_ok & (m[:, _QP] >= cfg.min_flow_m3_s)
+        idx = np.flatnonzero(good)
+        ng = len(idx)
+        if ng:
+            g = m[idx]
+            y = g @ self._y_matrix.T + self._y_offset
+            bad_y = ~np.all(np.isfinite(y), axis=1)
+            if bad_y.any():
+                # A non-finite regressand (a NaN in a channel the sample may miss)
+                # makes θ̂ non-finite and re-initialises the states on every
+                # sample: from there on, the reference loop.
+                k = int(idx[int(np.argmax(bad_y))])
+                if k == 0:
+                    return self._run_loop(m)
+                o1, v1 = self._run_matrix(m[:k])
+                o2, v2 = self._run_loop(m[k:])
+                return np.vstack([o1, o2]), np.concatenate([v1, v2])
+        init = np.empty(nt + 4)
+        init[:nt] = self._theta
+        init[nt] = self._dq
+        init[nt + 1:] = self._x
+        out = np.empty((n, len(self.labels)))
+        out[:, nt + 4] = m[:, _QP]
+        out[:, nt + 5] = m[:, _UC]
+        if ng == 0:
+            out[:, :nt + 4] = init
+            return out, np.zeros(n, dtype=bool)
+        res = self._batch_good(g, y)
+        # Bad samples repeat the last values (or the state before the run).
+        pos = np.cumsum(good)                  # 0: before the first good sample
+        table = np.vstack([init[None, :], res])
+        out[:, :nt + 4] = table[pos]
+        n_good = self._n_good + np.arange(1, ng + 1)
+        warm = n_good * self._dt > cfg.warmup_s
+        valid = np.zeros(n, dtype=bool)
+        valid[idx] = warm
+        self._n_good = int(n_good[-1])
+        return out, valid
+
+    def _batch_good(self, g, y):
+        """Advance over good samples only (rows ``g``, regressands ``y``).
+
+        Returns the (ng, n_terms + 4) block θ̂, Δq̂, x̂ after each sample and
+        leaves the state after the last one.
+        """
+        cfg = self.config
+        model = self.model
+        dt = self._dt
+        nt = self._n_terms
+        ng = len(g)
+        q_p = g[:, _QP]
+        p_p, p_c = g[:, _PP], g[:, _PC]
+        q_bpp = g[:, _QBPP]
+        q_bpp = np.where(np.isfinite(q_bpp), q_bpp, 0.0)
+        q_c = g[:, _QC]
+        miss = ~np.isfinite(q_c)
+        if miss.any():
+            q_c = q_c.copy()
+            with np.errstate(invalid='ignore'):
+                alt = np.asarray(model.choke_flow_m3_s(g[miss, _UC], p_c[miss]), dtype=float)
+            alt = np.where(np.isfinite(alt), alt, q_p[miss] + q_bpp[miss])
+            q_c[miss] = alt
+        # Parameter law: θ_{k+1} = (1 - a_k) θ_k + a_k y_k / f_k, in blocks.
+        f = np.multiply.outer(q_p * q_p, model.k2_pa_s2_m6) + model.k1_pa
+        ft = f / self._f_nom
+        a = self._gamma_dt * ft * ft
+        np.minimum(a, 1.0, out=a)
+        oma = 1.0 - a
+        ar = a * (y / f)
+        theta_all = self._theta_blocks(oma, ar)
+        # States (eq. 3a, 4a): constant-coefficient first-order filters.
+        x = self._x
+        if not math.isfinite(float(x[0] + x[1] + x[2])):
+            x = np.array([p_p[0], p_c[0], q_p[0]], dtype=float)
+        k = cfg.state_gain_1_s
+        c = 1.0 - dt * k
+        den = [1.0, -c]
+        fric = (theta_all[:, 0] * f[:, 0] + theta_all[:, 1] * f[:, 1]
+                + theta_all[:, 2] * f[:, 2])
+        u2 = dt * ((p_p - p_c - fric) / self._m + k * q_p)
+        x2 = lfilter([1.0], den, u2, zi=[c * x[2]])[0]
+        x2_old = np.empty(ng)
+        x2_old[0] = x[2]
+        x2_old[1:] = x2[:-1]
+        u0 = dt * ((q_p - x2_old) / self._cd + k * p_p)
+        x0 = lfilter([1.0], den, u0, zi=[c * x[0]])[0]
+        u1 = dt * ((x2_old + q_bpp - q_c) / self._ca + k * p_c)
+        x1 = lfilter([1.0], den, u1, zi=[c * x[1]])[0]
+        # Flow difference with the storage of the whole well.
+        raw = q_c - q_bpp - q_p
+        if cfg.storage == 'choke':
+            stored = self._ca * p_c
+        else:
+            stored = g @ self._w_store
+        al = self._a_lp
+        lp_den = [1.0, -(1.0 - al)]
+        flow_lp = np.empty(ng)
+        pc_lp = np.empty(ng)
+        dq = np.empty(ng)
+        s0 = 0
+        fl_prev, pc_prev = self._flow_lp, self._pc_lp
+        if not math.isfinite(fl_prev):
+            flow_lp[0] = raw[0]
+            pc_lp[0] = stored[0]
+            dq[0] = raw[0]
+            fl_prev, pc_prev = raw[0], stored[0]
+            s0 = 1
+        if s0 < ng:
+            flow_lp[s0:] = lfilter([al], lp_den, raw[s0:], zi=[(1.0 - al) * fl_prev])[0]
+            pc_lp[s0:] = lfilter([al], lp_den, stored[s0:], zi=[(1.0 - al) * pc_prev])[0]
+            prev = np.empty(ng - s0)
+            prev[0] = pc_prev
+            prev[1:] = pc_lp[s0:-1]
+            dq[s0:] = flow_lp[s0:] + (pc_lp[s0:] - prev) / dt
+        res = np.empty((ng, nt + 4))
+        res[:, :nt] = theta_all
+        res[:, nt] = dq
+        res[:, nt + 1] = x0
+        res[:, nt + 2] = x1
+        res[:, nt + 3] = x2
+        self._theta = theta_all[-1].copy()
+        self._x = np.array([x0[-1], x1[-1], x2[-1]])
+        self._flow_lp = float(flow_lp[-1])
+        self._pc_lp = float(pc_lp[-1])
+        self._dq = float(dq[-1])
+        return res
+
+    def _theta_blocks(self, oma, ar):
+        """Solve θ_{k+1} = oma_k θ_k + ar_k (per term) from ``self._theta``.
+
+        Within a block starting at s, θ_{n+1} = R_n (θ_{s+1} + Σ_{j=s+1..n} ar_j / R_j)
+        with R_n = Π_{i=s+1..n} oma_i; blocks end before R drops below 1e-8 so
+        that the division keeps full precision (oma may be 0).
+        """
+        ng, nt = oma.shape
+        big = -math.log(_BLOCK_MIN_PRODUCT)
+        with np.errstate(divide='ignore'):
+            lo = np.log(oma.min(axis=1))
+        np.maximum(lo, -big, out=lo)
+        cum = np.cumsum(lo)
+        bins = np.floor(-cum / big)
+        starts = np.flatnonzero(np.diff(bins) != 0) + 1
+        starts = np.union1d(starts, np.flatnonzero(oma.min(axis=1) < _BLOCK_MIN_PRODUCT))
+        starts = np.union1d([0], starts).astype(int)
+        ends = np.append(starts[1:], ng)
+        out = np.empty((ng, nt))
+        theta = self._theta
+        for s, e in zip(starts.tolist(), ends.tolist()):
+            th1 = oma[s] * theta + ar[s]
+            out[s] = th1
+            if e > s + 1:
+                r = np.cumprod(oma[s + 1:e], axis=0)
+                acc = np.cumsum(ar[s + 1:e] / r, axis=0)
+                acc += th1
+                acc *= r
+                out[s + 1:e] = acc
+            theta = out[e - 1]
+        return out
 
 
 def replace_config(config: ObserverConfig, **changes) -> ObserverConfig:

@@ -1,0 +1,190 @@
+"""Batch twins: ``run()`` of the observer and the detector equals a loop of ``update()``.
+
+The batch paths are vectorised (blocks of cumulative products, lfilter, a
+state machine that skips quiet stretches); these tests hold them to the
+streaming reference on a simulated run with a pack-off, a pump-rate step,
+a choke move and a pump stop, on series with NaN samples, and chunked.
+
+Tolerance: 1e-9 relative to each column's scale (max |value|), so that
+components crossing zero (Δq̂, g, the magnitude) are compared on their
+own scale; labels, segments, holding flags and events are compared exactly.
+"""
+
+from pathlib import Path
+
+import numpy as np
+from packoff_monitor.core.detector import Detector, DetectorConfig, learn_baseline
+from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
+from packoff_monitor.core.observer import AdaptiveObserver, Estimate, ObserverConfig
+from packoff_monitor.rig import RigSeries
+from packoff_monitor.well import load_well
+import pytest
+
+BAGS = Path(__file__).resolve().parent.parent / 'bags'
+RTOL = 1e-9
+
+sim = pytest.importorskip('packoff_monitor.sim')
+
+SCENARIO = {
+    'description': 'batch twins: pack-off, pump step, choke move, pump stop',
+    'well': 'paper_well.yaml',
+    'duration_s': 900.0,
+    'sample_rate_hz': 10.0,
+    'seed': 4711,
+    'noise': {'relative_std': 0.001, 'reference_s': [60.0, 240.0]},
+    'pump_flow_l_min': {'steps': [[0.0, 1000.0], [430.0, 1100.0], [760.0, 0.0],
+                                  [800.0, 1000.0]], 'ramp_s': 10.0},
+    'backpressure_pump_flow_l_min': 0.0,
+    'choke': {'opening_pct': {'steps': [[0.0, 50.0], [600.0, 45.0]], 'ramp_s': 5.0}},
+    'incidents': [{'name': 'pack_off_1', 'type': 'pack_off', 'depth_m': 2250.0,
+                   'start_s': 260.0, 'ramp_s': 40.0, 'hold_s': 60.0, 'release_s': 20.0,
+                   'pressure_drop_pa': 3.0e5}],
+}
+
+
+@pytest.fixture(scope='module')
+def model():
+    """Paper well calibrated on the bundled sweep (or its scenario, simulated)."""
+    well = load_well(BAGS / 'paper_well.yaml')
+    if (BAGS / 'calibration_sweep' / 'metadata.yaml').exists():
+        bagio = pytest.importorskip('packoff_monitor.bagio')
+        series = bagio.read_rig_series(BAGS / 'calibration_sweep', well.n_annulus)
+    else:
+        series = sim.simulate(sim.load_scenario(BAGS / 'calibration_sweep.scenario.yaml')).series
+    return HydraulicsModel(well, fit_calibration(series, well))
+
+
+@pytest.fixture(scope='module')
+def bag(model):
+    """15 min simulated: the series, its estimates (streamed) and a baseline."""
+    scen = sim.scenario_from_dict(SCENARIO, base_dir=BAGS)
+    series = sim.simulate(scen).series
+    est = _stream_observer(AdaptiveObserver(model), series)
+    return series, est, learn_baseline(est, 70.0, 250.0)
+
+
+def _stream_observer(obs, series):
+    vals, valid = [], []
+    for s in series:
+        e = obs.update(s)
+        vals.append(e.values)
+        valid.append(e.valid)
+    from packoff_monitor.core.observer import EstimateSeries
+    return EstimateSeries(np.asarray(series.t_s, dtype=float).copy(), np.array(vals),
+                          obs.labels, np.array(valid))
+
+
+def _stream_detector(det, est):
+    outs = [det.update(Estimate(float(est.t_s[k]), est.values[k], bool(est.valid[k])))
+            for k in range(len(est))]
+    return outs
+
+
+def _close(a, b, rtol=RTOL):
+    """Assert a ≈ b column by column, relative to each column's scale."""
+    a, b = np.atleast_2d(np.asarray(a, dtype=float).T).T, np.atleast_2d(
+        np.asarray(b, dtype=float).T).T
+    assert a.shape == b.shape
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    scale = np.nanmax(np.abs(np.where(np.isfinite(b), b, np.nan)), axis=0)
+    scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+    err = np.abs(np.where(np.isnan(a), 0.0, a - np.where(np.isnan(b), 0.0, b)))
+    assert np.all(err <= rtol * scale), float(np.max(err / scale))
+
+
+def _same_run(run, outs):
+    """A DetectorRun equals the list of streamed DetectorOutputs."""
+    assert list(run.level) == [o.level for o in outs]
+    assert list(run.incident) == [o.incident for o in outs]
+    assert list(run.segment) == [o.segment or 0 for o in outs]
+    assert list(run.holding) == [o.holding for o in outs]
+    _close(np.column_stack([run.g_d, run.g_i]),
+           np.array([[o.g_d, o.g_i] for o in outs]))
+    mag = np.array([np.nan if o.magnitude_pa is None else o.magnitude_pa for o in outs])
+    _close(run.magnitude_pa, mag)
+    ev = [o for o in outs if o.event is not None]
+    assert len(run.events) == len(ev)
+    for a, b in zip(run.events, ev):
+        for name in ('t_s', 'level', 'incident', 'segment', 'segment_top_m',
+                     'segment_bottom_m', 'onset_s', 'event', 'message', 'learning',
+                     'holding', 'h_d', 'h_i'):
+            assert getattr(a, name) == getattr(b, name), name
+        for name in ('g_d', 'g_i'):
+            assert getattr(a, name) == pytest.approx(getattr(b, name), rel=RTOL)
+        if b.magnitude_pa is None:
+            assert a.magnitude_pa is None
+        else:
+            assert a.magnitude_pa == pytest.approx(b.magnitude_pa, rel=RTOL, abs=1e-3)
+
+
+def _with_nans(series, seed=3):
+    """A copy with NaN in needed channels, in q_p, a short gap and one missing choke flow."""
+    m = np.array(series.matrix, dtype=float)
+    rng = np.random.default_rng(seed)
+    rows = rng.choice(np.arange(700, len(m)), size=60, replace=False)
+    cols = rng.choice([0, 1, 2, 3, 7, 8, 9, 10], size=len(rows))
+    m[rows, cols] = np.nan
+    m[3000:3050, :] = np.nan                    # a gap of 5 s
+    m[5000:5020, 3] = 0.0                       # pumps off for 2 s
+    return RigSeries(np.asarray(series.t_s, dtype=float).copy(), m)
+
+
+# ----------------------------------------------------------------- observer
+def test_observer_run_equals_update_on_simulated_bag(model, bag):
+    """Pack-off, pump step, choke move, pump stop: run() = loop of update()."""
+    series, est, _ = bag
+    qp = series.matrix[:, 3]
+    assert np.any(qp < ObserverConfig().min_flow_m3_s)        # the pump stop is in
+    out = AdaptiveObserver(model).run(series)
+    np.testing.assert_array_equal(out.valid, est.valid)
+    _close(out.values, est.values)
+    assert not np.all(est.valid[7700:8000])
+
+
+def test_observer_run_equals_update_with_nans(model, bag):
+    """NaN samples (held), a gap, pumps off: run() = loop of update()."""
+    series, _, _ = bag
+    s = _with_nans(series)
+    ref = _stream_observer(AdaptiveObserver(model), s)
+    out = AdaptiveObserver(model).run(s)
+    np.testing.assert_array_equal(out.valid, ref.valid)
+    _close(out.values, ref.values)
+
+
+def test_observer_missing_choke_flow_falls_back(model, bag):
+    """A NaN choke flow (the sample stays good) gives the reference's values too."""
+    series, _, _ = bag
+    m = np.array(series.matrix[:1500], dtype=float)
+    m[1200, 5] = np.nan
+    s = RigSeries(np.asarray(series.t_s[:1500], dtype=float).copy(), m)
+    ref = _stream_observer(AdaptiveObserver(model), s)
+    out = AdaptiveObserver(model).run(s)
+    np.testing.assert_array_equal(out.valid, ref.valid)
+    _close(out.values, ref.values)
+
+
+@pytest.mark.parametrize('cuts', [(1, 2, 600, 601, 4000), (7650, 7700, 7800, 8100)])
+def test_observer_chunks_equal_one_pass(model, bag, cuts):
+    """Chunked run() (state carried, also across the pump stop) equals one pass."""
+    series, _, _ = bag
+    s = _with_nans(series)
+    one = AdaptiveObserver(model).run(s)
+    obs = AdaptiveObserver(model)
+    edges = [0, *cuts, len(s)]
+    parts = [obs.run(s.between(a, b)) for a, b in zip(edges[:-1], edges[1:])]
+    np.testing.assert_array_equal(np.concatenate([p.valid for p in parts]), one.valid)
+    _close(np.vstack([p.values for p in parts]), one.values)
+    ref = AdaptiveObserver(model)
+    ref.run(s)
+    st_a, st_b = obs.state(), ref.state()
+    np.testing.assert_allclose(st_a.theta, st_b.theta, rtol=RTOL)
+    assert st_a.n_good == st_b.n_good
+
+
+def test_observer_run_then_update(model, bag):
+    """update() after run() continues as after a loop of update()."""
+    series, est, _ = bag
+    obs = AdaptiveObserver(model)
+    obs.run(series.between(0, 5000))
+    tail = [obs.update(s).values for s in series.between(5000, 5200)]
+    _close(np.array(tail), est.values[5000:5200])
