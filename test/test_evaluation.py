@@ -63,12 +63,13 @@ def test_glrt_detects_incipient_packoff(suite):
     assert o.detected and o.delay_s <= INCIPIENT_DELAY_S
 
 
-@pytest.mark.xfail(strict=True, reason='measured: the incipient 1 bar pack-off in segment 3 '
-                   'is confirmed after 30 s but isolated as bit_nozzle_plugging (no segment); '
-                   'the core isolates on the first 10 s above threshold, while theta_a has '
-                   'barely moved')
 def test_glrt_isolates_incipient_packoff_in_right_segment(suite):
-    """The incipient pack-off is reported as a pack-off in segment 3."""
+    """The incipient pack-off is reported as a pack-off in segment 3.
+
+    The core once isolated this one as bit nozzle plugging: its first 10 s above
+    threshold came before θ̂_a had moved significantly, and votes were taken
+    on every sample. Isolation now votes only when an incident is plausible.
+    """
     o = _outcome(suite, 'pack_off_1bar_incipient')
     assert o.isolated and o.segment_ok
 
