@@ -129,6 +129,7 @@ class Rig:
         self.procs['play'] = proc
         ok = self.watcher.spin_until(lambda: proc.poll() is not None, timeout_s)
         assert ok and proc.returncode == 0, log.read_text()
+        del self.procs['play']
         return proc
 
     def detector_time(self) -> float:
@@ -201,16 +202,22 @@ def assert_same_diagnosis(online, offline, end_s):
         assert abs(a - b) <= 2.0
 
 
-def test_replay_gives_the_offline_diagnosis(rig_factory, short_bag, calibration):
+@pytest.fixture(scope='module')
+def short_offline(short_bag, calibration):
+    """Diagnose the short bag offline; return the diagnosis and its end time, s."""
+    return offline_diagnosis(short_bag, calibration, SHORT_BASELINE_S)
+
+
+def test_replay_gives_the_offline_diagnosis(rig_factory, short_bag, short_offline):
+    diag, end_s = short_offline
+    offline = [(e.event, e.t_s, e.incident, e.segment) for e in diag.events]
+    offline_est = diag.estimates
     rig = rig_factory(baseline_learn_s=SHORT_BASELINE_S)
     rig.watcher.watch_estimates()
     rig.start('observer')
     rig.start('detector')
     rig.wait_ready()
     rig.play(short_bag)
-    diag, end_s = offline_diagnosis(short_bag, calibration, SHORT_BASELINE_S)
-    offline = [(e.event, e.t_s, e.incident, e.segment) for e in diag.events]
-    offline_est = diag.estimates
     rig.wait_time(end_s)
     w = rig.watcher
     assert_same_diagnosis(w.events(), offline, end_s)
@@ -291,14 +298,10 @@ def test_learn_baseline_service_acknowledge_and_restart(rig_factory, short_bag, 
     assert [e[2:4] for e in raised] == [('pack_off', 2)], rig.watcher.events()
 
 
-def test_acknowledge_active_alarm(rig_factory, short_bag, tmp_path, calibration):
+def test_acknowledge_active_alarm(rig_factory, short_bag, short_offline, tmp_path):
     """Acknowledge while the pack-off is confirmed: the alarm says so."""
-    well = load_well(WELL)
-    model = HydraulicsModel(well, Calibration.load(calibration))
-    series = bagio.read_rig_series(short_bag, well.n_annulus)
-    base = diagnose(series, model, baseline_interval_s=tuple(SHORT_BASELINE_S)).baseline
     path = tmp_path / 'offline_baseline.yaml'
-    base.save(path)
+    short_offline[0].baseline.save(path)
     rig = rig_factory(baseline_file=str(path))
     rig.start('observer')
     rig.start('detector')
@@ -319,12 +322,12 @@ def test_acknowledge_active_alarm(rig_factory, short_bag, tmp_path, calibration)
 
 def test_full_paper_bag_matches_review(rig_factory, calibration):
     bag = REPO / 'bags' / 'paper_packoff'
+    offline, end_s = offline_events(bag, calibration, (300.0, 2400.0))
     rig = rig_factory()
     rig.start('observer')
     rig.start('detector')
     rig.wait_ready()
     rig.play(bag)
-    offline, end_s = offline_events(bag, calibration, (300.0, 2400.0))
     rig.wait_time(end_s)
     online = rig.watcher.events()
     assert_same_diagnosis(online, offline, end_s)

@@ -94,7 +94,7 @@ class Watcher:
         self.executor.add_node(self.node)
         latched = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        stream = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        stream = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE)
         self.alarms = []        # (wall time, DiagnosticStatus)
         self.locations = []
         self.diagnostics = []   # DiagnosticStatus
@@ -115,7 +115,7 @@ class Watcher:
 
     def watch_estimates(self) -> None:
         """Also record ``packoff/estimates``."""
-        stream = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        stream = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(
             Float64MultiArray, 'packoff/estimates',
             lambda m: self.estimates.append((time.monotonic(), m)), stream)
