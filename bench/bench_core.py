@@ -1,9 +1,14 @@
 """Cost of the diagnosis core per sample (observer + detector), in µs.
 
-Run as ``python bench/bench_core.py``. Data: one hour of the paper well at
-10 Hz from the core's synthetic model (no simulator, no bag I/O).
+Run as ``python bench/bench_core.py [--hours H] [--stream]``. Data: the
+paper well at 10 Hz from the core's synthetic model (no simulator, no bag
+I/O) with a pack-off and a pump-rate step in it, so that the detector's
+state machine has something to do. Prints the batch ``run()`` cost (what
+the offline review uses) and, with ``--stream``, the per-sample
+``update()`` cost (what the nodes use) on the first hour.
 """
 
+import argparse
 from pathlib import Path
 import sys
 import time
@@ -18,30 +23,56 @@ from packoff_monitor.core.observer import AdaptiveObserver  # noqa: E402
 from packoff_monitor.core.synthetic import (example_calibration, paper_well,  # noqa: E402
                                             synthetic_series)
 
+L_MIN = 1.0e-3 / 60.0
+
+
+def _series(model, hours):
+    t = np.arange(0.0, 3600.0 * hours, 0.1)
+    q = np.where(t < 2400.0, 1000.0, 1050.0) * L_MIN
+    theta = np.ones((len(t), len(model.terms)))
+    env = np.clip((t - 1500.0) / 60.0, 0, 1) * np.clip((1800.0 - t) / 60.0, 0, 1)
+    f = model.friction_pa(1000.0 * L_MIN)
+    theta[:, 4] += 2.0e5 * env / f[4]
+    theta[:, 2] += 2.0e5 * env / f[2]
+    return synthetic_series(model, t, q, theta, seed=1)
+
 
 def main() -> None:
-    """Print µs per sample for the observer, the detector and both, streaming."""
+    """Print µs per sample for the observer, the detector and both."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--hours', type=float, default=1.0)
+    ap.add_argument('--stream', action='store_true', help='also time update() per sample')
+    args = ap.parse_args()
     well = paper_well()
     model = HydraulicsModel(well, example_calibration(well))
-    t = np.arange(0.0, 3600.0, 0.1)
-    series = synthetic_series(model, t, 1.0e-3 * 1000.0 / 60.0, np.ones(len(model.terms)),
-                              seed=1)
+    series = _series(model, args.hours)
     baseline = learn_baseline(AdaptiveObserver(model).run(series.between(0, 12000)),
                               100.0, 1100.0)
-    samples = list(series)
-    obs = AdaptiveObserver(model)
-    det = Detector(model, baseline=baseline)
+    n = len(series)
     t0 = time.perf_counter()
-    estimates = [obs.update(s) for s in samples]
+    est = AdaptiveObserver(model).run(series)
     t1 = time.perf_counter()
-    for e in estimates:
-        det.update(e)
+    run = Detector(model, baseline=baseline).run(est)
     t2 = time.perf_counter()
-    n = len(samples)
-    obs_us = (t1 - t0) / n * 1e6
-    det_us = (t2 - t1) / n * 1e6
-    print(f'observer {obs_us:.1f} us/sample, detector {det_us:.1f} us/sample, '
-          f'core {obs_us + det_us:.1f} us/sample ({n} samples, N_a = {well.n_annulus})')
+    obs_us, det_us = (t1 - t0) / n * 1e6, (t2 - t1) / n * 1e6
+    print(f'batch   run():    observer {obs_us:.1f} us/sample, detector {det_us:.1f} '
+          f'us/sample, core {obs_us + det_us:.1f} us/sample ({n} samples, '
+          f'N_a = {well.n_annulus}, {len(run.events)} events)')
+    if args.stream:
+        part = series.between(0, min(n, 36000))
+        samples = list(part)
+        obs = AdaptiveObserver(model)
+        det = Detector(model, baseline=baseline)
+        t0 = time.perf_counter()
+        estimates = [obs.update(s) for s in samples]
+        t1 = time.perf_counter()
+        for e in estimates:
+            det.update(e)
+        t2 = time.perf_counter()
+        k = len(samples)
+        obs_us, det_us = (t1 - t0) / k * 1e6, (t2 - t1) / k * 1e6
+        print(f'stream update(): observer {obs_us:.1f} us/sample, detector {det_us:.1f} '
+              f'us/sample, core {obs_us + det_us:.1f} us/sample ({k} samples)')
 
 
 if __name__ == '__main__':

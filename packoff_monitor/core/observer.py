@@ -9,7 +9,6 @@ from dataclasses import dataclass, field, replace
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.rig import RigSample, RigSeries, SCALAR_CHANNELS
@@ -21,9 +20,6 @@ _QP = _COL['pump_flow_m3_s']
 _QBPP = _COL['backpressure_pump_flow_m3_s']
 _QC = _COL['choke_flow_m3_s']
 _UC = _COL['choke_opening_pct']
-
-#: Blocks of the θ̂ recursion end before the cumulative product of (1 - a) drops below this.
-_BLOCK_MIN_PRODUCT = 1.0e-8
 
 
 def estimate_labels(n_annulus: int) -> tuple:
@@ -416,10 +412,10 @@ class AdaptiveObserver:
         """Process a whole series (the batch twin of :meth:`update`).
 
         Continues from the current state, so that running chunks one after
-        another equals one pass. Vectorised: the bad samples are dropped
-        (they hold every state), θ̂ is evaluated in blocks with cumulative
-        products, the states and flow filters with ``scipy.signal.lfilter``;
-        the result equals a loop of :meth:`update` to rounding (~1e-12).
+        another equals one pass exactly. The bad samples are dropped (they
+        hold every state), the per-sample quantities are computed for all
+        samples at once and only the recursions run as lean scalar loops;
+        the result equals a loop of :meth:`update` to rounding (~1e-15).
 
         Parameters
         ----------
@@ -446,13 +442,12 @@ class AdaptiveObserver:
         return out, valid
 
     def _run_matrix(self, m):
-        """Batch twin of :meth:`_run_loop`; falls back to it where it cannot be exact."""
+        """Batch twin of :meth:`_run_loop` (same results, chunk by chunk)."""
         cfg = self.config
         n = len(m)
         nt = self._n_terms
         width = len(SCALAR_CHANNELS) + self.model.n_annulus
-        if (n == 0 or m.ndim != 2 or m.shape[1] != width or cfg.momentum_gain_1_s > 0.0
-                or not np.all(np.isfinite(self._theta))):
+        if n == 0 or m.ndim != 2 or m.shape[1] != width or cfg.momentum_gain_1_s > 0.0:
             return self._run_loop(m)
         with np.errstate(invalid='ignore', over='ignore'):
             data_ok = np.isfinite(m.sum(axis=1))
@@ -460,20 +455,6 @@ class AdaptiveObserver:
             good = data_ok & (m[:, _QP] >= cfg.min_flow_m3_s)
         idx = np.flatnonzero(good)
         ng = len(idx)
-        if ng:
-            g = m[idx]
-            y = g @ self._y_matrix.T + self._y_offset
-            bad_y = ~np.all(np.isfinite(y), axis=1)
-            if bad_y.any():
-                # A non-finite regressand (a NaN in a channel the sample may miss)
-                # makes θ̂ non-finite and re-initialises the states on every
-                # sample: from there on, the reference loop.
-                k = int(idx[int(np.argmax(bad_y))])
-                if k == 0:
-                    return self._run_loop(m)
-                o1, v1 = self._run_matrix(m[:k])
-                o2, v2 = self._run_loop(m[k:])
-                return np.vstack([o1, o2]), np.concatenate([v1, v2])
         init = np.empty(nt + 4)
         init[:nt] = self._theta
         init[nt] = self._dq
@@ -484,21 +465,40 @@ class AdaptiveObserver:
         if ng == 0:
             out[:, :nt + 4] = init
             return out, np.zeros(n, dtype=bool)
-        res = self._batch_good(g, y)
+        with np.errstate(invalid='ignore', over='ignore'):
+            res = self._batch_good(m[idx])
         # Bad samples repeat the last values (or the state before the run).
         pos = np.cumsum(good)                  # 0: before the first good sample
         table = np.vstack([init[None, :], res])
         out[:, :nt + 4] = table[pos]
         n_good = self._n_good + np.arange(1, ng + 1)
-        warm = n_good * self._dt > cfg.warmup_s
         valid = np.zeros(n, dtype=bool)
-        valid[idx] = warm
+        valid[idx] = n_good * self._dt > cfg.warmup_s
         self._n_good = int(n_good[-1])
         return out, valid
 
-    def _batch_good(self, g, y):
-        """Advance over good samples only (rows ``g``, regressands ``y``).
+    @staticmethod
+    def _linear(g, weights, offset=None):
+        """``g @ weights.T (+ offset)`` summed column by column in a fixed order.
 
+        Row by row the same as for a single row, whatever the number of rows
+        (chunks equal one pass); a NaN in any channel propagates as in ``@``.
+        """
+        w = np.atleast_2d(weights)
+        acc = g[:, :1] * w[:, 0]
+        for j in range(1, g.shape[1]):
+            acc += g[:, j:j + 1] * w[:, j]
+        if offset is not None:
+            acc += offset
+        return acc
+
+    def _batch_good(self, g):
+        """Advance over good samples only (rows ``g``).
+
+        The per-sample quantities are vectorised; the recursions (θ̂ per term,
+        the states, the flow filters) are scalar loops with the operations of
+        :meth:`_step`, so the result is that of :meth:`_step` to the rounding
+        of the regressand sums and does not depend on where a series is cut.
         Returns the (ng, n_terms + 4) block θ̂, Δq̂, x̂ after each sample and
         leaves the state after the last one.
         """
@@ -515,106 +515,68 @@ class AdaptiveObserver:
         miss = ~np.isfinite(q_c)
         if miss.any():
             q_c = q_c.copy()
-            with np.errstate(invalid='ignore'):
-                alt = np.asarray(model.choke_flow_m3_s(g[miss, _UC], p_c[miss]), dtype=float)
-            alt = np.where(np.isfinite(alt), alt, q_p[miss] + q_bpp[miss])
-            q_c[miss] = alt
-        # Parameter law: θ_{k+1} = (1 - a_k) θ_k + a_k y_k / f_k, in blocks.
+            alt = np.asarray(model.choke_flow_m3_s(g[miss, _UC], p_c[miss]), dtype=float)
+            q_c[miss] = np.where(np.isfinite(alt), alt, q_p[miss] + q_bpp[miss])
         f = np.multiply.outer(q_p * q_p, model.k2_pa_s2_m6) + model.k1_pa
+        y = self._linear(g, self._y_matrix, self._y_offset)
         ft = f / self._f_nom
         a = self._gamma_dt * ft * ft
         np.minimum(a, 1.0, out=a)
-        oma = 1.0 - a
-        ar = a * (y / f)
-        theta_all = self._theta_blocks(oma, ar)
-        # States (eq. 3a, 4a): constant-coefficient first-order filters.
-        x = self._x
-        if not math.isfinite(float(x[0] + x[1] + x[2])):
-            x = np.array([p_p[0], p_c[0], q_p[0]], dtype=float)
+        # Parameter law: one scalar recursion per term.
+        res = np.empty((ng, nt + 4))
+        for j in range(nt):
+            th = float(self._theta[j])
+            col = []
+            app = col.append
+            for aj, yj, fj in zip(a[:, j].tolist(), y[:, j].tolist(), f[:, j].tolist()):
+                th = th + aj * (yj - th * fj) / fj
+                app(th)
+            res[:, j] = col
+        self._theta = res[-1, :nt].copy()
+        # States (eq. 3a, 4a).
+        fric = res[:, 0] * f[:, 0] + res[:, 1] * f[:, 1] + res[:, 2] * f[:, 2]
         k = cfg.state_gain_1_s
-        c = 1.0 - dt * k
-        den = [1.0, -c]
-        fric = (theta_all[:, 0] * f[:, 0] + theta_all[:, 1] * f[:, 1]
-                + theta_all[:, 2] * f[:, 2])
-        u2 = dt * ((p_p - p_c - fric) / self._m + k * q_p)
-        x2 = lfilter([1.0], den, u2, zi=[c * x[2]])[0]
-        x2_old = np.empty(ng)
-        x2_old[0] = x[2]
-        x2_old[1:] = x2[:-1]
-        u0 = dt * ((q_p - x2_old) / self._cd + k * p_p)
-        x0 = lfilter([1.0], den, u0, zi=[c * x[0]])[0]
-        u1 = dt * ((x2_old + q_bpp - q_c) / self._ca + k * p_c)
-        x1 = lfilter([1.0], den, u1, zi=[c * x[1]])[0]
+        cd, ca, mm = self._cd, self._ca, self._m
+        x0, x1, x2 = (float(v) for v in self._x)
+        isfinite = math.isfinite
+        c0, c1, c2 = [], [], []
+        for pp, pc, qp, qb, qc, fr in zip(p_p.tolist(), p_c.tolist(), q_p.tolist(),
+                                          q_bpp.tolist(), q_c.tolist(), fric.tolist()):
+            if not isfinite(x0 + x1 + x2):
+                x0, x1, x2 = pp, pc, qp
+            x0, x1, x2 = (x0 + dt * ((qp - x2) / cd - k * (x0 - pp)),
+                          x1 + dt * ((x2 + qb - qc) / ca - k * (x1 - pc)),
+                          x2 + dt * ((pp - pc - fr) / mm - k * (x2 - qp)))
+            c0.append(x0)
+            c1.append(x1)
+            c2.append(x2)
+        res[:, nt + 1] = c0
+        res[:, nt + 2] = c1
+        res[:, nt + 3] = c2
+        self._x = np.array([x0, x1, x2])
         # Flow difference with the storage of the whole well.
         raw = q_c - q_bpp - q_p
         if cfg.storage == 'choke':
-            stored = self._ca * p_c
+            stored = self._ca * g[:, _PC]
         else:
-            stored = g @ self._w_store
+            stored = self._linear(g, self._w_store)[:, 0]
         al = self._a_lp
-        lp_den = [1.0, -(1.0 - al)]
-        flow_lp = np.empty(ng)
-        pc_lp = np.empty(ng)
-        dq = np.empty(ng)
-        s0 = 0
-        fl_prev, pc_prev = self._flow_lp, self._pc_lp
-        if not math.isfinite(fl_prev):
-            flow_lp[0] = raw[0]
-            pc_lp[0] = stored[0]
-            dq[0] = raw[0]
-            fl_prev, pc_prev = raw[0], stored[0]
-            s0 = 1
-        if s0 < ng:
-            flow_lp[s0:] = lfilter([al], lp_den, raw[s0:], zi=[(1.0 - al) * fl_prev])[0]
-            pc_lp[s0:] = lfilter([al], lp_den, stored[s0:], zi=[(1.0 - al) * pc_prev])[0]
-            prev = np.empty(ng - s0)
-            prev[0] = pc_prev
-            prev[1:] = pc_lp[s0:-1]
-            dq[s0:] = flow_lp[s0:] + (pc_lp[s0:] - prev) / dt
-        res = np.empty((ng, nt + 4))
-        res[:, :nt] = theta_all
-        res[:, nt] = dq
-        res[:, nt + 1] = x0
-        res[:, nt + 2] = x1
-        res[:, nt + 3] = x2
-        self._theta = theta_all[-1].copy()
-        self._x = np.array([x0[-1], x1[-1], x2[-1]])
-        self._flow_lp = float(flow_lp[-1])
-        self._pc_lp = float(pc_lp[-1])
-        self._dq = float(dq[-1])
+        fl, pcl, dq = self._flow_lp, self._pc_lp, self._dq
+        cq = []
+        for rw, st in zip(raw.tolist(), stored.tolist()):
+            if not isfinite(fl):
+                fl = rw
+                pcl = st
+                dq = rw
+            else:
+                fl += al * (rw - fl)
+                prev = pcl
+                pcl += al * (st - pcl)
+                dq = fl + (pcl - prev) / dt
+            cq.append(dq)
+        res[:, nt] = cq
+        self._flow_lp, self._pc_lp, self._dq = float(fl), float(pcl), float(dq)
         return res
-
-    def _theta_blocks(self, oma, ar):
-        """Solve θ_{k+1} = oma_k θ_k + ar_k (per term) from ``self._theta``.
-
-        Within a block starting at s, θ_{n+1} = R_n (θ_{s+1} + Σ_{j=s+1..n} ar_j / R_j)
-        with R_n = Π_{i=s+1..n} oma_i; blocks end before R drops below 1e-8 so
-        that the division keeps full precision (oma may be 0).
-        """
-        ng, nt = oma.shape
-        big = -math.log(_BLOCK_MIN_PRODUCT)
-        with np.errstate(divide='ignore'):
-            lo = np.log(oma.min(axis=1))
-        np.maximum(lo, -big, out=lo)
-        cum = np.cumsum(lo)
-        bins = np.floor(-cum / big)
-        starts = np.flatnonzero(np.diff(bins) != 0) + 1
-        starts = np.union1d(starts, np.flatnonzero(oma.min(axis=1) < _BLOCK_MIN_PRODUCT))
-        starts = np.union1d([0], starts).astype(int)
-        ends = np.append(starts[1:], ng)
-        out = np.empty((ng, nt))
-        theta = self._theta
-        for s, e in zip(starts.tolist(), ends.tolist()):
-            th1 = oma[s] * theta + ar[s]
-            out[s] = th1
-            if e > s + 1:
-                r = np.cumprod(oma[s + 1:e], axis=0)
-                acc = np.cumsum(ar[s + 1:e] / r, axis=0)
-                acc += th1
-                acc *= r
-                out[s + 1:e] = acc
-            theta = out[e - 1]
-        return out
 
 
 def replace_config(config: ObserverConfig, **changes) -> ObserverConfig:
