@@ -526,57 +526,80 @@ class AdaptiveObserver:
         res = np.empty((ng, nt + 4))
         for j in range(nt):
             th = float(self._theta[j])
-            col = []
-            app = col.append
-            for aj, yj, fj in zip(a[:, j].tolist(), y[:, j].tolist(), f[:, j].tolist()):
-                th = th + aj * (yj - th * fj) / fj
-                app(th)
-            res[:, j] = col
+            res[:, j] = [th := th + aj * (yj - th * fj) / fj
+                         for aj, yj, fj in zip(a[:, j].tolist(), y[:, j].tolist(),
+                                               f[:, j].tolist())]
         self._theta = res[-1, :nt].copy()
         # States (eq. 3a, 4a).
         fric = res[:, 0] * f[:, 0] + res[:, 1] * f[:, 1] + res[:, 2] * f[:, 2]
-        k = cfg.state_gain_1_s
-        cd, ca, mm = self._cd, self._ca, self._m
-        x0, x1, x2 = (float(v) for v in self._x)
-        isfinite = math.isfinite
-        c0, c1, c2 = [], [], []
-        for pp, pc, qp, qb, qc, fr in zip(p_p.tolist(), p_c.tolist(), q_p.tolist(),
-                                          q_bpp.tolist(), q_c.tolist(), fric.tolist()):
-            if not isfinite(x0 + x1 + x2):
-                x0, x1, x2 = pp, pc, qp
-            x0, x1, x2 = (x0 + dt * ((qp - x2) / cd - k * (x0 - pp)),
-                          x1 + dt * ((x2 + qb - qc) / ca - k * (x1 - pc)),
-                          x2 + dt * ((pp - pc - fr) / mm - k * (x2 - qp)))
-            c0.append(x0)
-            c1.append(x1)
-            c2.append(x2)
-        res[:, nt + 1] = c0
-        res[:, nt + 2] = c1
-        res[:, nt + 3] = c2
-        self._x = np.array([x0, x1, x2])
+        res[:, nt + 1:] = self._states(p_p, p_c, q_p, q_bpp, q_c, fric)
         # Flow difference with the storage of the whole well.
         raw = q_c - q_bpp - q_p
         if cfg.storage == 'choke':
             stored = self._ca * g[:, _PC]
         else:
             stored = self._linear(g, self._w_store)[:, 0]
-        al = self._a_lp
-        fl, pcl, dq = self._flow_lp, self._pc_lp, self._dq
-        cq = []
-        for rw, st in zip(raw.tolist(), stored.tolist()):
-            if not isfinite(fl):
-                fl = rw
-                pcl = st
-                dq = rw
-            else:
-                fl += al * (rw - fl)
-                prev = pcl
-                pcl += al * (st - pcl)
-                dq = fl + (pcl - prev) / dt
-            cq.append(dq)
-        res[:, nt] = cq
-        self._flow_lp, self._pc_lp, self._dq = float(fl), float(pcl), float(dq)
+        res[:, nt] = self._flow_difference(raw, stored)
         return res
+
+    def _states(self, p_p, p_c, q_p, q_bpp, q_c, fric):
+        """x̂ after each good sample, shape (ng, 3); leaves the last in the state."""
+        dt = self._dt
+        k = self.config.state_gain_1_s
+        cd, ca, mm = self._cd, self._ca, self._m
+        x0, x1, x2 = (float(v) for v in self._x)
+        out = np.empty((len(q_p), 3))
+        if not math.isfinite(x0 + x1 + x2):
+            x0, x1, x2 = float(p_p[0]), float(p_c[0]), float(q_p[0])
+        if np.all(np.isfinite(fric)):
+            # x̂ stays finite: x̂_q first, then the pressures from its previous values.
+            x2_start = x2
+            x2s = [x2 := x2 + dt * ((pp - pc - fr) / mm - k * (x2 - qp))
+                   for pp, pc, qp, fr in zip(p_p.tolist(), p_c.tolist(), q_p.tolist(),
+                                             fric.tolist())]
+            x2o = [x2_start] + x2s[:-1]
+            out[:, 0] = [x0 := x0 + dt * ((qp - xo) / cd - k * (x0 - pp))
+                         for qp, xo, pp in zip(q_p.tolist(), x2o, p_p.tolist())]
+            out[:, 1] = [x1 := x1 + dt * ((xo + qb - qc) / ca - k * (x1 - pc))
+                         for xo, qb, qc, pc in zip(x2o, q_bpp.tolist(), q_c.tolist(),
+                                                   p_c.tolist())]
+            out[:, 2] = x2s
+        else:
+            # A non-finite θ̂: the states re-start from the measurements each sample.
+            isfinite = math.isfinite
+            for i, (pp, pc, qp, qb, qc, fr) in enumerate(zip(
+                    p_p.tolist(), p_c.tolist(), q_p.tolist(), q_bpp.tolist(),
+                    q_c.tolist(), fric.tolist())):
+                if not isfinite(x0 + x1 + x2):
+                    x0, x1, x2 = pp, pc, qp
+                x0, x1, x2 = (x0 + dt * ((qp - x2) / cd - k * (x0 - pp)),
+                              x1 + dt * ((x2 + qb - qc) / ca - k * (x1 - pc)),
+                              x2 + dt * ((pp - pc - fr) / mm - k * (x2 - qp)))
+                out[i] = (x0, x1, x2)
+        self._x = out[-1].copy()
+        return out
+
+    def _flow_difference(self, raw, stored):
+        """Δq̂ after each good sample, shape (ng,); leaves the filters in the state."""
+        dt = self._dt
+        al = self._a_lp
+        fl, pcl = self._flow_lp, self._pc_lp
+        dq = np.empty(len(raw))
+        s0 = 0
+        if not math.isfinite(fl):
+            fl, pcl = float(raw[0]), float(stored[0])
+            dq[0] = fl
+            s0 = 1
+        if s0 < len(raw):
+            pc0 = pcl
+            fls = np.array([fl := fl + al * (rw - fl) for rw in raw[s0:].tolist()])
+            pcs = np.array([pcl := pcl + al * (st - pcl) for st in stored[s0:].tolist()])
+            prev = np.empty(len(pcs))
+            prev[0] = pc0
+            prev[1:] = pcs[:-1]
+            dq[s0:] = fls + (pcs - prev) / dt
+        self._flow_lp, self._pc_lp, self._dq = float(fl), float(pcl), float(dq[-1])
+        return dq
 
 
 def replace_config(config: ObserverConfig, **changes) -> ObserverConfig:
