@@ -188,3 +188,123 @@ def test_observer_run_then_update(model, bag):
     obs.run(series.between(0, 5000))
     tail = [obs.update(s).values for s in series.between(5000, 5200)]
     _close(np.array(tail), est.values[5000:5200])
+
+
+# ----------------------------------------------------------------- detector
+def _detector_state(det):
+    """The detector's memory, as comparable plain values."""
+    g_d, g_i = det._glrt_d, det._glrt_i
+    return dict(run=det._run, onset=det._onset, counts=dict(det._counts),
+                seg_counts=dict(det._seg_counts), active=det._active, quiet=det._quiet,
+                holding=det._holding, hold_until=det._hold_until, raw_i=det._raw_i,
+                raw_n=det._raw_n, mean_i=det._mean_i, dev_i=det._dev_i, dev_n=det._dev_n,
+                glrt=(g_d._i, g_d._n, g_i._i, g_i._n), corr_q=det._corr_q,
+                q_level=det._q_level, mag=det._mag, plausible=det._last_plausible,
+                last=(det._last.level, det._last.incident, det._last.segment,
+                      det._last.onset_s, det._last.holding) if det._last else None)
+
+
+def _same_state(a, b):
+    sa, sb = _detector_state(a), _detector_state(b)
+    for key in ('mag', 'q_level', 'corr_q', 'hold_until'):
+        assert sa.pop(key) == pytest.approx(sb.pop(key), rel=RTOL, nan_ok=True), key
+    assert sa == sb
+    np.testing.assert_allclose(a._glrt_d._sum, b._glrt_d._sum, rtol=RTOL)
+    np.testing.assert_allclose(a._glrt_i._buf, b._glrt_i._buf, rtol=RTOL)
+    np.testing.assert_allclose(a._dev_ring, b._dev_ring, rtol=RTOL, atol=1e-12)
+    np.testing.assert_array_equal(np.array(a._raw_ring), np.array(b._raw_ring))
+    ma = [m for m in a._mean_ring if m is not None]
+    mb = [m for m in b._mean_ring if m is not None]
+    np.testing.assert_array_equal(np.array(ma), np.array(mb))
+    assert (a._pre_dev is None) == (b._pre_dev is None)
+    if a._pre_dev is not None:
+        np.testing.assert_allclose(a._pre_dev, b._pre_dev, rtol=RTOL, atol=1e-12)
+
+
+def test_detector_run_equals_update_on_simulated_bag(model, bag):
+    """The pack-off is raised and cleared, the pump step, choke move and pump stop hold."""
+    _, est, base = bag
+    ref = Detector(model, DetectorConfig(), base)
+    outs = _stream_detector(ref, est)
+    det = Detector(model, DetectorConfig(), base)
+    run = det.run(est)
+    _same_run(run, outs)
+    kinds = [e.event for e in run.events]
+    assert 'raised' in kinds and 'cleared' in kinds
+    assert run.holding.any() and (run.level == 'error').any() and (run.level == 'warn').any()
+    _same_state(det, ref)
+
+
+def test_detector_run_equals_update_with_nans(model, bag):
+    """Invalid and non-finite estimates repeat the last verdict in run() as in update()."""
+    series, _, base = bag
+    est = AdaptiveObserver(model).run(_with_nans(series))
+    v = est.values.copy()
+    v[2900:2910, 2] = np.nan                   # a non-finite θ̂_a in a valid estimate
+    v[4000, 7] = np.inf
+    from packoff_monitor.core.observer import EstimateSeries
+    est = EstimateSeries(est.t_s, v, est.labels, est.valid)
+    ref = Detector(model, DetectorConfig(), base)
+    outs = _stream_detector(ref, est)
+    det = Detector(model, DetectorConfig(), base)
+    _same_run(det.run(est), outs)
+    _same_state(det, ref)
+
+
+@pytest.mark.parametrize('cuts', [(1, 2, 2700, 2701, 3000, 4321),
+                                  (2550, 2650, 2800, 3300, 7700, 7800, 8500)])
+def test_detector_chunks_equal_one_pass(model, bag, cuts):
+    """Chunked run() (cut inside runs, alarms and holds) equals one pass; update() continues."""
+    series, _, base = bag
+    est = AdaptiveObserver(model).run(_with_nans(series))
+    one = Detector(model, DetectorConfig(), base)
+    full = one.run(est)
+    det = Detector(model, DetectorConfig(), base)
+    edges = [0, *cuts, len(est) - 50]
+    parts = [det.run(est.between(a, b)) for a, b in zip(edges[:-1], edges[1:])]
+    tail = est.between(len(est) - 50, len(est))
+    outs = _stream_detector(det, tail)
+    ref = Detector(model, DetectorConfig(), base)
+    ref_outs = _stream_detector(ref, est)
+    assert list(np.concatenate([p.level for p in parts])) == list(full.level[:-50])
+    _close(np.concatenate([p.g_d for p in parts]), full.g_d[:-50])
+    _close(np.concatenate([p.magnitude_pa for p in parts]), full.magnitude_pa[:-50])
+    assert sum(len(p.events) for p in parts) + sum(o.event is not None for o in outs) == len(
+        full.events)
+    _same_run(full, ref_outs)
+    assert [o.level for o in outs] == list(full.level[-50:])
+    _same_state(det, ref)
+
+
+@pytest.mark.parametrize('config', [
+    DetectorConfig(detect_on_location=False),
+    DetectorConfig(flow_correction=False, confirm_samples=30, clear_samples=100),
+    DetectorConfig(rereference_after_change=True),
+    DetectorConfig(covariance='window'),
+])
+def test_detector_run_equals_update_other_tunings(model, bag, config):
+    """Other tunings (re-referencing after a change included) agree too."""
+    _, est, _ = bag
+    base = learn_baseline(est, 70.0, 250.0, config)
+    ref = Detector(model, config, base)
+    outs = _stream_detector(ref, est)
+    det = Detector(model, config, base)
+    _same_run(det.run(est), outs)
+    _same_state(det, ref)
+
+
+def test_detector_run_learning_and_without_baseline(model, bag):
+    """Without a baseline and while learning, run() = update(); learning gives the same baseline."""
+    _, est, base = bag
+    part = est.between(600, 2600)
+    a, b = Detector(model), Detector(model)
+    _same_run(a.run(part), _stream_detector(b, part))
+    a.start_learning(60.0)
+    b.start_learning(60.0)
+    _same_run(a.run(part), _stream_detector(b, part))
+    ba, bb = a.stop_learning(), b.stop_learning()
+    np.testing.assert_array_equal(ba.mu0_d, bb.mu0_d)
+    assert ba.h_d == bb.h_d
+    rest = est.between(2600, 5000)
+    _same_run(a.run(rest), _stream_detector(b, rest))
+    _same_state(a, b)

@@ -11,8 +11,9 @@ import math
 from pathlib import Path
 
 import numpy as np
-from packoff_monitor.core.glrt import (chi2_threshold, direction_scores, fit_weibull,
-                                       glrt_batch, MovingGlrt)
+from packoff_monitor.core.glrt import (chi2_threshold, direction_scores,
+                                       direction_scores_many, fit_weibull, g_many, glrt_batch,
+                                       MovingGlrt)
 from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.core.observer import Estimate, estimate_labels, EstimateSeries
 from packoff_monitor.errors import DataError
@@ -817,7 +818,15 @@ class Detector:
         return self._out(t, g_d=g_d, g_i=g_i, holding=holding)
 
     def run(self, estimates: EstimateSeries) -> DetectorRun:
-        """Process a whole series by looping :meth:`update` (continues the state).
+        """Process a whole series (the batch twin of :meth:`update`; continues the state).
+
+        The per-sample inputs of the state machine (input changes and holds,
+        the flow-corrected μ0, g, the shifts, the isolation of every sample
+        above threshold, the magnitude) are computed for all samples at once;
+        the state machine then steps only through the stretches where
+        something can happen (a sample above h outside a hold, a run, an
+        active alarm) and skips the quiet ones. The result equals a loop of
+        :meth:`update`, and the detector is left in the same state.
 
         Parameters
         ----------
@@ -828,6 +837,49 @@ class Detector:
         -------
         DetectorRun
         """
+        n = len(estimates)
+        t = np.asarray(estimates.t_s, dtype=float)
+        vals = np.asarray(estimates.values, dtype=float)
+        valid = np.asarray(estimates.valid, dtype=bool)
+        b = self.baseline
+        if (vals.ndim != 2 or vals.shape != (n, len(self._labels)) or valid.shape != (n,)
+                or self.config.rereference_after_change):
+            return self._run_loop(estimates)
+        with np.errstate(invalid='ignore'):
+            ok = valid & np.all(np.isfinite(vals[:, :self._idx_q + 1]), axis=1)
+        kidx = np.flatnonzero(ok)
+        # Per good sample: level, incident, segment, magnitude, g_d, g_i, holding.
+        nk = len(kidx)
+        lev = np.full(nk + 1, 'ok', dtype=object)
+        inc = np.full(nk + 1, 'none', dtype=object)
+        seg = np.zeros(nk + 1, dtype=int)
+        mag = np.full(nk + 1, np.nan)
+        gd = np.zeros(nk + 1)
+        gi = np.zeros(nk + 1)
+        hold = np.zeros(nk + 1, dtype=bool)
+        events = []
+        last = self._last
+        if last is not None:         # row 0: what a bad sample repeats before any good one
+            lev[0], inc[0], seg[0] = last.level, last.incident, last.segment or 0
+            if last.magnitude_pa is not None:
+                mag[0] = last.magnitude_pa
+            gd[0], gi[0], hold[0] = last.g_d, last.g_i, last.holding
+        if self._learning is not None or b is None:
+            if self._learning is not None:
+                rows = self._learning['rows']
+                rows.extend(zip(t[kidx].tolist(), vals[kidx]))
+            pos = np.where(ok, 1, 0)         # good samples: ok / none; bad ones repeat _last
+        else:
+            if nk:
+                self._run_batch(t[kidx], vals[kidx],
+                                (lev, inc, seg, mag, gd, gi, hold), events)
+            pos = np.cumsum(ok)
+        return DetectorRun(t.copy(), gd[pos], gi[pos], b.h_d if b else math.nan,
+                           b.h_i if b else math.nan, lev[pos].astype(str),
+                           inc[pos].astype(str), seg[pos], mag[pos], hold[pos], events)
+
+    def _run_loop(self, estimates: EstimateSeries) -> DetectorRun:
+        """The reference: :meth:`update` per sample."""
         n = len(estimates)
         g_d, g_i = np.zeros(n), np.zeros(n)
         level = np.empty(n, dtype=object)
@@ -853,3 +905,304 @@ class Detector:
                            b.h_d if b else math.nan, b.h_i if b else math.nan,
                            level.astype(str), incident.astype(str), segment, mag, holding,
                            events)
+
+    def _changes(self, q_p, u_c):
+        """|Δq̄|, |Δū| of :meth:`_input_change` for many samples; advances its rings."""
+        n = len(q_p)
+        k = self._k_mean
+        lb = self._lookback
+        ring = self._raw_ring[self._raw_i:] + self._raw_ring[:self._raw_i]
+        old_q = np.concatenate([[r[0] for r in ring], q_p[:max(0, n - k)]])[:n]
+        old_u = np.concatenate([[r[1] for r in ring], u_c[:max(0, n - k)]])[:n]
+        filled = self._raw_n + np.arange(n) >= k
+        inc_q = np.where(filled, q_p - old_q, q_p)
+        inc_u = np.where(filled, u_c - old_u, u_c)
+        s_q = np.cumsum(np.concatenate([[self._raw_sum[0]], inc_q]))[1:]
+        s_u = np.cumsum(np.concatenate([[self._raw_sum[1]], inc_u]))[1:]
+        cnt = np.minimum(self._raw_n + np.arange(1, n + 1), k)
+        now_q, now_u = s_q / cnt, s_u / cnt
+        mring = self._mean_ring[self._mean_i:] + self._mean_ring[:self._mean_i]
+        has = np.concatenate([[m is not None for m in mring], np.ones(n, dtype=bool)])[:n]
+        then_q = np.concatenate([[m[0] if m is not None else 0.0 for m in mring],
+                                 now_q[:max(0, n - lb)]])[:n]
+        then_u = np.concatenate([[m[1] if m is not None else 0.0 for m in mring],
+                                 now_u[:max(0, n - lb)]])[:n]
+        dq = np.where(has, np.abs(now_q - then_q), 0.0)
+        du = np.where(has, np.abs(now_u - then_u), 0.0)
+        # Leave the rings as n calls would.
+        rr = list(self._raw_ring)
+        for j in range(max(0, n - k), n):
+            rr[(self._raw_i + j) % k] = (float(q_p[j]), float(u_c[j]))
+        self._raw_ring = rr
+        self._raw_i = (self._raw_i + n) % k
+        self._raw_sum = [float(s_q[-1]), float(s_u[-1])]
+        self._raw_n = int(cnt[-1])
+        mr = list(self._mean_ring)
+        for j in range(max(0, n - lb), n):
+            mr[(self._mean_i + j) % lb] = (float(now_q[j]), float(now_u[j]))
+        self._mean_ring = mr
+        self._mean_i = (self._mean_i + n) % lb
+        return dq, du
+
+    def _flow_mu(self, q_p):
+        """μ0 per sample (flow-corrected) and the q_p level; advances their state."""
+        cfg = self.config
+        b = self.baseline
+        ql = self._q_level
+        if not math.isfinite(ql):
+            ql = float(q_p[0])
+        a_q = self._a_q
+        levels = [ql := ql + a_q * (q - ql) for q in q_p.tolist()]
+        self._q_level = ql
+        base_d = b.mu0_d + self._offset_d
+        base_i = b.mu0_i + self._offset_i
+        if not cfg.flow_correction:
+            return base_d, base_i
+        thr = 1.0e-3 * cfg.nominal_flow_m3_s
+        cq = self._corr_q
+        which = np.empty(len(levels), dtype=np.intp)
+        table = [self._corr]
+        cur = 0
+        for j, lv in enumerate(levels):
+            if not abs(lv - cq) < thr:
+                corr = self.model.expected_theta(lv) - self._theta_ref
+                table.append((np.concatenate([corr[:3], [0.0]]), corr[3:]))
+                cq = lv
+                cur = len(table) - 1
+            which[j] = cur
+        self._corr = table[-1] if len(table) > 1 else self._corr
+        self._corr_q = cq
+        if len(table) == 1:
+            return base_d + self._corr[0], base_i + self._corr[1]
+        if table[0] is None:
+            table[0] = (np.zeros(4), np.zeros(len(base_i)))      # never indexed
+        mu_d = base_d + np.array([c[0] for c in table])[which]
+        mu_i = base_i + np.array([c[1] for c in table])[which]
+        return mu_d, mu_i
+
+    def _run_batch(self, t, v, outs, events) -> None:
+        """Advance over good samples (times ``t``, rows ``v``); fill ``outs`` rows 1..n."""
+        cfg = self.config
+        b = self.baseline
+        lev, inc, seg, mag_out, gd_out, gi_out, hold_out = outs
+        n = len(t)
+        x_d, x_i = v[:, self._idx_d], v[:, self._idx_i]
+        q_p = v[:, self._idx_q]
+        u_c = v[:, self._idx_u]
+        u_c = np.where(np.isfinite(u_c), u_c, 0.0)
+        # Known operational changes and holds.
+        dq, du = self._changes(q_p, u_c)
+        changing = (dq > cfg.flow_change_m3_s) | (du > cfg.choke_change_pct)
+        last_change = np.maximum.accumulate(np.where(changing, np.arange(n), -1))
+        hold_until = np.where(last_change >= 0, t[np.maximum(last_change, 0)] + cfg.settle_s,
+                              self._hold_until)
+        holding = t < hold_until
+        prev_holding = np.concatenate([[self._holding], holding[:-1]])
+        hold_end = prev_holding & ~holding
+        # μ0 with the calibrated flow dependence; the moving windows.
+        mu_d, mu_i = self._flow_mu(q_p)
+        gl_d, gl_i = self._glrt_d, self._glrt_i
+        sums_d, counts = gl_d.push_many(x_d)
+        sums_i, _ = gl_i.push_many(x_i)
+        full = counts >= gl_d.window
+        m = gl_d.window
+        g_d = np.where(full, g_many(sums_d, m, gl_d.ref, mu_d, gl_d.s_inv), 0.0)
+        g_i = np.where(full, g_many(sums_i, m, gl_i.ref, mu_i, gl_i.s_inv), 0.0)
+        delta_d = sums_d / counts[:, None] + gl_d.ref - mu_d
+        delta_i = sums_i / counts[:, None] + gl_i.ref - mu_i
+        self._advance_dev_ring(full, delta_d, delta_i, changing, prev_holding, hold_end)
+        # Magnitude (eq. 15).
+        if np.ndim(mu_d) == 1:
+            mu_a = np.full(n, mu_d[2])
+        else:
+            mu_a = mu_d[:, 2]
+        f_a = self._k2_a * q_p * q_p + self._k1_a
+        u_mag = (x_d[:, 2] - mu_a) * f_a
+        mg = self._mag
+        a_mag = self._a_mag
+        mags = np.array([mg := mg + a_mag * (u - mg) for u in u_mag.tolist()])
+        self._mag = mg
+        # Thresholds.
+        above = g_d > b.h_d
+        low = g_d < cfg.clear_fraction * b.h_d
+        if cfg.detect_on_location:
+            above |= g_i > b.h_i
+            low &= g_i < cfg.clear_fraction * b.h_i
+        cand = np.flatnonzero(above & ~holding)
+        # Isolation and localization of every sample above threshold outside a hold.
+        iso = np.zeros(n, dtype=np.intp)
+        plaus = np.zeros(n, dtype=bool)
+        loc = np.zeros(n, dtype=np.intp)
+        if len(cand):
+            iso[cand], plaus[cand] = self._isolate_many(delta_d[cand])
+            eye = np.eye(delta_i.shape[1])
+            loc[cand] = np.argmax(direction_scores_many(delta_i[cand], eye, self._s_inv_i),
+                                  axis=1) + 1
+        gd_out[1:] = g_d
+        gi_out[1:] = g_i
+        hold_out[1:] = holding
+        self._hold_until = float(hold_until[-1])
+        self._holding = bool(holding[-1])
+        # The state machine, stepped only where something can happen.
+        run, onset = self._run, self._onset
+        counts_, seg_counts = self._counts, self._seg_counts
+        active, quiet = self._active, self._quiet
+        confirm, clear = cfg.confirm_samples, cfg.clear_samples
+        last_onset = None
+        last_event = None
+        last_step = -1
+        j = 0
+        cand_l = cand.tolist()
+        ci = 0
+        t_l = t.tolist()
+        while j < n:
+            if active is None and run == 0:
+                while ci < len(cand_l) and cand_l[ci] < j:
+                    ci += 1
+                if ci == len(cand_l):
+                    break
+                j = cand_l[ci]
+            tj = t_l[j]
+            last_step = j
+            hj = bool(holding[j])
+            aj = bool(above[j])
+            if changing[j]:
+                run = 0
+            if hold_end[j]:
+                run = 0
+                counts_, seg_counts = {}, {}
+            event = None
+            incident, segment = 'none', None
+            if aj and not hj:
+                if run == 0:
+                    onset = tj
+                    counts_, seg_counts = {}, {}
+                run += 1
+                incident = INCIDENTS[iso[j]]
+                pl = bool(plaus[j])
+                self._last_plausible = pl
+                if pl:
+                    counts_[incident] = counts_.get(incident, 0) + 1
+                if incident == 'pack_off':
+                    segment = int(loc[j])
+                    if pl:
+                        seg_counts[segment] = seg_counts.get(segment, 0) + 1
+            elif not aj:
+                run = 0
+            r = j + 1                       # row in outs
+            if active is None:
+                if run >= confirm:
+                    ic = max(counts_, key=counts_.get) if counts_ else incident
+                    sg = (max(seg_counts, key=seg_counts.get)
+                          if ic == 'pack_off' and seg_counts else segment)
+                    if ic != 'pack_off':
+                        sg = None
+                    active = {'incident': ic, 'segment': sg, 'onset': onset}
+                    quiet = 0
+                    event = 'raised'
+            else:
+                if aj and not hj and counts_:
+                    ic = max(counts_, key=counts_.get)
+                    if ic != active['incident'] and counts_[ic] > 2 * confirm:
+                        active['incident'] = ic
+                        active['segment'] = None
+                    if active['incident'] == 'pack_off' and seg_counts:
+                        active['segment'] = max(seg_counts, key=seg_counts.get)
+                if low[j]:
+                    quiet += 1
+                elif aj:
+                    quiet = 0
+                if quiet >= clear:
+                    act = active
+                    active = None
+                    run = 0
+                    mg_j = float(mags[j]) if act['incident'] == 'pack_off' else None
+                    out = self._out(tj, 'ok', act['incident'], act['segment'], mg_j,
+                                    g_d[j], g_i[j], act['onset'], 'cleared', holding=hj)
+                    sg = act['segment']
+                    top = bottom = None
+                    if sg is not None:
+                        top, bottom = self._segments[sg - 1].top_m, self._segments[sg - 1].bottom_m
+                    msg = 'Cleared: ' + incident_message(act['incident'], confirmed=True,
+                                                         segment=sg, top_m=top, bottom_m=bottom)
+                    out = replace(out, message=msg)
+                    events.append(out)
+                    inc[r], seg[r] = act['incident'], sg or 0
+                    if mg_j is not None:
+                        mag_out[r] = mg_j
+                    last_onset, last_event = act['onset'], out
+                    j += 1
+                    continue
+            if active is not None:
+                ic, sg = active['incident'], active['segment']
+                lev[r], inc[r], seg[r] = 'error', ic, sg or 0
+                if ic == 'pack_off':
+                    mag_out[r] = mags[j]
+                last_onset = active['onset']
+                last_event = None
+                if event is not None:
+                    out = self._out(tj, 'error', ic, sg, mags[j] if ic == 'pack_off' else None,
+                                    g_d[j], g_i[j], active['onset'], event, holding=hj)
+                    events.append(out)
+                    last_event = out
+            elif run > 0:
+                lev[r], inc[r], seg[r] = 'warn', incident, segment or 0
+                if incident == 'pack_off':
+                    mag_out[r] = mags[j]
+                last_onset, last_event = onset, None
+            else:
+                last_onset, last_event = None, None
+            j += 1
+        self._run, self._onset = run, onset
+        self._counts, self._seg_counts = counts_, seg_counts
+        self._active, self._quiet = active, quiet
+        # The last verdict, for bad samples that follow.
+        if last_step == n - 1 and last_event is not None:
+            self._last = last_event
+        else:
+            r = n
+            mg_last = None if np.isnan(mag_out[r]) else float(mag_out[r])
+            self._last = self._out(t[-1], str(lev[r]), str(inc[r]), int(seg[r]) or None,
+                                   mg_last, g_d[-1], g_i[-1],
+                                   last_onset if last_step == n - 1 else None,
+                                   holding=bool(holding[-1]))
+
+    def _isolate_many(self, delta_d):
+        """:meth:`isolate` for many shifts (n, 4): incident index and plausibility."""
+        z = delta_d / self._sd_d
+        scores = direction_scores_many(delta_d * self._scale_d, self._dirs_d,
+                                       self._s_inv_d_scaled)
+        sig = self.config.significance_sigma
+        signs = np.sign(self._dirs_d)
+        moved = z[:, :, None] * signs[None, :, :]
+        plausible = (np.all(~self._major[None] | (moved > sig), axis=1)
+                     & np.all((signs == 0)[None] | (moved > -sig), axis=1))
+        anyp = np.any(plausible, axis=1)
+        cand = np.where(anyp[:, None], np.where(plausible, scores, -np.inf), scores)
+        return np.argmax(cand, axis=1), anyp
+
+    def _advance_dev_ring(self, full, delta_d, delta_i, changing, prev_holding, hold_end):
+        """Leave the ring of recent shifts and the pre-change shift as the loop would."""
+        lb = self._lookback
+        fidx = np.flatnonzero(full)
+        n0 = self._dev_n
+        kept = min(n0, lb)
+        chrono = np.vstack([self._dev_ring[self._dev_i:], self._dev_ring[:self._dev_i]])[
+            lb - kept:] if kept else np.zeros((0, self._dev_ring.shape[1]))
+        new = np.hstack([delta_d[fidx], delta_i[fidx]])
+        devs = np.vstack([chrono, new])
+        # Pre-change shift: captured on a change outside a hold, dropped at a hold end.
+        cap = np.flatnonzero(changing & ~prev_holding).tolist()
+        ends = np.flatnonzero(hold_end).tolist()
+        for c, is_end in sorted([(c, False) for c in cap] + [(e, True) for e in ends]):
+            if is_end:
+                self._pre_dev = None
+                continue
+            dev_n = n0 + int(np.count_nonzero(full[:c]))
+            if dev_n >= lb:
+                self._pre_dev = devs[dev_n - lb - (n0 - kept)].copy()
+        written = len(fidx)
+        for w in range(max(0, written - lb), written):
+            self._dev_ring[(self._dev_i + w) % lb] = new[w]
+        self._dev_i = (self._dev_i + written) % lb
+        self._dev_n = n0 + written

@@ -100,6 +100,55 @@ class MovingGlrt:
             self._sum = self._buf.sum(axis=0)
         self._n = min(self._n + 1, self.window)
 
+    def push_many(self, x):
+        """Add samples (shape (n, r)) as n calls of :meth:`push`; return what each left.
+
+        Returns
+        -------
+        sums : ndarray, shape (n, r)
+            The running sum (of x - ref) after each sample, as :meth:`push`
+            leaves it: the same additions in the same order, and the same
+            re-summation of the ring every ``window`` samples, so the result
+            is bit for bit that of the loop.
+        counts : ndarray of int, shape (n,)
+            Samples in the window after each sample.
+        """
+        v = np.asarray(x, dtype=float) - self.ref
+        n, r = v.shape
+        w = self.window
+        counts = np.minimum(self._n + np.arange(1, n + 1), w)
+        if n == 0:
+            return np.zeros((0, r)), counts
+        i0 = self._i
+        buf = self._buf
+        old = np.concatenate([buf[i0:], buf[:i0], v[:max(0, n - w)]])[:n]
+        # Positions in periods of `window` slots; the sum is re-computed from
+        # the ring after the last slot of each period.
+        total = i0 + n
+        periods = -(-total // w)
+        ext = np.empty((periods * w, r))
+        ext[:i0] = buf[:i0]
+        ext[i0:total] = v
+        inc = np.zeros((periods * w, r))
+        inc[i0:total] = v - old
+        complete = total // w
+        resum = [ext[p * w:(p + 1) * w].sum(axis=0) for p in range(complete)]
+        start = np.empty((periods, 1, r))
+        start[0, 0] = self._sum
+        for p in range(1, periods):
+            start[p, 0] = resum[p - 1]
+        acc = np.cumsum(np.concatenate([start, inc.reshape(periods, w, r)], axis=1),
+                        axis=1)[:, 1:, :]
+        if complete:
+            acc[:complete, w - 1, :] = np.array(resum)
+        sums = acc.reshape(periods * w, r)[i0:total]
+        js = np.arange(max(0, n - w), n)
+        buf[(i0 + js) % w] = v[js]
+        self._i = total % w
+        self._n = int(counts[-1])
+        self._sum = sums[-1].copy()
+        return sums, counts
+
     def mean(self) -> np.ndarray:
         """μ̂_1 (eq. 8) of the current window, shape (r,)."""
         if self._n == 0:
@@ -148,6 +197,26 @@ def fit_weibull(g) -> WeibullFit:
         raise ValueError('too few samples of g to fit a Weibull distribution')
     shape, _, scale = stats.weibull_min.fit(g, floc=0.0)
     return WeibullFit(float(shape), float(scale))
+
+
+def g_many(sums, window: int, ref, mu0, s_inv) -> np.ndarray:
+    """:meth:`MovingGlrt.g` for many samples: sums (n, r) from :meth:`MovingGlrt.push_many`.
+
+    ``mu0`` shape (r,) or (n, r). Returns g, shape (n,) (the caller zeroes the
+    samples whose window is not full).
+    """
+    d = np.asarray(sums) / window + ref - mu0
+    wd = (0.5 * window * d) @ np.asarray(s_inv, dtype=float)
+    return np.einsum('ij,ij->i', wd, d)
+
+
+def direction_scores_many(delta, directions, s_inv) -> np.ndarray:
+    """:func:`direction_scores` for many shifts: delta (n, r) → scores (n, m)."""
+    d = np.asarray(directions, dtype=float)
+    w = s_inv @ d
+    c = np.asarray(delta, dtype=float) @ w
+    norm = np.einsum('ij,ij->j', d, w)
+    return np.sign(c) * c * c / norm
 
 
 def chi2_threshold(p_fa: float, r: int) -> float:
