@@ -86,7 +86,7 @@ def _close(a, b, rtol=RTOL):
         np.asarray(b, dtype=float).T).T
     assert a.shape == b.shape
     np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
-    scale = np.nanmax(np.abs(np.where(np.isfinite(b), b, np.nan)), axis=0)
+    scale = np.max(np.abs(np.where(np.isfinite(b), b, 0.0)), axis=0, initial=0.0)
     scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
     err = np.abs(np.where(np.isnan(a), 0.0, a - np.where(np.isnan(b), 0.0, b)))
     assert np.all(err <= rtol * scale), float(np.max(err / scale))

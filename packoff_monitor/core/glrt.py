@@ -206,15 +206,17 @@ def g_many(sums, window: int, ref, mu0, s_inv) -> np.ndarray:
     samples whose window is not full).
     """
     d = np.asarray(sums) / window + ref - mu0
-    wd = (0.5 * window * d) @ np.asarray(s_inv, dtype=float)
-    return np.einsum('ij,ij->i', wd, d)
+    # Stacked (1, r) @ (r, r) and (1, r) @ (r, 1) products take, row by row, the
+    # same path as the 1-D products of MovingGlrt.g: bit for bit its result.
+    wd = np.matmul((0.5 * window * d)[:, None, :], np.asarray(s_inv, dtype=float))
+    return np.matmul(wd, d[:, :, None])[:, 0, 0]
 
 
 def direction_scores_many(delta, directions, s_inv) -> np.ndarray:
     """:func:`direction_scores` for many shifts: delta (n, r) → scores (n, m)."""
     d = np.asarray(directions, dtype=float)
     w = s_inv @ d
-    c = np.asarray(delta, dtype=float) @ w
+    c = np.matmul(np.asarray(delta, dtype=float)[:, None, :], w)[:, 0, :]
     norm = np.einsum('ij,ij->j', d, w)
     return np.sign(c) * c * c / norm
 
