@@ -93,7 +93,7 @@ def _close(a, b, rtol=RTOL):
 
 
 def _same_run(run, outs):
-    """A DetectorRun equals the list of streamed DetectorOutputs."""
+    """Assert that a DetectorRun equals the list of streamed DetectorOutputs."""
     assert list(run.level) == [o.level for o in outs]
     assert list(run.incident) == [o.incident for o in outs]
     assert list(run.segment) == [o.segment or 0 for o in outs]
@@ -118,7 +118,7 @@ def _same_run(run, outs):
 
 
 def _with_nans(series, seed=3):
-    """A copy with NaN in needed channels, in q_p, a short gap and one missing choke flow."""
+    """Return a copy with NaN in needed channels and in q_p, a short gap and pumps off."""
     m = np.array(series.matrix, dtype=float)
     rng = np.random.default_rng(seed)
     rows = rng.choice(np.arange(700, len(m)), size=60, replace=False)
@@ -142,7 +142,7 @@ def test_observer_run_equals_update_on_simulated_bag(model, bag):
 
 
 def test_observer_run_equals_update_with_nans(model, bag):
-    """NaN samples (held), a gap, pumps off: run() = loop of update()."""
+    """Hold over NaN samples, a gap and pumps off in run() as in a loop of update()."""
     series, _, _ = bag
     s = _with_nans(series)
     ref = _stream_observer(AdaptiveObserver(model), s)
@@ -192,16 +192,17 @@ def test_observer_run_then_update(model, bag):
 
 # ----------------------------------------------------------------- detector
 def _detector_state(det):
-    """The detector's memory, as comparable plain values."""
+    """Return the detector's memory as comparable plain values."""
     g_d, g_i = det._glrt_d, det._glrt_i
-    return dict(run=det._run, onset=det._onset, counts=dict(det._counts),
-                seg_counts=dict(det._seg_counts), active=det._active, quiet=det._quiet,
-                holding=det._holding, hold_until=det._hold_until, raw_i=det._raw_i,
-                raw_n=det._raw_n, mean_i=det._mean_i, dev_i=det._dev_i, dev_n=det._dev_n,
-                glrt=(g_d._i, g_d._n, g_i._i, g_i._n), corr_q=det._corr_q,
-                q_level=det._q_level, mag=det._mag, plausible=det._last_plausible,
-                last=(det._last.level, det._last.incident, det._last.segment,
-                      det._last.onset_s, det._last.holding) if det._last else None)
+    return {'run': det._run, 'onset': det._onset, 'counts': dict(det._counts),
+            'seg_counts': dict(det._seg_counts), 'active': det._active, 'quiet': det._quiet,
+            'holding': det._holding, 'hold_until': det._hold_until, 'raw_i': det._raw_i,
+            'raw_n': det._raw_n, 'mean_i': det._mean_i, 'dev_i': det._dev_i,
+            'dev_n': det._dev_n, 'glrt': (g_d._i, g_d._n, g_i._i, g_i._n),
+            'corr_q': det._corr_q, 'q_level': det._q_level, 'mag': det._mag,
+            'plausible': det._last_plausible,
+            'last': (det._last.level, det._last.incident, det._last.segment,
+                     det._last.onset_s, det._last.holding) if det._last else None}
 
 
 def _same_state(a, b):
@@ -294,7 +295,7 @@ def test_detector_run_equals_update_other_tunings(model, bag, config):
 
 
 def test_detector_run_learning_and_without_baseline(model, bag):
-    """Without a baseline and while learning, run() = update(); learning gives the same baseline."""
+    """Without a baseline and while learning run() = update(); the same baseline is learned."""
     _, est, base = bag
     part = est.between(600, 2600)
     a, b = Detector(model), Detector(model)

@@ -879,7 +879,7 @@ class Detector:
                            inc[pos].astype(str), seg[pos], mag[pos], hold[pos], events)
 
     def _run_loop(self, estimates: EstimateSeries) -> DetectorRun:
-        """The reference: :meth:`update` per sample."""
+        """Run the reference, :meth:`update` per sample."""
         n = len(estimates)
         g_d, g_i = np.zeros(n), np.zeros(n)
         level = np.empty(n, dtype=object)

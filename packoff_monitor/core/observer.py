@@ -433,7 +433,7 @@ class AdaptiveObserver:
         return EstimateSeries(t, out, self.labels, valid)
 
     def _run_loop(self, m):
-        """The reference: :meth:`_step` per sample."""
+        """Run the reference, :meth:`_step` per sample."""
         n = len(m)
         out = np.empty((n, len(self.labels)))
         valid = np.empty(n, dtype=bool)
@@ -504,7 +504,6 @@ class AdaptiveObserver:
         """
         cfg = self.config
         model = self.model
-        dt = self._dt
         nt = self._n_terms
         ng = len(g)
         q_p = g[:, _QP]
