@@ -16,9 +16,10 @@
 
    as p50 / p99 in ms.
 2. **Throughput** (sim time): the bag is played with ``play --clock`` at
-   100x; the rate at which the detector processes estimates while the
-   player is ahead is the highest rate the two nodes sustain, reported in
-   samples/s and rig messages/s (7 + N_a topics per sample).
+   25x-100x; the rate at which the detector processes estimates while the
+   player is running is what the two nodes sustain; the highest over the
+   player rates is reported in samples/s and rig messages/s (7 + N_a topics
+   per sample).
 """
 
 import argparse
@@ -39,6 +40,7 @@ from packoff_monitor.ros import harness  # noqa: E402
 from packoff_monitor.well import load_well  # noqa: E402
 
 REPO = harness.REPO
+RATES = (25.0, 50.0, 75.0, 100.0)
 WELL = REPO / 'bags' / 'paper_well.yaml'
 SCENARIO = f"""\
 description: bench, one pack-off in segment 2
@@ -155,7 +157,7 @@ def bench_latency(tmp, cal, baseline, series, start_s, end_s, domain=95):
     return lags(est), lags(det), lags(alarm)
 
 
-def bench_throughput(tmp, cal, bag, domain=96, rate=100.0, window_s=15.0):
+def bench_throughput(tmp, cal, bag, domain=96, rate=100.0, window_s=10.0):
     """Play at ``rate`` with /clock and measure the nodes' processing rate."""
     params = harness.write_params(tmp / 'sim.yaml', {
         'well_file': str(WELL), 'calibration_file': str(cal), 'use_sim_time': True,
@@ -208,12 +210,18 @@ def main(argv=None) -> int:
         for name, (from_msg, from_instant) in rows:
             print(f'  sensor message -> {name:17s} {pct(from_msg)}')
             print(f'  sample instant -> {name:17s} {pct(from_instant)}')
-        print('throughput: play --clock at 100x ...', flush=True)
-        speed, done = bench_throughput(tmp, cal, bag)
         n_topics = 7 + series.n_annulus
-        print(f'  sustained {speed * 10:.0f} samples/s = {speed * 10 * n_topics:.0f} rig '
-              f'messages/s ({speed:.0f}x real time at 10 Hz, {n_topics} topics)'
-              + (' [player finished inside the window]' if done else ''))
+        best = 0.0
+        for i, rate in enumerate(RATES):
+            speed, done = bench_throughput(tmp, cal, bag, domain=96 - i, rate=rate)
+            best = max(best, speed)
+            print(f'throughput: play --clock at {rate:.0f}x: the nodes process {speed:.1f}x '
+                  f'real time = {speed * 10:.0f} samples/s = {speed * 10 * n_topics:.0f} rig '
+                  f'messages/s' + (' [player finished inside the window]' if done else ''),
+                  flush=True)
+        print(f'  highest sustained: {best * 10:.0f} samples/s = '
+              f'{best * 10 * n_topics:.0f} rig messages/s ({best:.0f}x real time at 10 Hz, '
+              f'{n_topics} topics)')
     return 0
 
 
