@@ -415,7 +415,7 @@ class AdaptiveObserver:
         another equals one pass exactly. The bad samples are dropped (they
         hold every state), the per-sample quantities are computed for all
         samples at once and only the recursions run as lean scalar loops;
-        the result equals a loop of :meth:`update` to rounding (~1e-15).
+        the result equals a loop of :meth:`update` bit for bit.
 
         Parameters
         ----------
@@ -477,28 +477,13 @@ class AdaptiveObserver:
         self._n_good = int(n_good[-1])
         return out, valid
 
-    @staticmethod
-    def _linear(g, weights, offset=None):
-        """``g @ weights.T (+ offset)`` summed column by column in a fixed order.
-
-        Row by row the same as for a single row, whatever the number of rows
-        (chunks equal one pass); a NaN in any channel propagates as in ``@``.
-        """
-        w = np.atleast_2d(weights)
-        acc = g[:, :1] * w[:, 0]
-        for j in range(1, g.shape[1]):
-            acc += g[:, j:j + 1] * w[:, j]
-        if offset is not None:
-            acc += offset
-        return acc
-
     def _batch_good(self, g):
         """Advance over good samples only (rows ``g``).
 
         The per-sample quantities are vectorised; the recursions (θ̂ per term,
         the states, the flow filters) are scalar loops with the operations of
-        :meth:`_step`, so the result is that of :meth:`_step` to the rounding
-        of the regressand sums and does not depend on where a series is cut.
+        :meth:`_step`, so the result is bit for bit that of :meth:`_step` and
+        does not depend on where a series is cut.
         Returns the (ng, n_terms + 4) block θ̂, Δq̂, x̂ after each sample and
         leaves the state after the last one.
         """
@@ -517,7 +502,9 @@ class AdaptiveObserver:
             alt = np.asarray(model.choke_flow_m3_s(g[miss, _UC], p_c[miss]), dtype=float)
             q_c[miss] = np.where(np.isfinite(alt), alt, q_p[miss] + q_bpp[miss])
         f = np.multiply.outer(q_p * q_p, model.k2_pa_s2_m6) + model.k1_pa
-        y = self._linear(g, self._y_matrix, self._y_offset)
+        # Stacked matrix-vector products take, row by row, the path of the 1-D
+        # products in _step: bit for bit the same regressands and storage.
+        y = np.matmul(self._y_matrix, g[:, :, None])[:, :, 0] + self._y_offset
         ft = f / self._f_nom
         a = self._gamma_dt * ft * ft
         np.minimum(a, 1.0, out=a)
@@ -537,7 +524,7 @@ class AdaptiveObserver:
         if cfg.storage == 'choke':
             stored = self._ca * g[:, _PC]
         else:
-            stored = self._linear(g, self._w_store)[:, 0]
+            stored = np.matmul(g[:, None, :], self._w_store)[:, 0]
         res[:, nt] = self._flow_difference(raw, stored)
         return res
 
