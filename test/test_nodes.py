@@ -8,7 +8,6 @@ deadline (no sleeps to synchronise). The reference is the offline pipeline
 the same bag: same incidents and segments, confirmation within 2 s.
 """
 
-import itertools
 import signal
 import subprocess
 import sys
@@ -26,7 +25,25 @@ from std_srvs.srv import Trigger
 REPO = harness.REPO
 WELL = REPO / 'bags' / 'paper_well.yaml'
 RATE = 50.0
-_DOMAINS = itertools.count(40)
+
+
+_HELD = []
+
+
+def domain() -> int:
+    """Claim a ROS_DOMAIN_ID for this test alone (released after it)."""
+    domain_id, lock = harness.claim_domain()
+    _HELD.append(lock)
+    return domain_id
+
+
+@pytest.fixture(autouse=True)
+def _release_domains():
+    """Release the domains the test claimed."""
+    yield
+    while _HELD:
+        _HELD.pop().close()
+
 
 SHORT_SCENARIO = f"""\
 description: one pack-off in segment 2 after a short fault-free interval
@@ -92,7 +109,7 @@ class Rig:
 
     def __init__(self, tmp_path, calibration, **params):
         """Write the params file and start the watcher (nodes start with :meth:`start`)."""
-        self.domain = next(_DOMAINS)
+        self.domain = domain()
         self.tmp = tmp_path
         values = {'well_file': str(WELL), 'calibration_file': str(calibration),
                   'use_sim_time': True, 'input_queue_depth': 100000}
@@ -343,7 +360,7 @@ def test_full_paper_bag_matches_review(rig_factory, calibration):
     (['-p', 'sample_rate_hz:=10'], "'sample_rate_hz' must be a floating-point number"),
 ])
 def test_bad_parameters_are_refused_in_one_line(name, args, expect, calibration, tmp_path):
-    domain = next(_DOMAINS)
+    domain_id = domain()
     base = [] if expect == "'well_file' is required" else [
         '-p', f'well_file:={WELL}', '-p', f'calibration_file:={calibration}']
     if args is None:
@@ -352,7 +369,7 @@ def test_bad_parameters_are_refused_in_one_line(name, args, expect, calibration,
                         if name == 'observer' else
                         (['-p', 'p_fa:=2.0'], "'p_fa' = 2.0 is out of range"))
     proc = subprocess.run([sys.executable, '-m', 'packoff_monitor', name, '--ros-args']
-                          + base + args, cwd=str(REPO), env=harness.node_env(domain),
+                          + base + args, cwd=str(REPO), env=harness.node_env(domain_id),
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0
     assert 'Traceback' not in proc.stderr + proc.stdout

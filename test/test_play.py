@@ -1,6 +1,5 @@
 """``play``: a bag's messages reach a subscriber intact, in order, with /clock before them."""
 
-import itertools
 import subprocess
 import sys
 
@@ -18,7 +17,24 @@ from std_msgs.msg import Float64
 REPO = harness.REPO
 START_NS = 1_700_000_000_000_000_000
 N = 60
-_DOMAINS = itertools.count(80)
+
+
+_HELD = []
+
+
+def domain() -> int:
+    """Claim a ROS_DOMAIN_ID for this test alone (released after it)."""
+    domain_id, lock = harness.claim_domain()
+    _HELD.append(lock)
+    return domain_id
+
+
+@pytest.fixture(autouse=True)
+def _release_domains():
+    """Release the domains the test claimed."""
+    yield
+    while _HELD:
+        _HELD.pop().close()
 
 
 @pytest.fixture(scope='module')
@@ -42,8 +58,8 @@ def run_play(args, domain, timeout=60):
 
 
 def test_play_publishes_every_message_after_its_clock(tiny_bag):
-    domain = next(_DOMAINS)
-    w = harness.Watcher(domain)
+    domain_id = domain()
+    w = harness.Watcher(domain_id)
     got = []   # (kind, value) in arrival order per topic
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     try:
@@ -63,7 +79,7 @@ def test_play_publishes_every_message_after_its_clock(tiny_bag):
                          '--remap', 'rig/pump_flow:=/well7/pump_flow',
                          '--wait-subscribers', 1, '--wait-s', 20,
                          '--wait-topic', '/rig/pump_pressure', '--wait-topic', '/rig/pump_flow'],
-                        domain)
+                        domain_id)
         assert w.spin_until(lambda: proc.poll() is not None, 60.0)
         _, err = proc.communicate()
         assert proc.returncode == 0, err
@@ -88,7 +104,7 @@ def test_play_publishes_every_message_after_its_clock(tiny_bag):
 
 
 def test_play_waits_for_subscribers_with_a_deadline(tiny_bag):
-    proc = run_play([tiny_bag, '--wait-subscribers', 1, '--wait-s', 1], next(_DOMAINS))
+    proc = run_play([tiny_bag, '--wait-subscribers', 1, '--wait-s', 1], domain())
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 1
     assert 'Traceback' not in err
@@ -102,7 +118,7 @@ def test_play_waits_for_subscribers_with_a_deadline(tiny_bag):
 ])
 def test_play_bad_input_is_one_line(tiny_bag, tmp_path, args, text):
     args = [a.format(tmp=tmp_path, bag=tiny_bag) for a in args]
-    proc = run_play(args, next(_DOMAINS))
+    proc = run_play(args, domain())
     _, err = proc.communicate(timeout=60)
     assert proc.returncode != 0
     assert 'Traceback' not in err and text in err

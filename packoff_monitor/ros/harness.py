@@ -22,6 +22,28 @@ from std_msgs.msg import Float64, Float64MultiArray
 REPO = Path(__file__).resolve().parents[2]
 
 
+def claim_domain(start: int = 55, stop: int = 102):
+    """Claim a ROS_DOMAIN_ID no other process of this machine holds; return (id, lock).
+
+    Each id is an exclusive ``flock`` on ``$TMPDIR/packoff_monitor_domain_<id>.lock``,
+    held until the returned file is closed (or the process ends), so that test
+    sessions running at the same time never share a domain.
+    """
+    import fcntl
+    import tempfile
+
+    for domain_id in range(start, stop):
+        path = Path(tempfile.gettempdir()) / f'packoff_monitor_domain_{domain_id}.lock'
+        fh = open(path, 'w')
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        return domain_id, fh
+    raise RuntimeError(f'no free ROS_DOMAIN_ID in {start}-{stop - 1}')
+
+
 def node_env(domain_id: int, extra=None) -> dict:
     """Environment of a node process: its own ROS domain, localhost discovery."""
     env = dict(os.environ)
