@@ -24,6 +24,9 @@ import yaml
 INCIDENTS = ('lost_circulation', 'drillstring_washout', 'gas_influx', 'bit_nozzle_plugging',
              'pack_off')
 
+#: Samples per internal chunk of :meth:`Detector.run` (bounds its memory).
+_CHUNK = 1 << 15
+
 #: Rows of Υ_D: the components of Θ_D (eq. 10).
 THETA_D_LABELS = ('theta_d', 'theta_b', 'theta_a', 'delta_q_m3_s')
 
@@ -870,9 +873,11 @@ class Detector:
                 rows.extend(zip(t[kidx].tolist(), vals[kidx]))
             pos = np.where(ok, 1, 0)         # good samples: ok / none; bad ones repeat _last
         else:
-            if nk:
-                self._run_batch(t[kidx], vals[kidx],
-                                (lev, inc, seg, mag, gd, gi, hold), events)
+            for a in range(0, nk, _CHUNK):       # in chunks: bounded memory, one pass
+                c = kidx[a:a + _CHUNK]
+                e = a + len(c) + 1
+                self._run_batch(t[c], vals[c], (lev[a:e], inc[a:e], seg[a:e], mag[a:e],
+                                                gd[a:e], gi[a:e], hold[a:e]), events)
             pos = np.cumsum(ok)
         return DetectorRun(t.copy(), gd[pos], gi[pos], b.h_d if b else math.nan,
                            b.h_i if b else math.nan, lev[pos].astype(str),

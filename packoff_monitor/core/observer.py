@@ -21,6 +21,9 @@ _QBPP = _COL['backpressure_pump_flow_m3_s']
 _QC = _COL['choke_flow_m3_s']
 _UC = _COL['choke_opening_pct']
 
+#: Samples per internal chunk of the batch paths (bounds their memory).
+_CHUNK = 1 << 15
+
 
 def estimate_labels(n_annulus: int) -> tuple:
     """Labels of :attr:`Estimate.values`, in their fixed order.
@@ -429,7 +432,14 @@ class AdaptiveObserver:
         """
         m = np.asarray(series.matrix, dtype=float)
         t = np.asarray(series.t_s, dtype=float).copy()
-        out, valid = self._run_matrix(m)
+        if m.ndim != 2 or len(m) <= _CHUNK:
+            out, valid = self._run_matrix(m)
+            return EstimateSeries(t, out, self.labels, valid)
+        # In chunks (exactly one pass) to bound the memory of the intermediates.
+        out = np.empty((len(m), len(self.labels)))
+        valid = np.empty(len(m), dtype=bool)
+        for a in range(0, len(m), _CHUNK):
+            out[a:a + _CHUNK], valid[a:a + _CHUNK] = self._run_matrix(m[a:a + _CHUNK])
         return EstimateSeries(t, out, self.labels, valid)
 
     def _run_loop(self, m):
