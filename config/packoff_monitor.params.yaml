@@ -32,7 +32,7 @@
     input_queue_depth: 10000        # messages per rig topic subscription
     clock_best_effort: false        # true for `ros2 bag play --clock` (best-effort /clock)
     sim_sample_delay_s: 10.0        # s of sim time, only with use_sim_time (replay)
-    sim_silence_s: 5.0              # s of wall time, only with use_sim_time (replay)
+    sim_silence_s: 10.0             # s of wall time, only with use_sim_time (replay)
 
     # --- detector: GLRT, confirmation, isolation (Sec. 3) --------------------------------
     window_samples: 100             # samples, GLRT window M

@@ -98,6 +98,7 @@ class ObserverNode(Node):
         self._last_error = ''
         self._samples_window = 0
         self._valid_now = False
+        self._last_tick_ns = None
         self._pub = self.create_publisher(Float64MultiArray, 'packoff/estimates', STREAM_QOS,
                                           event_callbacks=quiet_publisher())
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
@@ -176,6 +177,10 @@ class ObserverNode(Node):
     def _on_wall_timer(self):
         """Sim time: form samples that waited for an input that fell silent."""
         try:
+            now = time.monotonic_ns()
+            if self._last_tick_ns is not None and now - self._last_tick_ns > 1_000_000_000:
+                self._sampler.touch(now)   # this timer was late: the process was starved
+            self._last_tick_ns = now
             self._advance(None)
         except Exception as exc:  # noqa: B902
             self._note_error(f'sampling: {exc}')

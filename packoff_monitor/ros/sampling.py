@@ -192,6 +192,14 @@ class Sampler:
             clocks.popleft()
         return clocks[0][0] if clocks else None
 
+    def touch(self, wall_ns: int) -> None:
+        """Restart every channel's silence at ``wall_ns`` (after this process was starved).
+
+        A node that got no CPU for a while must not take the resulting gap for
+        silent inputs: their messages are still waiting in its queues.
+        """
+        self._last_wall = [None if w is None else int(wall_ns) for w in self._last_wall]
+
     def _silent(self, bound: int, wall_ns) -> bool:
         """Tell whether every channel not yet past ``bound`` has been silent long enough."""
         for key, wall in zip(self._last_key, self._last_wall):
