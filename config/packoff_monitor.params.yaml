@@ -42,7 +42,7 @@
     clear_fraction: 0.8             # [-], clearing level / threshold
     detect_on_location: true        # also raise on the location test
     change_lookback_s: 10.0         # s
-    flow_change_m3_s: 0.00016666666666666666   # m3/s (10 L/min): a known flow change
+    flow_change_m3_s: 8.333333333333333e-05    # m3/s (5 L/min): a known flow change
     choke_change_pct: 2.0           # %, a known choke move
     settle_s: 90.0                  # s, confirmation held after a known change
     flow_correction: true
