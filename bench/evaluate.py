@@ -393,8 +393,10 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
     # scale
     L.append('## Cost of the core per sample')
     L.append('')
-    L.append('Observer (`AdaptiveObserver.run`) and detector (`Detector.run`, one '
-             '`update` per sample) on synthetic fault-free data of the core’s own model, '
+    L.append('Observer (`AdaptiveObserver.run`) and detector (`Detector.run`), the batch '
+             'twins of `update` that the offline review uses (the nodes run `update`, about '
+             '100 µs per sample: `bench/bench_core.py --stream`), on synthetic fault-free '
+             'data of the core’s own model, '
              '300 s per case, one process, CPU time (the machine is shared); GLRT '
              'window, confirmation and clearing kept at 10 s, 10 s and 60 s in samples. '
              'Real-time factor = sample period / cost per sample.')
