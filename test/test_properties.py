@@ -98,3 +98,26 @@ def test_observer_bounded_for_bounded_inputs(seed, spread):
     n_theta = len(model.terms)
     bound = np.maximum(1.0, np.abs(ratio).max(axis=0)) * (1 + 1e-9)
     assert np.all(np.abs(est.values[:, :n_theta]) <= bound)
+
+
+def test_missing_choke_flow_does_not_poison_the_estimates():
+    """A NaN choke flow (a dead flow meter) holds out only that channel: θ̂ stays finite."""
+    from packoff_monitor.core.hydraulics import HydraulicsModel
+    from packoff_monitor.core.observer import AdaptiveObserver
+    from packoff_monitor.core.synthetic import example_calibration, paper_well
+    from packoff_monitor.rig import RigSample, RigSeries
+
+    well = paper_well()
+    model = HydraulicsModel(well, example_calibration(well))
+    n = 400
+    base = np.array([50e5, 12e5, 290e5, 0.0167, 0.0, 0.0167, 50.0,
+                     270e5, 213e5, 137e5, 45e5])
+    m = np.tile(base, (n, 1))
+    m[100:200, 5] = np.nan     # choke flow meter dead
+    m[150:160, 4] = np.nan     # back-pressure pump flow too
+    series = RigSeries(np.arange(n) * 0.1, m)
+    batch = AdaptiveObserver(model).run(series)
+    assert np.all(np.isfinite(batch.values))
+    stream = AdaptiveObserver(model)
+    rows = [stream.update(RigSample.from_vector(t, r)).values for t, r in zip(series.t_s, m)]
+    np.testing.assert_array_equal(np.array(rows), batch.values)

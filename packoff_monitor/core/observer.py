@@ -318,9 +318,13 @@ class AdaptiveObserver:
         q_p = float(row[_QP])
         u_c = float(row[_UC])
         if not math.isfinite(float(row.sum())):
-            # Tolerate a missing choke flow or back-pressure pump flow only.
+            # Tolerate a missing choke flow or back-pressure pump flow only; they must not
+            # reach the regressands or the storage term (0 x NaN is NaN).
             if not math.isfinite(float(row[self._need].sum())):
                 return self._output(q_p, u_c), False
+            clean = np.where(np.isfinite(row), row, 0.0)
+        else:
+            clean = row
         if not q_p >= cfg.min_flow_m3_s:
             return self._output(q_p, u_c), False
         dt = self._dt
@@ -336,7 +340,7 @@ class AdaptiveObserver:
                 q_c = q_p + q_bpp
         # Parameter law (eq. 3b-3c), normalised gradient, q_b := q_p.
         f = model.k2_pa_s2_m6 * (q_p * q_p) + model.k1_pa
-        y = self._y_matrix @ row + self._y_offset
+        y = self._y_matrix @ clean + self._y_offset
         ft = f / self._f_nom
         a = self._gamma_dt * ft * ft
         np.minimum(a, 1.0, out=a)
@@ -359,7 +363,7 @@ class AdaptiveObserver:
                           / self._f_nom_total)
         # Flow difference with the storage of the whole well.
         raw = q_c - q_bpp - q_p
-        stored = self._stored(row)
+        stored = self._stored(clean)
         if not math.isfinite(self._flow_lp):
             self._flow_lp = raw
             self._pc_lp = stored
@@ -514,7 +518,10 @@ class AdaptiveObserver:
         f = np.multiply.outer(q_p * q_p, model.k2_pa_s2_m6) + model.k1_pa
         # Stacked matrix-vector products take, row by row, the path of the 1-D
         # products in _step: bit for bit the same regressands and storage.
-        y = np.matmul(self._y_matrix, g[:, :, None])[:, :, 0] + self._y_offset
+        # Missing optional channels (choke flow, back-pressure pump flow) as 0 in the
+        # regressands and the storage term, as in _step.
+        clean = g if np.isfinite(g).all() else np.where(np.isfinite(g), g, 0.0)
+        y = np.matmul(self._y_matrix, clean[:, :, None])[:, :, 0] + self._y_offset
         ft = f / self._f_nom
         a = self._gamma_dt * ft * ft
         np.minimum(a, 1.0, out=a)
@@ -534,7 +541,7 @@ class AdaptiveObserver:
         if cfg.storage == 'choke':
             stored = self._ca * g[:, _PC]
         else:
-            stored = np.matmul(g[:, None, :], self._w_store)[:, 0]
+            stored = np.matmul(clean[:, None, :], self._w_store)[:, 0]
         res[:, nt] = self._flow_difference(raw, stored)
         return res
 
