@@ -51,6 +51,7 @@
     magnitude_time_constant_s: 10.0 # s, low-pass of the pack-off magnitude
     # --- detector: baseline (mu0, S, thresholds) ----------------------------------------
     baseline_file: /var/lib/packoff_monitor/baseline.yaml   # loaded if present, else written
+    event_log_file: /var/lib/packoff_monitor/events.jsonl   # durable alarm log ('' = none)
     learn_baseline_on_start: true   # without a baseline file: learn over baseline_learn_s
     baseline_learn_s: [300.0, 2400.0]   # s after the first estimate (review's default)
     baseline_learn_duration_s: 2100.0   # s, learning time of packoff/learn_baseline

@@ -95,6 +95,23 @@ def alarm_key(out) -> tuple:
     return (out.level, out.incident, out.segment)
 
 
+def append_event_log(path, record: dict) -> None:
+    """Append one event to a JSON-lines log and force it to disk before returning.
+
+    The log is the durable record of what the operator was told: each line is
+    written, flushed and fsync'ed as the event happens, so a crash or a power
+    cut loses none that was published.
+    """
+    import json
+    import os
+
+    line = json.dumps(record, sort_keys=False) + '\n'
+    with open(path, 'a', encoding='utf-8') as fh:
+        fh.write(line)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
 def event_record(out) -> dict:
     """One ``events.jsonl`` object (SPEC.md) for an output whose ``event`` is set."""
     return {

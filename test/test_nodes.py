@@ -8,6 +8,7 @@ deadline (no sleeps to synchronise). The reference is the offline pipeline
 the same bag: same incidents and segments, confirmation within 2 s.
 """
 
+import json
 import signal
 import subprocess
 import sys
@@ -225,11 +226,12 @@ def short_offline(short_bag, calibration):
     return offline_diagnosis(short_bag, calibration, SHORT_BASELINE_S)
 
 
-def test_replay_gives_the_offline_diagnosis(rig_factory, short_bag, short_offline):
+def test_replay_gives_the_offline_diagnosis(rig_factory, short_bag, short_offline, tmp_path):
     diag, end_s = short_offline
     offline = [(e.event, e.t_s, e.incident, e.segment) for e in diag.events]
     offline_est = diag.estimates
-    rig = rig_factory(baseline_learn_s=SHORT_BASELINE_S)
+    event_log = tmp_path / 'log' / 'events.jsonl'
+    rig = rig_factory(baseline_learn_s=SHORT_BASELINE_S, event_log_file=str(event_log))
     rig.watcher.watch_estimates()
     rig.start('observer')
     rig.start('detector')
@@ -239,6 +241,12 @@ def test_replay_gives_the_offline_diagnosis(rig_factory, short_bag, short_offlin
     w = rig.watcher
     assert_same_diagnosis(w.events(), offline, end_s)
     assert [e[2:4] for e in w.events() if e[0] == 'raised'] == [('pack_off', 2)]
+    # The durable alarm log holds every event as it happened.
+    logged = [json.loads(line) for line in event_log.read_text().splitlines()]
+    until_end = [e for e in offline if e[1] <= end_s]
+    assert [(r['event'], r['incident'], r['segment']) for r in logged] == \
+        [(e[0], e[2], e[3]) for e in until_end]
+    assert all(abs(r['t_s'] - e[1]) <= 2.0 for r, e in zip(logged, until_end))
     # Estimates: the layout names every element; one per sample, none lost.
     msg = w.estimates[-1][1]
     labels = msg.layout.dim[0].label.split(',')

@@ -157,7 +157,7 @@ def test_params_file_lists_every_parameter_at_its_default():
     specs = {s.name: s for s in OBSERVER + DETECTOR}
     assert set(values) == set(specs)
     for name, spec in specs.items():
-        if spec.required or name in ('baseline_file', 'hardware_id'):
+        if spec.required or name in ('baseline_file', 'event_log_file', 'hardware_id'):
             continue
         assert values[name] == pytest.approx(spec.default), name
         assert type(values[name]) is type(spec.default), name

@@ -32,7 +32,8 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
-from packoff_monitor.alarm import alarm_key, incident_status, location_status
+from packoff_monitor.alarm import (alarm_key, append_event_log, event_record, incident_status,
+                                   location_status)
 from packoff_monitor.core.detector import (Baseline, Detector, DetectorOutput,
                                            learn_baseline)
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
@@ -101,6 +102,7 @@ class DetectorNode(Node):
                               f'0 <= start < end, got {interval}')
         self._learn_interval = (float(interval[0]), float(interval[1]))
         self._baseline_path = Path(p['baseline_file']) if p['baseline_file'] else None
+        self._event_log = Path(p['event_log_file']) if p['event_log_file'] else None
         baseline = None
         self._baseline_source = 'none'
         if self._baseline_path is not None and self._baseline_path.exists():
@@ -269,12 +271,27 @@ class DetectorNode(Node):
         if out.event is not None:
             self._last_event = (out.event, out.t_s)
             self.get_logger().info(f'{out.event} at t = {out.t_s:.1f} s: {out.message}')
+            self._log_event(out)
         changed = out.event is not None or key != self._key or out.learning != self._out.learning
         self._out = out
         self._publish_state(force=changed)
         if (publish_magnitude and out.magnitude_pa is not None
                 and math.isfinite(out.magnitude_pa)):
             self._mag_pub.publish(Float64(data=float(out.magnitude_pa)))
+
+    def _log_event(self, out: DetectorOutput) -> None:
+        """Append the event to ``event_log_file`` (durable: synced before returning)."""
+        if self._event_log is None:
+            return
+        record = event_record(out)
+        record['incident_message'] = out.message
+        record['start_time_s'] = self._start_time_s
+        record['logged_ros_time_s'] = self.get_clock().now().nanoseconds * 1e-9
+        try:
+            self._event_log.parent.mkdir(parents=True, exist_ok=True)
+            append_event_log(self._event_log, record)
+        except OSError as exc:
+            self._note_error(f'{self._event_log}: cannot append event ({exc.strerror})')
 
     def _publish_state(self, force: bool) -> None:
         """Publish alarm and location if ``force`` or their content changed."""

@@ -126,6 +126,9 @@ DETECTOR = COMMON + (
     ParamSpec('baseline_file', '',
               'fault-free statistics: loaded at start if it exists, written when a baseline '
               'is learned; empty = not persisted'),
+    ParamSpec('event_log_file', '',
+              'raised and cleared alarms are appended here as JSON lines as they happen '
+              '(flushed to disk each time); empty = no log'),
     ParamSpec('learn_baseline_on_start', True,
               'without a baseline file, learn the baseline over baseline_learn_s from the '
               'first estimate (as review --baseline does)'),
