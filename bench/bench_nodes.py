@@ -42,20 +42,7 @@ from packoff_monitor.well import load_well  # noqa: E402
 REPO = harness.REPO
 RATES = (25.0, 50.0, 75.0, 100.0)
 WELL = REPO / 'bags' / 'paper_well.yaml'
-SCENARIO = f"""\
-description: bench, one pack-off in segment 2
-well: {WELL}
-duration_s: 1300.0
-sample_rate_hz: 10.0
-seed: 7
-noise: {{relative_std: 0.001, reference_s: [100.0, 700.0]}}
-pump_flow_l_min: 1000.0
-backpressure_pump_flow_l_min: 0.0
-choke: {{opening_pct: 50.0}}
-incidents:
-  - {{name: pack_off_1, type: pack_off, depth_m: 1600.0, start_s: 800.0, ramp_s: 60.0,
-     hold_s: 200.0, release_s: 60.0, pressure_drop_pa: 3.0e+5}}
-"""
+SCENARIO = harness.short_packoff_scenario(WELL)
 
 
 def tool(*args):

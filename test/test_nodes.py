@@ -1,7 +1,7 @@
 """The observer and detector nodes as an operator runs them, over real DDS.
 
 Node processes are started with ``python -m packoff_monitor NAME``; bags are
-replayed with ``play --clock`` at 50x with ``use_sim_time``. Each test has
+replayed with ``play --clock`` at 25x with ``use_sim_time``. Each test has
 its own ROS_DOMAIN_ID and localhost discovery, and every wait has a
 deadline (no sleeps to synchronise). The reference is the offline pipeline
 (:func:`packoff_monitor.core.pipeline.diagnose`, what ``review`` runs) on
@@ -25,41 +25,13 @@ from std_srvs.srv import Trigger
 
 REPO = harness.REPO
 WELL = REPO / 'bags' / 'paper_well.yaml'
-RATE = 50.0
+RATE = 25.0   # x real time: the nodes sustain 25-43x here; faster, they fall behind
 
 
-_HELD = []
+domain = harness.claim_test_domain
 
 
-def domain() -> int:
-    """Claim a ROS_DOMAIN_ID for this test alone (released after it)."""
-    domain_id, lock = harness.claim_domain()
-    _HELD.append(lock)
-    return domain_id
-
-
-@pytest.fixture(autouse=True)
-def _release_domains():
-    """Release the domains the test claimed."""
-    yield
-    while _HELD:
-        _HELD.pop().close()
-
-
-SHORT_SCENARIO = f"""\
-description: one pack-off in segment 2 after a short fault-free interval
-well: {WELL}
-duration_s: 1300.0
-sample_rate_hz: 10.0
-seed: 7
-noise: {{relative_std: 0.001, reference_s: [100.0, 700.0]}}
-pump_flow_l_min: 1000.0
-backpressure_pump_flow_l_min: 0.0
-choke: {{opening_pct: 50.0}}
-incidents:
-  - {{name: pack_off_1, type: pack_off, depth_m: 1600.0, start_s: 800.0, ramp_s: 60.0,
-     hold_s: 200.0, release_s: 60.0, pressure_drop_pa: 3.0e+5}}
-"""
+SHORT_SCENARIO = harness.short_packoff_scenario(WELL)
 SHORT_BASELINE_S = [100.0, 700.0]
 
 

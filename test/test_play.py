@@ -19,22 +19,7 @@ START_NS = 1_700_000_000_000_000_000
 N = 60
 
 
-_HELD = []
-
-
-def domain() -> int:
-    """Claim a ROS_DOMAIN_ID for this test alone (released after it)."""
-    domain_id, lock = harness.claim_domain()
-    _HELD.append(lock)
-    return domain_id
-
-
-@pytest.fixture(autouse=True)
-def _release_domains():
-    """Release the domains the test claimed."""
-    yield
-    while _HELD:
-        _HELD.pop().close()
+domain = harness.claim_test_domain
 
 
 @pytest.fixture(scope='module')

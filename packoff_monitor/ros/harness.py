@@ -44,6 +44,40 @@ def claim_domain(start: int = 55, stop: int = 102):
     raise RuntimeError(f'no free ROS_DOMAIN_ID in {start}-{stop - 1}')
 
 
+_CLAIMED = []
+
+
+def claim_test_domain() -> int:
+    """Claim a ROS_DOMAIN_ID for the running test; :func:`release_test_domains` frees it."""
+    domain_id, lock = claim_domain()
+    _CLAIMED.append(lock)
+    return domain_id
+
+
+def release_test_domains() -> None:
+    """Release every domain claimed by :func:`claim_test_domain`."""
+    while _CLAIMED:
+        _CLAIMED.pop().close()
+
+
+def short_packoff_scenario(well) -> str:
+    """Return a short scenario: fault-free 100-700 s, a 3 bar pack-off in segment 2 at 800 s."""
+    return f"""\
+description: one pack-off in segment 2 after a short fault-free interval
+well: {well}
+duration_s: 1300.0
+sample_rate_hz: 10.0
+seed: 7
+noise: {{relative_std: 0.001, reference_s: [100.0, 700.0]}}
+pump_flow_l_min: 1000.0
+backpressure_pump_flow_l_min: 0.0
+choke: {{opening_pct: 50.0}}
+incidents:
+  - {{name: pack_off_1, type: pack_off, depth_m: 1600.0, start_s: 800.0, ramp_s: 60.0,
+     hold_s: 200.0, release_s: 60.0, pressure_drop_pa: 3.0e+5}}
+"""
+
+
 def node_env(domain_id: int, extra=None) -> dict:
     """Environment of a node process: its own ROS domain, localhost discovery."""
     env = dict(os.environ)

@@ -1,0 +1,14 @@
+"""Test-session glue: free the ROS domains a node test claimed once it ends."""
+
+import sys
+
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def _release_ros_domains():
+    """Release the ROS_DOMAIN_IDs the test claimed (only node tests claim any)."""
+    yield
+    harness = sys.modules.get('packoff_monitor.ros.harness')
+    if harness is not None:
+        harness.release_test_domains()
