@@ -107,6 +107,12 @@ def run_node(factory, args=None, prog: str = 'packoff_monitor') -> int:
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: B902 - see below
+        # SIGINT/SIGTERM shut the context down; if that lands while the executor builds
+        # its wait set, rclpy raises RCLError ("context is not valid") instead of
+        # ExternalShutdownException. That is the same clean stop; anything else is not.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
