@@ -18,6 +18,7 @@ from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.core.observer import Estimate, estimate_labels, EstimateSeries
 from packoff_monitor.errors import DataError
 from packoff_monitor.text import incident_message
+from packoff_monitor.well import load_yaml
 import yaml
 
 #: Incidents the type test (eq. 11) chooses among, in the column order of Υ_D.
@@ -214,10 +215,7 @@ class Baseline:
             One line naming the file and the key.
         """
         p = Path(path)
-        try:
-            raw = yaml.safe_load(p.read_text(encoding='utf-8'))
-        except (OSError, yaml.YAMLError) as exc:
-            raise DataError(f'{p}: cannot read baseline ({exc.__class__.__name__})') from None
+        raw = load_yaml(p, DataError)
         if not isinstance(raw, dict):
             raise DataError(f'{p}: a baseline file must be a mapping')
         kw = {}
