@@ -33,7 +33,7 @@ def m3_s(flow_l_min: float) -> float:
 
 
 def incident_message(incident: str, *, confirmed: bool, segment=None, top_m=None,
-                     bottom_m=None, magnitude_pa=None) -> str:
+                     bottom_m=None, magnitude_pa=None, last_segment=None) -> str:
     """One line for the driller, e.g. ``PACK-OFF in annulus segment 2 (1980-1230 m), +2.9 bar``.
 
     Parameters
@@ -48,13 +48,19 @@ def incident_message(incident: str, *, confirmed: bool, segment=None, top_m=None
         Depths of the segment's upper and lower sensors, m.
     magnitude_pa : float or None
         Estimated pack-off friction pressure drop, Pa.
+    last_segment : int or None
+        With an annulus sensor out of use, the shallowest segment merged
+        with ``segment`` (``segments 2-3``).
     """
     if incident == 'none':
         return 'No incident'
     name = INCIDENT_NAMES.get(incident, incident.upper())
     text = name if confirmed else f'Change detected, looks like {name}'
     if segment is not None:
-        text += f' in annulus segment {segment}'
+        if last_segment is not None and last_segment != segment:
+            text += f' in annulus segments {segment}-{last_segment}'
+        else:
+            text += f' in annulus segment {segment}'
         if top_m is not None and bottom_m is not None:
             text += f' ({bottom_m:.0f}-{top_m:.0f} m)'
     if magnitude_pa is not None:

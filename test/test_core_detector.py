@@ -231,7 +231,7 @@ def test_flow_step_is_not_an_alarm_and_incident_after_it_is(model):
 def _iid_estimates(n, seed, q_m3_s=Q0, u_pct=50.0):
     """IID Gaussian estimates around θ = 1, Δq̂ = 0 (σ_θ = 0.01, σ_Δq = 1e-5 m³/s)."""
     rng = np.random.default_rng(seed)
-    v = np.zeros((n, 13))
+    v = np.zeros((n, 14))
     v[:, :7] = 1.0 + 0.01 * rng.standard_normal((n, 7))
     v[:, 7] = 1e-5 * rng.standard_normal(n)
     v[:, 11] = q_m3_s

@@ -165,6 +165,10 @@ class Baseline:
     window_sd_d, window_sd_i : ndarray or None
         Fault-free standard deviation of the M-sample moving mean of each
         component (the noise of μ̂_1), for the plausibility test.
+    degraded_i : dict or None
+        Θ_I statistics with annulus sensors out of use, learned on the same
+        interval: ``{sensors_out mask: {mu0_i, s_i, weibull_i, h_i,
+        window_sd_i}}`` of the merged segments (:func:`group_matrices`).
     """
 
     mu0_d: np.ndarray
@@ -185,10 +189,13 @@ class Baseline:
     n_samples: int
     window_sd_d: np.ndarray = None
     window_sd_i: np.ndarray = None
+    degraded_i: dict = None
 
     def to_dict(self) -> dict:
         """Plain-type mapping."""
         d = asdict(self)
+        if self.degraded_i is not None:
+            d['degraded_i'] = {str(int(k)): v for k, v in self.degraded_i.items()}
         for k, v in d.items():
             if isinstance(v, np.ndarray):
                 d[k] = v.tolist()
@@ -220,7 +227,10 @@ class Baseline:
             raise DataError(f'{p}: a baseline file must be a mapping')
         kw = {}
         for name in cls.__dataclass_fields__:
-            if name.startswith('window_sd') and raw.get(name) is None:
+            if name.startswith(('window_sd', 'degraded')) and raw.get(name) is None:
+                continue
+            if name == 'degraded_i':
+                kw[name] = _load_degraded(raw[name], p)
                 continue
             if name not in raw:
                 raise DataError(f'{p}: missing key {name!r}')
@@ -240,6 +250,23 @@ class Baseline:
         return cls(**kw)
 
 
+def _load_degraded(raw, path) -> dict:
+    """Read ``degraded_i`` of a baseline file (keys: sensors_out masks)."""
+    if not isinstance(raw, dict):
+        raise DataError(f"{path}: key 'degraded_i' must be a mapping")
+    out = {}
+    try:
+        for k, v in raw.items():
+            out[int(k)] = {'mu0_i': [float(x) for x in v['mu0_i']],
+                           's_i': [[float(x) for x in row] for row in v['s_i']],
+                           'weibull_i': [float(x) for x in v['weibull_i']],
+                           'h_i': float(v['h_i']),
+                           'window_sd_i': [float(x) for x in v['window_sd_i']]}
+    except (TypeError, ValueError, KeyError, AttributeError):
+        raise DataError(f"{path}: key 'degraded_i' has a bad value") from None
+    return out
+
+
 def _inv_cov(s) -> np.ndarray:
     """S⁻¹ computed on the correlation matrix (the components' units differ)."""
     s = np.atleast_2d(np.asarray(s, dtype=float))
@@ -256,8 +283,62 @@ def _label_index(n_annulus: int):
     return labels, idx_d, idx_i, labels.index('q_p_m3_s'), labels.index('u_c_pct')
 
 
+def group_matrices(n_annulus: int, sensors_out: int, weights):
+    """Matrices of Θ_I with annulus sensors out of use (:func:`screen.merged_groups`).
+
+    Returns
+    -------
+    w : ndarray, shape (r, N_a)
+        Θ_I,r = w Θ_I: one row per group, the ``weights``-weighted mean of
+        its segments' θ̂ (what the observer's merged θ̂ tracks).
+    a : ndarray, shape (N_a, r)
+        Θ_I = a Θ_I,r: the merged θ̂ repeated for every segment of its group
+        (what the observer publishes).
+    """
+    from packoff_monitor.core.screen import merged_groups
+
+    groups = merged_groups(n_annulus, sensors_out)
+    w = np.zeros((len(groups), n_annulus))
+    a = np.zeros((n_annulus, len(groups)))
+    weights = np.asarray(weights, dtype=float)
+    for r, g in enumerate(groups):
+        idx = np.array(g) - 1
+        w[r, idx] = weights[idx] / weights[idx].sum()
+        a[idx, r] = 1.0
+    return w, a
+
+
+#: Largest number of annulus sensors out of use for which a baseline keeps learned
+#: statistics of Θ_I (more: derived, with a χ²-scaled threshold).
+DEGRADED_MAX_OUT = 2
+
+
+def _degraded_variants(xi, m, config, weights) -> dict:
+    """Θ_I statistics learned for every set of up to DEGRADED_MAX_OUT sensors out."""
+    from itertools import combinations
+
+    n_a = xi.shape[1]
+    out = {}
+    for k in range(1, min(DEGRADED_MAX_OUT, n_a - 1) + 1):
+        for sensors in combinations(range(2, n_a + 1), k):
+            mask = sum(1 << (s - 1) for s in sensors)
+            w, _ = group_matrices(n_a, mask, weights)
+            xr = xi @ w.T
+            mu = xr.mean(axis=0)
+            s = np.atleast_2d(np.cov(xr, rowvar=False))
+            if config.covariance == 'window':
+                s = m * _window_cov(xr, m)
+            g = glrt_batch(xr, mu, _inv_cov(s), m)[m - 1:]
+            fit = fit_weibull(g)
+            out[mask] = {'mu0_i': mu.tolist(), 's_i': s.tolist(),
+                         'weibull_i': [float(fit.shape), float(fit.scale)],
+                         'h_i': float(fit.threshold(config.p_fa)),
+                         'window_sd_i': _window_sd(xr, m).tolist()}
+    return out
+
+
 def learn_baseline(estimates: EstimateSeries, start_s: float, end_s: float,
-                   config: DetectorConfig = DetectorConfig()) -> Baseline:
+                   config: DetectorConfig = DetectorConfig(), model=None) -> Baseline:
     """Learn μ0, S and the Weibull thresholds from a fault-free interval.
 
     Parameters
@@ -268,6 +349,11 @@ def learn_baseline(estimates: EstimateSeries, start_s: float, end_s: float,
         The fault-free interval, s.
     config : DetectorConfig
         ``window_samples`` and ``p_fa``.
+    model : HydraulicsModel or None
+        With it, the Θ_I statistics for annulus sensors out of use are
+        learned too (:attr:`Baseline.degraded_i`; merged segments weighted by
+        their friction at the nominal flow). Samples with a sensor out of
+        use are never learned from.
 
     Returns
     -------
@@ -288,22 +374,30 @@ def learn_baseline(estimates: EstimateSeries, start_s: float, end_s: float,
     Weibull thresholds are the ones used; the χ² values are kept for
     comparison.
     """
-    labels, idx_d, idx_i, idx_q, _ = _label_index(len(estimates.labels) - 9)
+    labels, idx_d, idx_i, idx_q, _ = _label_index(len(estimates.labels) - 10)
     if tuple(estimates.labels) != labels:
         raise DataError('estimates do not carry the observer labels')
     t = np.asarray(estimates.t_s)
     sel = (t >= start_s) & (t <= end_s) & np.asarray(estimates.valid, dtype=bool)
     sel &= np.all(np.isfinite(estimates.values), axis=1)
+    sel &= estimates.values[:, -1] == 0
     vals = estimates.values[sel]
     m = config.window_samples
     if len(vals) < 5 * m:
         raise DataError(f'baseline interval {start_s:g}-{end_s:g} s holds {len(vals)} valid '
                         f'samples, needs at least {5 * m}')
     return _baseline_from_values(vals, idx_d, idx_i, idx_q, config,
-                                 float(t[sel][0]), float(t[sel][-1]))
+                                 float(t[sel][0]), float(t[sel][-1]),
+                                 None if model is None else segment_weights(model, config))
 
 
-def _baseline_from_values(vals, idx_d, idx_i, idx_q, config, start_s, end_s) -> Baseline:
+def segment_weights(model, config) -> np.ndarray:
+    """Friction of each annulus segment at the nominal flow, Pa (weights of merged θ̂)."""
+    return np.asarray(model.friction_pa(config.nominal_flow_m3_s), dtype=float)[3:]
+
+
+def _baseline_from_values(vals, idx_d, idx_i, idx_q, config, start_s, end_s,
+                          weights=None) -> Baseline:
     m = config.window_samples
     xd, xi = vals[:, idx_d], vals[:, idx_i]
     mu_d, mu_i = xd.mean(axis=0), xi.mean(axis=0)
@@ -322,7 +416,9 @@ def _baseline_from_values(vals, idx_d, idx_i, idx_q, config, start_s, end_s) -> 
                     chi2_i=chi2_threshold(config.p_fa, xi.shape[1]), p_fa=config.p_fa,
                     window_samples=m, start_s=start_s, end_s=end_s,
                     flow_ref_m3_s=float(vals[:, idx_q].mean()), n_samples=len(vals),
-                    window_sd_d=w_sd_d, window_sd_i=w_sd_i)
+                    window_sd_d=w_sd_d, window_sd_i=w_sd_i,
+                    degraded_i=(None if weights is None or xi.shape[1] < 2
+                                else _degraded_variants(xi, m, config, weights)))
 
 
 def _window_cov(x, m) -> np.ndarray:
@@ -369,6 +465,9 @@ class DetectorOutput:
         True while a baseline is being learned.
     holding : bool
         True while confirmation is held after a known operational change.
+    sensors_out : int
+        Annulus sensors out of use (bit i - 1 for sensor i): their segments
+        are monitored merged, ``segment`` is the deepest of the merged ones.
     """
 
     t_s: float
@@ -387,6 +486,7 @@ class DetectorOutput:
     message: str
     learning: bool
     holding: bool = False
+    sensors_out: int = 0
 
 
 @dataclass(frozen=True)
@@ -495,6 +595,8 @@ class Detector:
         self.config = config
         (self._labels, self._idx_d, self._idx_i, self._idx_q,
          self._idx_u) = _label_index(model.n_annulus)
+        self._idx_m = len(self._labels) - 1
+        self._weights = segment_weights(model, config)
         self._dt = 1.0 / config.sample_rate_hz
         self._scale_d = np.array([1.0, 1.0, 1.0, 1.0 / config.nominal_flow_m3_s])
         cols = [config.directions[name] for name in INCIDENTS]
@@ -546,8 +648,14 @@ class Detector:
         self._last = None
         self._offset_d = np.zeros(4)
         self._offset_i = np.zeros(n_a)
+        self._sensors_out = 0
+        self._proj = None
+        self._i_hold_until = -math.inf
+        self._groups = [[i + 1] for i in range(n_a)]
+        self._seg_map = np.arange(n_a + 1)    # segment -> the deepest of its merged group
         if b is None:
             return
+        self._h_i = float(b.h_i)
         self._s_inv_d = _inv_cov(b.s_d)
         self._s_inv_i = _inv_cov(b.s_i)
         m = b.window_samples
@@ -563,6 +671,73 @@ class Detector:
         self._dev_ring = np.zeros((self._lookback, 4 + n_a))
         self._dev_n = 0
         self._dev_i = 0
+
+    def _apply_sensors_out(self, sensors_out: int, t_s: float) -> None:
+        """Monitor with the annulus sensors in ``sensors_out`` out of use, from ``t_s`` on.
+
+        The observer then publishes one merged θ̂ for the segments each such
+        sensor bounded, repeated for each of them (Θ_I = a Θ_I,r,
+        :func:`group_matrices`). g_I is computed on Θ_I,r: with the
+        pseudo-inverse S⁺ = a⁺ᵀ S_r⁻¹ a⁺ the N_a-vector test equals the
+        r-vector one, so the rest of the detector is unchanged; μ0 is
+        projected (a w μ0), S_r and h_I are the baseline's for this set of
+        sensors (:attr:`Baseline.degraded_i`), or, for a baseline without
+        them, w S wᵀ and h_I scaled by the χ² thresholds of the two
+        dimensions (approximate). The location window restarts, and g_I
+        neither raises nor holds an alarm for ``settle_s`` (the θ̂ of a
+        segment back in use re-converge). The location of an active
+        pack-off moves to its group. Sensor 1 does not merge (the observer's
+        estimates are invalid while it is out).
+        """
+        sensors_out = int(sensors_out)
+        if sensors_out == self._sensors_out:
+            return
+        self._sensors_out = sensors_out
+        b = self.baseline
+        n_a = self.model.n_annulus
+        from packoff_monitor.core.screen import merged_groups
+        merge = sensors_out & ~1
+        self._groups = merged_groups(n_a, merge)
+        self._seg_map = np.arange(n_a + 1)
+        for g in self._groups:
+            self._seg_map[g] = g[0]
+        if b is None:
+            return
+        if merge == 0:
+            self._proj = None
+            s_inv = _inv_cov(b.s_i)
+            self._h_i = float(b.h_i)
+        else:
+            w, a = group_matrices(n_a, merge, self._weights)
+            var = (b.degraded_i or {}).get(merge)
+            if var is not None:
+                s_r = np.asarray(var['s_i'], dtype=float)
+                self._h_i = float(var['h_i'])
+            else:
+                s_r = w @ np.asarray(b.s_i) @ w.T
+                self._h_i = float(b.h_i * chi2_threshold(b.p_fa, len(w))
+                                  / chi2_threshold(b.p_fa, n_a))
+            a_pinv = np.linalg.pinv(a)
+            s_inv = a_pinv.T @ _inv_cov(s_r) @ a_pinv
+            self._proj = a @ w
+        self._s_inv_i = s_inv
+        ref = b.mu0_i if self._proj is None else self._proj @ b.mu0_i
+        self._glrt_i = MovingGlrt(s_inv, b.window_samples, ref)
+        self._i_hold_until = float(t_s) + self.config.settle_s
+        if self._active is not None and self._active['segment'] is not None:
+            self._active['segment'] = self._group_of(self._active['segment'])[0]
+        self._seg_counts = {}
+
+    def _project(self, mu_i) -> np.ndarray:
+        """μ of Θ_I as the observer publishes it with sensors out of use (a w μ)."""
+        return mu_i if self._proj is None else self._proj @ mu_i
+
+    def _group_of(self, segment: int) -> list:
+        """Return the merged segments ``segment`` belongs to (itself when none is merged)."""
+        for g in self._groups:
+            if segment in g:
+                return g
+        return [segment]
 
     def start_learning(self, t_s: float) -> None:
         """Start collecting fault-free estimates from ``t_s`` on (the learn_baseline service)."""
@@ -584,7 +759,7 @@ class Detector:
         """
         if self._learning is None:
             raise DataError('stop_learning called without start_learning')
-        rows = self._learning['rows']
+        rows = [r for r in self._learning['rows'] if r[1][-1] == 0]
         self._learning = None
         m = self.config.window_samples
         if len(rows) < 5 * m:
@@ -593,7 +768,8 @@ class Detector:
         t = np.array([r[0] for r in rows])
         vals = np.array([r[1] for r in rows])
         base = _baseline_from_values(vals, self._idx_d, self._idx_i, self._idx_q,
-                                     self.config, float(t[0]), float(t[-1]))
+                                     self.config, float(t[0]), float(t[-1]),
+                                     self._weights)
         self.set_baseline(base)
         return base
 
@@ -601,19 +777,33 @@ class Detector:
     def _out(self, t_s, level='ok', incident='none', segment=None, magnitude=None,
              g_d=0.0, g_i=0.0, onset=None, event=None, learning=False, holding=False):
         b = self.baseline
-        top = bottom = None
+        top = bottom = last = None
         if segment is not None:
-            seg = self._segments[segment - 1]
-            top, bottom = seg.top_m, seg.bottom_m
+            top, bottom, last = self._span(segment)
         msg = incident_message(incident, confirmed=(level == 'error'), segment=segment,
-                               top_m=top, bottom_m=bottom, magnitude_pa=magnitude)
+                               top_m=top, bottom_m=bottom, magnitude_pa=magnitude,
+                               last_segment=last)
         return DetectorOutput(
             t_s=float(t_s), level=level, incident=incident, segment=segment,
             segment_top_m=top, segment_bottom_m=bottom,
             magnitude_pa=None if magnitude is None else float(magnitude),
             g_d=float(g_d), h_d=float(b.h_d) if b else math.nan, g_i=float(g_i),
-            h_i=float(b.h_i) if b else math.nan, onset_s=onset, event=event, message=msg,
-            learning=learning, holding=holding)
+            h_i=self._h_i if b else math.nan, onset_s=onset, event=event, message=msg,
+            learning=learning, holding=holding, sensors_out=self._sensors_out)
+
+    def _span(self, segment: int) -> tuple:
+        """(top, bottom, last segment) of ``segment``'s group of merged segments."""
+        g = self._group_of(segment)
+        return (self._segments[g[-1] - 1].top_m, self._segments[g[0] - 1].bottom_m,
+                g[-1] if len(g) > 1 else None)
+
+    def _cleared_message(self, act) -> str:
+        seg = act['segment']
+        top = bottom = last = None
+        if seg is not None:
+            top, bottom, last = self._span(seg)
+        return 'Cleared: ' + incident_message(act['incident'], confirmed=True, segment=seg,
+                                              top_m=top, bottom_m=bottom, last_segment=last)
 
     def _input_change(self, q_p, u_c):
         """(|Δq̄|, |Δū|) of the 1 s means over ``change_lookback_s``; O(1)."""
@@ -658,7 +848,8 @@ class Detector:
     def localize(self, delta_i) -> int:
         """1-based segment of a Θ_I shift (eq. 11-13, Υ_I = I, whitened)."""
         eye = np.eye(len(delta_i))
-        return int(np.argmax(direction_scores(delta_i, eye, self._s_inv_i))) + 1
+        return int(self._seg_map[int(np.argmax(direction_scores(delta_i, eye,
+                                                                self._s_inv_i))) + 1])
 
     # ----------------------------------------------------------------- update
     def update(self, estimate: Estimate) -> DetectorOutput:
@@ -692,6 +883,8 @@ class Detector:
             return out
         if self.baseline is None:
             return self._out(t)
+        if v[self._idx_m] != self._sensors_out:
+            self._apply_sensors_out(int(v[self._idx_m]), t)
         out = self._step(t, v)
         self._last = out
         return out
@@ -716,14 +909,14 @@ class Detector:
         self._q_level += self._a_q * (q_p - self._q_level)
         # μ0 with the calibrated flow dependence.
         mu_d = b.mu0_d + self._offset_d
-        mu_i = b.mu0_i + self._offset_i
+        mu_i = self._project(b.mu0_i + self._offset_i)
         if cfg.flow_correction:
             if not abs(self._q_level - self._corr_q) < 1.0e-3 * cfg.nominal_flow_m3_s:
                 corr = self.model.expected_theta(self._q_level) - self._theta_ref
                 self._corr = (np.concatenate([corr[:3], [0.0]]), corr[3:])
                 self._corr_q = self._q_level
             mu_d = mu_d + self._corr[0]
-            mu_i = mu_i + self._corr[1]
+            mu_i = mu_i + self._project(self._corr[1])
         self._glrt_d.push(x_d)
         self._glrt_i.push(x_i)
         if self._holding and not holding:
@@ -749,9 +942,10 @@ class Detector:
         # Magnitude (eq. 15).
         f_a = self._k2_a * q_p * q_p + self._k1_a
         self._mag += self._a_mag * ((x_d[2] - mu_d[2]) * f_a - self._mag)
-        above = g_d > b.h_d or (cfg.detect_on_location and g_i > b.h_i)
+        use_i = cfg.detect_on_location and t >= self._i_hold_until
+        above = g_d > b.h_d or (use_i and g_i > self._h_i)
         low = g_d < cfg.clear_fraction * b.h_d and (
-            not cfg.detect_on_location or g_i < cfg.clear_fraction * b.h_i)
+            not use_i or g_i < cfg.clear_fraction * self._h_i)
         event = None
         incident, segment = 'none', None
         if above and not holding:
@@ -800,13 +994,7 @@ class Detector:
                 out = self._out(t, 'ok', act['incident'], act['segment'],
                                 self._mag if act['incident'] == 'pack_off' else None,
                                 g_d, g_i, act['onset'], 'cleared', holding=holding)
-                seg = act['segment']
-                top = bottom = None
-                if seg is not None:
-                    top, bottom = self._segments[seg - 1].top_m, self._segments[seg - 1].bottom_m
-                msg = 'Cleared: ' + incident_message(act['incident'], confirmed=True,
-                                                     segment=seg, top_m=top, bottom_m=bottom)
-                return replace(out, message=msg)
+                return replace(out, message=self._cleared_message(act))
         if self._active is not None:
             act = self._active
             mag = self._mag if act['incident'] == 'pack_off' else None
@@ -871,9 +1059,15 @@ class Detector:
                 rows.extend(zip(t[kidx].tolist(), vals[kidx]))
             pos = np.where(ok, 1, 0)         # good samples: ok / none; bad ones repeat _last
         else:
-            for a in range(0, nk, _CHUNK):       # in chunks: bounded memory, one pass
-                c = kidx[a:a + _CHUNK]
+            # In chunks (bounded memory, one pass), cut where the sensors in use change.
+            masks = vals[kidx, self._idx_m]
+            cuts = set(range(0, nk, _CHUNK)) | set((np.flatnonzero(np.diff(masks)) + 1).tolist())
+            cuts = sorted(cuts) + [nk]
+            for a, z in zip(cuts[:-1], cuts[1:]):
+                c = kidx[a:z]
                 e = a + len(c) + 1
+                if masks[a] != self._sensors_out:
+                    self._apply_sensors_out(int(masks[a]), t[c[0]])
                 self._run_batch(t[c], vals[c], (lev[a:e], inc[a:e], seg[a:e], mag[a:e],
                                                 gd[a:e], gi[a:e], hold[a:e]), events)
             pos = np.cumsum(ok)
@@ -959,6 +1153,7 @@ class Detector:
         self._q_level = ql
         base_d = b.mu0_d + self._offset_d
         base_i = b.mu0_i + self._offset_i
+        base_i = self._project(base_i)
         if not cfg.flow_correction:
             return base_d, base_i
         thr = 1.0e-3 * cfg.nominal_flow_m3_s
@@ -976,11 +1171,11 @@ class Detector:
         self._corr = table[-1] if len(table) > 1 else self._corr
         self._corr_q = cq
         if len(table) == 1:
-            return base_d + self._corr[0], base_i + self._corr[1]
+            return base_d + self._corr[0], base_i + self._project(self._corr[1])
         if table[0] is None:
             table[0] = (np.zeros(4), np.zeros(len(base_i)))      # never indexed
         mu_d = base_d + np.array([c[0] for c in table])[which]
-        mu_i = base_i + np.array([c[1] for c in table])[which]
+        mu_i = base_i + np.array([self._project(c[1]) for c in table])[which]
         return mu_d, mu_i
 
     def _run_batch(self, t, v, outs, events) -> None:
@@ -1029,8 +1224,9 @@ class Detector:
         above = g_d > b.h_d
         low = g_d < cfg.clear_fraction * b.h_d
         if cfg.detect_on_location:
-            above |= g_i > b.h_i
-            low &= g_i < cfg.clear_fraction * b.h_i
+            use_i = t >= self._i_hold_until
+            above |= use_i & (g_i > self._h_i)
+            low &= ~use_i | (g_i < cfg.clear_fraction * self._h_i)
         cand = np.flatnonzero(above & ~holding)
         # Isolation and localization of every sample above threshold outside a hold.
         iso = np.zeros(n, dtype=np.intp)
@@ -1039,8 +1235,8 @@ class Detector:
         if len(cand):
             iso[cand], plaus[cand] = self._isolate_many(delta_d[cand])
             eye = np.eye(delta_i.shape[1])
-            loc[cand] = np.argmax(direction_scores_many(delta_i[cand], eye, self._s_inv_i),
-                                  axis=1) + 1
+            loc[cand] = self._seg_map[np.argmax(
+                direction_scores_many(delta_i[cand], eye, self._s_inv_i), axis=1) + 1]
         gd_out[1:] = g_d
         gi_out[1:] = g_i
         hold_out[1:] = holding
@@ -1123,12 +1319,7 @@ class Detector:
                     out = self._out(tj, 'ok', act['incident'], act['segment'], mg_j,
                                     g_d[j], g_i[j], act['onset'], 'cleared', holding=hj)
                     sg = act['segment']
-                    top = bottom = None
-                    if sg is not None:
-                        top, bottom = self._segments[sg - 1].top_m, self._segments[sg - 1].bottom_m
-                    msg = 'Cleared: ' + incident_message(act['incident'], confirmed=True,
-                                                         segment=sg, top_m=top, bottom_m=bottom)
-                    out = replace(out, message=msg)
+                    out = replace(out, message=self._cleared_message(act))
                     events.append(out)
                     inc[r], seg[r] = act['incident'], sg or 0
                     if mg_j is not None:

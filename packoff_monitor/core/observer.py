@@ -30,12 +30,14 @@ def estimate_labels(n_annulus: int) -> tuple:
 
     ``theta_d, theta_b, theta_a, theta_a1..theta_aN`` [-], ``delta_q_m3_s``,
     ``p_p_hat_pa``, ``p_c_hat_pa``, ``q_b_hat_m3_s``, then the inputs
-    ``q_p_m3_s`` and ``u_c_pct`` (%).
+    ``q_p_m3_s`` and ``u_c_pct`` (%), and ``sensors_out``: the annulus sensors
+    out of use (bit ``i - 1`` for sensor ``i``, :mod:`packoff_monitor.core.screen`),
+    whose segments the estimate merges.
     """
     return (('theta_d', 'theta_b', 'theta_a')
             + tuple(f'theta_a{i + 1}' for i in range(n_annulus))
             + ('delta_q_m3_s', 'p_p_hat_pa', 'p_c_hat_pa', 'q_b_hat_m3_s', 'q_p_m3_s',
-               'u_c_pct'))
+               'u_c_pct', 'sensors_out'))
 
 
 @dataclass(frozen=True)
@@ -277,8 +279,72 @@ class AdaptiveObserver:
         self._y_offset = model._y_offset_pa
         self._need = np.concatenate([[_PP, _PC, _QP, _COL['drillstring_pressure_pa']],
                                      np.arange(len(SCALAR_CHANNELS), len(w))]).astype(int)
-        self._out_buf = np.empty(n_terms + 6)
+        self._out_buf = np.empty(n_terms + 7)
+        self._need_all = self._need
+        self._depths = depths
+        self.sensors_out = 0
+        self._groups = []
+        self._fill = []
         self.reset()
+
+    def set_sensors_out(self, sensors_out: int) -> None:
+        """Take the annulus sensors in ``sensors_out`` out of use (bit i - 1: sensor i).
+
+        Sensor i ≥ 2 out merges segments i - 1 and i: their θ̂ become one
+        parameter, the regression of the sum of their regressands on the sum
+        of their frictions, started from the nominal-friction-weighted mean
+        of their θ̂ (see :meth:`_merge`). The merged θ̂ is reported for every
+        segment of the group. Sensor 1 stays needed: while it is out, the
+        estimates are invalid. Back in use, each segment starts from the
+        merged θ̂ and converges on its own.
+        """
+        sensors_out = int(sensors_out)
+        if sensors_out == self.sensors_out:
+            return
+        from packoff_monitor.core.screen import merged_groups
+
+        self.sensors_out = sensors_out
+        n_a = self.model.n_annulus
+        groups = [np.array([3 + s - 1 for s in g]) for g in merged_groups(n_a, sensors_out)]
+        self._groups = [g for g in groups if len(g) > 1]
+        for g in self._groups:
+            w = self._f_nom[g]
+            self._theta[g] = float(w @ self._theta[g] / w.sum())
+        out_cols = [len(SCALAR_CHANNELS) + i for i in range(1, n_a) if sensors_out >> i & 1]
+        self._need = np.array([c for c in self._need_all if c not in out_cols], dtype=int)
+        # Interpolation (by depth) of an out-of-use sensor's pressure between the nearest
+        # sensors in use: it enters only the compressible-head terms (≈ 2e-5 of the value).
+        self._fill = []
+        live = [i for i in range(n_a) if not (i >= 1 and sensors_out >> i & 1)]
+        for i in range(1, n_a):
+            if not sensors_out >> i & 1:
+                continue
+            below = max(k for k in live if k < i)
+            above = [k for k in live if k > i]
+            col_b = len(SCALAR_CHANNELS) + below
+            if above:
+                col_a, d_a = len(SCALAR_CHANNELS) + above[0], self._depths[above[0]]
+            else:
+                col_a, d_a = _PC, 0.0
+            d_b, d_i = self._depths[below], self._depths[i]
+            self._fill.append((len(SCALAR_CHANNELS) + i, col_b, col_a,
+                               (d_b - d_i) / (d_b - d_a)))
+
+    def _filled(self, clean) -> np.ndarray:
+        """``clean`` with the pressures of out-of-use sensors interpolated (a copy)."""
+        clean = np.array(clean, dtype=float)
+        for col, col_b, col_a, w in self._fill:
+            clean[col] = clean[col_b] + w * (clean[col_a] - clean[col_b])
+        return clean
+
+    def _merge(self, theta_prev, y, f) -> None:
+        """Parameter law of the merged segments (one θ̂ per group), after the per-term law."""
+        theta = self._theta
+        for g in self._groups:
+            th = float(theta_prev[g[0]])
+            fg = float(f[g].sum())
+            ag = min(float(self._gamma_dt[g[0]]) * (fg / float(self._f_nom[g].sum())) ** 2, 1.0)
+            theta[g] = th + ag * (float(y[g].sum()) - th * fg) / fg
 
     def reset(self) -> None:
         """Forget everything: θ̂ = 1, states from the next sample."""
@@ -325,6 +391,8 @@ class AdaptiveObserver:
             clean = np.where(np.isfinite(row), row, 0.0)
         else:
             clean = row
+        if self._fill:
+            clean = self._filled(clean)
         if not q_p >= cfg.min_flow_m3_s:
             return self._output(q_p, u_c), False
         dt = self._dt
@@ -345,7 +413,10 @@ class AdaptiveObserver:
         a = self._gamma_dt * ft * ft
         np.minimum(a, 1.0, out=a)
         theta = self._theta
+        theta_prev = theta.copy() if self._groups else None
         theta += a * (y - theta * f) / f
+        if self._groups:
+            self._merge(theta_prev, y, f)
         # States (eq. 3a, 4a).
         x = self._x
         if not math.isfinite(x[0] + x[1] + x[2]):
@@ -390,21 +461,25 @@ class AdaptiveObserver:
         out[n + 1:n + 4] = self._x
         out[n + 4] = q_p
         out[n + 5] = u_c
+        out[n + 6] = self.sensors_out
         return out.copy()
 
-    def update(self, sample: RigSample) -> Estimate:
+    def update(self, sample: RigSample, sensors_out: int = 0) -> Estimate:
         """Process one sample.
 
         Parameters
         ----------
         sample : RigSample
             Measurements at ``sample.t_s``.
+        sensors_out : int
+            Annulus sensors out of use at this sample (:meth:`set_sensors_out`).
 
         Returns
         -------
         Estimate
             Values in :attr:`labels` order; ``valid`` False for a bad sample.
         """
+        self.set_sensors_out(sensors_out)
         try:
             row = np.asarray(sample.as_vector(), dtype=float)
         except (TypeError, ValueError):
@@ -415,7 +490,7 @@ class AdaptiveObserver:
         values, valid = self._step(row)
         return Estimate(float(sample.t_s), values, valid)
 
-    def run(self, series: RigSeries) -> EstimateSeries:
+    def run(self, series: RigSeries, sensors_out=None) -> EstimateSeries:
         """Process a whole series (the batch twin of :meth:`update`).
 
         Continues from the current state, so that running chunks one after
@@ -428,6 +503,9 @@ class AdaptiveObserver:
         ----------
         series : RigSeries
             Samples, shape (n, 7 + N_a).
+        sensors_out : ndarray of int, shape (n,), or None
+            Annulus sensors out of use per sample (:meth:`set_sensors_out`);
+            None: all in use.
 
         Returns
         -------
@@ -436,6 +514,12 @@ class AdaptiveObserver:
         """
         m = np.asarray(series.matrix, dtype=float)
         t = np.asarray(series.t_s, dtype=float).copy()
+        if sensors_out is not None:
+            mask = np.asarray(sensors_out, dtype=np.int64)
+            if mask.shape != (len(m),):
+                raise ValueError('sensors_out must have one entry per sample')
+            if mask.any() or self.sensors_out:
+                return self._run_masked(t, m, mask)
         if m.ndim != 2 or len(m) <= _CHUNK:
             out, valid = self._run_matrix(m)
             return EstimateSeries(t, out, self.labels, valid)
@@ -444,6 +528,21 @@ class AdaptiveObserver:
         valid = np.empty(len(m), dtype=bool)
         for a in range(0, len(m), _CHUNK):
             out[a:a + _CHUNK], valid[a:a + _CHUNK] = self._run_matrix(m[a:a + _CHUNK])
+        return EstimateSeries(t, out, self.labels, valid)
+
+    def _run_masked(self, t, m, mask) -> EstimateSeries:
+        """Run stretches of constant ``sensors_out``: batch where all are in use."""
+        out = np.empty((len(m), len(self.labels)))
+        valid = np.empty(len(m), dtype=bool)
+        edges = np.concatenate([[0], np.flatnonzero(np.diff(mask)) + 1, [len(m)]])
+        for a, b in zip(edges[:-1].tolist(), edges[1:].tolist()):
+            self.set_sensors_out(int(mask[a]))
+            if mask[a] == 0:
+                for c in range(a, b, _CHUNK):
+                    e = min(b, c + _CHUNK)
+                    out[c:e], valid[c:e] = self._run_matrix(m[c:e])
+            else:
+                out[a:b], valid[a:b] = self._run_loop(m[a:b])
         return EstimateSeries(t, out, self.labels, valid)
 
     def _run_loop(self, m):
@@ -476,6 +575,7 @@ class AdaptiveObserver:
         out = np.empty((n, len(self.labels)))
         out[:, nt + 4] = m[:, _QP]
         out[:, nt + 5] = m[:, _UC]
+        out[:, nt + 6] = self.sensors_out
         if ng == 0:
             out[:, :nt + 4] = init
             return out, np.zeros(n, dtype=bool)

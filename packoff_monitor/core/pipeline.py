@@ -6,6 +6,7 @@ from packoff_monitor.core.detector import (Baseline, Detector, DetectorConfig, D
                                            learn_baseline)
 from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, EstimateSeries, ObserverConfig
+from packoff_monitor.core.screen import InputScreen, ScreenConfig
 from packoff_monitor.rig import RigSeries
 
 
@@ -23,19 +24,26 @@ class Diagnosis:
         Detector output per sample.
     events : list of DetectorOutput
         Raised / cleared events in time order (``run.events``).
+    sensor_events : list of SensorEvent
+        Inputs frozen, out of use and back (:mod:`packoff_monitor.core.screen`).
+    reasons : ndarray of int8, shape (n, 7 + N_a) or None
+        Why each masked value was masked (:data:`screen.REASONS`).
     """
 
     estimates: EstimateSeries
     baseline: Baseline
     run: DetectorRun
     events: list
+    sensor_events: list = ()
+    reasons: object = None
 
 
 def diagnose(series: RigSeries, model: HydraulicsModel,
              observer_config: ObserverConfig = ObserverConfig(),
              detector_config: DetectorConfig = DetectorConfig(),
-             baseline_interval_s=(300.0, 2400.0), baseline: Baseline = None) -> Diagnosis:
-    """Run observer and detector over a series, learning the baseline from it.
+             baseline_interval_s=(300.0, 2400.0), baseline: Baseline = None,
+             screen_config: ScreenConfig = None) -> Diagnosis:
+    """Screen the inputs, run observer and detector, learning the baseline from the series.
 
     Parameters
     ----------
@@ -50,6 +58,9 @@ def diagnose(series: RigSeries, model: HydraulicsModel,
         (the paper's 5-40 min by default).
     baseline : Baseline or None
         Use this baseline instead of learning one.
+    screen_config : ScreenConfig or None
+        Input screening (:mod:`packoff_monitor.core.screen`), as the
+        observer node does it; default at the observer's sample rate.
 
     Returns
     -------
@@ -60,9 +71,16 @@ def diagnose(series: RigSeries, model: HydraulicsModel,
     DataError
         If the baseline interval holds too few valid samples.
     """
-    estimates = AdaptiveObserver(model, observer_config).run(series)
+    if screen_config is None:
+        screen_config = ScreenConfig(sample_rate_hz=observer_config.sample_rate_hz)
+    clean, sensors_out, reasons, sensor_events = InputScreen(
+        model.n_annulus, screen_config).run(series.t_s, series.matrix)
+    estimates = AdaptiveObserver(model, observer_config).run(
+        RigSeries(series.t_s, clean, series.start_ns), sensors_out=sensors_out)
     if baseline is None:
         start_s, end_s = baseline_interval_s
-        baseline = learn_baseline(estimates, float(start_s), float(end_s), detector_config)
+        baseline = learn_baseline(estimates, float(start_s), float(end_s), detector_config,
+                                  model=model)
     run = Detector(model, detector_config, baseline).run(estimates)
-    return Diagnosis(estimates=estimates, baseline=baseline, run=run, events=run.events)
+    return Diagnosis(estimates=estimates, baseline=baseline, run=run, events=run.events,
+                     sensor_events=sensor_events, reasons=reasons)
