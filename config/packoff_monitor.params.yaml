@@ -33,6 +33,14 @@
     clock_best_effort: false        # true for `ros2 bag play --clock` (best-effort /clock)
     sim_sample_delay_s: 10.0        # s of sim time, only with use_sim_time (replay)
     sim_silence_s: 10.0             # s of wall time, only with use_sim_time (replay)
+    # --- observer: input screening (as the offline review) ----------------------------
+    spike_window: 31                # samples, Hampel window of the spike test (odd)
+    spike_sigma: 8.0                # robust std (1.4826 MAD) beyond which a value is a spike
+    spike_floor_pa: 50000.0         # Pa (0.5 bar), smallest spike threshold of a pressure
+    spike_floor_m3_s: 8.333333333333333e-05   # m3/s (5 L/min), ... of a flow
+    frozen_s: 10.0                  # s, a pressure repeating exactly this long is frozen
+    out_after_s: 5.0                # s masked: an annulus sensor out of use, segments merged
+    back_after_s: 30.0              # s of good values: back in use
 
     # --- detector: GLRT, confirmation, isolation (Sec. 3) --------------------------------
     window_samples: 100             # samples, GLRT window M

@@ -1201,13 +1201,13 @@ class Detector:
         mu_d, mu_i = self._flow_mu(q_p)
         gl_d, gl_i = self._glrt_d, self._glrt_i
         sums_d, counts = gl_d.push_many(x_d)
-        sums_i, _ = gl_i.push_many(x_i)
+        sums_i, counts_i = gl_i.push_many(x_i)     # restarted when the sensors in use change
         full = counts >= gl_d.window
         m = gl_d.window
         g_d = np.where(full, g_many(sums_d, m, gl_d.ref, mu_d, gl_d.s_inv), 0.0)
-        g_i = np.where(full, g_many(sums_i, m, gl_i.ref, mu_i, gl_i.s_inv), 0.0)
+        g_i = np.where(counts_i >= m, g_many(sums_i, m, gl_i.ref, mu_i, gl_i.s_inv), 0.0)
         delta_d = sums_d / counts[:, None] + gl_d.ref - mu_d
-        delta_i = sums_i / counts[:, None] + gl_i.ref - mu_i
+        delta_i = sums_i / counts_i[:, None] + gl_i.ref - mu_i
         self._advance_dev_ring(full, delta_d, delta_i, changing, prev_holding, hold_end)
         # Magnitude (eq. 15).
         if np.ndim(mu_d) == 1:

@@ -38,6 +38,7 @@ from packoff_monitor.core.detector import (Baseline, Detector, DetectorOutput,
                                            learn_baseline)
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.observer import Estimate, estimate_labels, EstimateSeries
+from packoff_monitor.core.screen import merged_groups, sensors_text
 from packoff_monitor.errors import PackoffError
 from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, LATCHED_QOS,
                                         quiet_publisher, quiet_subscription, run_node, status,
@@ -94,6 +95,8 @@ class DetectorNode(Node):
         self._config = detector_config(p)
         well = load_well(p['well_file'])
         self._model = HydraulicsModel(well, Calibration.load(p['calibration_file']))
+        self._well = well
+        self._sensors_out = 0
         self._labels = estimate_labels(well.n_annulus)
         self._hardware_id = p['hardware_id']
         interval = list(p['baseline_learn_s'])
@@ -191,6 +194,8 @@ class DetectorNode(Node):
         if self._first_t is None:
             self._first_t = est.t_s
         self._last_t = est.t_s
+        mask = est.values[-1]
+        self._sensors_out = int(mask) if mask == mask else 0
         if self._learn_pending:
             self._learn_pending = False
             self._start_service_learning(est.t_s)
@@ -218,7 +223,8 @@ class DetectorNode(Node):
                                 np.array([e.values for e in kept]), self._labels,
                                 np.array([e.valid for e in kept], dtype=bool))
         try:
-            baseline = learn_baseline(series, self._first_t + a, end, self._config)
+            baseline = learn_baseline(series, self._first_t + a, end, self._config,
+                                      model=self._model)
         except PackoffError as exc:
             self._baseline_error = str(exc)
             self.get_logger().error(f'baseline not learned: {exc}')
@@ -397,12 +403,28 @@ class DetectorNode(Node):
         if self._errors:
             level, text = 'error', f'{self._errors} bad estimate(s), last: {self._last_error}'
             self._errors = 0
+        out_mask = self._sensors_out
+        if out_mask & 1:
+            s_level, s_text = 'error', ('annulus sensor 1 out of use: diagnosis suspended '
+                                        "(the observer's estimates are invalid)")
+        elif out_mask:
+            groups = [g for g in merged_groups(self._well.n_annulus, out_mask) if len(g) > 1]
+            segs = self._well.segments
+            s_level = 'warn'
+            s_text = (f'annulus sensor(s) {sensors_text(out_mask)} out of use: monitoring '
+                      + ', '.join(f'segments {g[0]}-{g[-1]} ({segs[g[0] - 1].bottom_m:.0f}-'
+                                  f'{segs[g[-1] - 1].top_m:.0f} m)' for g in groups)
+                      + ' as one')
+        else:
+            s_level, s_text = 'ok', 'all annulus sensors in use'
+        sensors = status('packoff_monitor/detector/sensors', s_level, s_text, hw, [
+            ('annulus_sensors_out', sensors_text(out_mask))])
         inputs = status('packoff_monitor/detector/estimates', level, text, hw, [
             ('rate_hz', rate), ('expected_rate_hz', self._p['sample_rate_hz']),
             ('age_s', age), ('estimates', self._count), ('invalid', self._invalid),
             ('time_s', self._last_t)])
         stamp = self.get_clock().now().to_msg()
-        self._diag_pub.publish(diagnostic_array(stamp, [base, inputs]))
+        self._diag_pub.publish(diagnostic_array(stamp, [base, inputs, sensors]))
 
 
 def main(args=None) -> int:

@@ -5,8 +5,13 @@ remapping moves them; N_a from the well file), holds the latest value of
 each channel, forms a zero-order-hold sample at every ``1 / sample_rate_hz``
 of the node clock (:mod:`packoff_monitor.ros.sampling`: the same samples as
 the offline review forms from a bag, also under ``use_sim_time`` with a
-replayed ``/clock``), runs :class:`AdaptiveObserver` and publishes
-``packoff/estimates``. Input health goes to ``/diagnostics``.
+replayed ``/clock``), screens it (:mod:`packoff_monitor.core.screen`:
+implausible values, spikes and frozen pressures are masked, an annulus sensor
+masked for ``out_after_s`` is taken out of use and its two segments merged),
+runs :class:`AdaptiveObserver` and publishes ``packoff/estimates``. Input
+health goes to ``/diagnostics``: one status per input topic, naming it and
+saying what is wrong with it (no message, stale, implausible, spikes, frozen,
+out of use), and one for the observer.
 
 ``packoff/estimates`` (std_msgs/Float64MultiArray): ``layout.dim[0].label``
 names the elements comma-separated, ``dim[0].size = stride = n``. The
@@ -25,11 +30,14 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver
+from packoff_monitor.core.screen import (FROZEN, IMPLAUSIBLE, InputScreen, merged_groups, OK,
+                                         REASONS, sensors_text, SPIKE)
 from packoff_monitor.rig import channels, FLUID_PRESSURE, RigSample
 from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure
 from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, quiet_publisher,
                                         quiet_subscription, run_node, status, STREAM_QOS)
-from packoff_monitor.ros.params import ConfigError, declare, OBSERVER, observer_config
+from packoff_monitor.ros.params import (ConfigError, declare, OBSERVER, observer_config,
+                                        screen_config)
 from packoff_monitor.ros.sampling import Sampler
 from packoff_monitor.well import load_well
 from rclpy.clock import Clock, ClockType
@@ -60,7 +68,7 @@ def estimates_message(labels, values, t_s: float, valid: bool,
 class _Input:
     """Book-keeping of one input topic for /diagnostics."""
 
-    __slots__ = ('topic', 'count', 'bad', 'last_rx_ns', 'last_value')
+    __slots__ = ('topic', 'count', 'bad', 'last_rx_ns', 'last_value', 'masked', 'window')
 
     def __init__(self, topic):
         self.topic = topic
@@ -68,6 +76,8 @@ class _Input:
         self.bad = 0
         self.last_rx_ns = None
         self.last_value = math.nan
+        self.masked = [0] * len(REASONS)     # samples masked, per reason, since start
+        self.window = [0] * len(REASONS)     # ... since the last /diagnostics
 
 
 class ObserverNode(Node):
@@ -82,8 +92,11 @@ class ObserverNode(Node):
             well = load_well(p['well_file'])
             model = HydraulicsModel(well, Calibration.load(p['calibration_file']))
             self._observer = AdaptiveObserver(model, observer_config(p))
+            self._screen = InputScreen(well.n_annulus, screen_config(p))
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+        self._well = well
+        self._sensor_events = []
         self._hardware_id = p['hardware_id']
         self._channels = channels(well.n_annulus)
         self._sim = bool(self.get_parameter('use_sim_time').value)
@@ -170,6 +183,7 @@ class ObserverNode(Node):
             if self._sampler.clock(info['source_timestamp'], t_ns):
                 self.get_logger().warning('/clock went backwards: starting a new run')
                 self._observer.reset()
+                self._screen.reset()
             self._advance(None)
         except Exception as exc:  # noqa: B902
             self._note_error(f'/clock: {exc}')
@@ -192,6 +206,16 @@ class ObserverNode(Node):
         except Exception as exc:  # noqa: B902
             self._note_error(f'sampling: {exc}')
 
+    def _note_sensor_event(self, ev) -> None:
+        """Log a sensor becoming frozen, out of use or back (kept for /diagnostics)."""
+        topic = self.resolve_topic_name(ev.topic)
+        text = ev.text.replace(ev.topic, topic)
+        if ev.kind in ('frozen', 'out'):
+            self.get_logger().warning(f'{text} (t = {ev.t_s:.1f} s)')
+        else:
+            self.get_logger().info(f'{text} (t = {ev.t_s:.1f} s)')
+        self._sensor_events = (self._sensor_events + [(ev.t_s, text)])[-20:]
+
     def _note_error(self, text: str) -> None:
         self._n_errors += 1
         self._last_error = text
@@ -201,9 +225,18 @@ class ObserverNode(Node):
     def _advance(self, now_ns) -> None:
         """Form the due samples, run the observer, publish the estimates."""
         sampler = self._sampler
+        screen = self._screen
+        inputs = self._inputs
         for t_ns, values in sampler.ready(now_ns, time.monotonic_ns()):
             t_s = (t_ns - sampler.start_ns) * 1e-9
-            est = self._observer.update(RigSample.from_vector(t_s, values))
+            clean, sensors_out, events = screen.update(t_s, values)
+            for j, r in enumerate(screen.reasons):
+                if r != OK:
+                    inputs[j].masked[r] += 1
+                    inputs[j].window[r] += 1
+            for ev in events:
+                self._note_sensor_event(ev)
+            est = self._observer.update(RigSample.from_vector(t_s, clean), sensors_out)
             self._n_samples += 1
             self._samples_window += 1
             self._valid_now = bool(est.valid)
@@ -225,6 +258,9 @@ class ObserverNode(Node):
                 topic = self.resolve_topic_name(inp.topic)
                 values = [('topic', topic), ('messages', inp.count), ('bad_values', inp.bad),
                           ('last_value', inp.last_value)]
+                values += [(f'{REASONS[r]}_samples', inp.masked[r])
+                           for r in (IMPLAUSIBLE, SPIKE, FROZEN)]
+                j = len(out)
                 if inp.last_rx_ns is None:
                     level, text = 'error', f'no message received on {topic}'
                 else:
@@ -236,6 +272,8 @@ class ObserverNode(Node):
                         level, text = 'stale', f'{topic} stale for {age_s:.1f} s'
                     else:
                         level, text = 'ok', 'receiving'
+                level, text = self._screen_status(j, topic, level, text)
+                inp.window = [0] * len(REASONS)
                 out.append(status(name, level, text, self._hardware_id, values))
             rate = self._samples_window / self._p['diagnostics_period_s']
             self._samples_window = 0
@@ -245,6 +283,17 @@ class ObserverNode(Node):
                 level, text = 'warn', 'estimates invalid (warm-up, pumps off or bad input)'
             else:
                 level, text = 'ok', 'estimating'
+            sensors_out = self._screen.sensors_out
+            if sensors_out & 1:
+                level, text = 'error', ('annulus sensor 1 out of use: the bit and annulus '
+                                        'segment 1 cannot be told apart, estimates invalid')
+            elif sensors_out:
+                merged = [g for g in merged_groups(self._well.n_annulus, sensors_out)
+                          if len(g) > 1]
+                level = 'warn'
+                text = (f'estimating with annulus sensor(s) {sensors_text(sensors_out)} out '
+                        'of use: segments ' + ', '.join(f'{g[0]}-{g[-1]}' for g in merged)
+                        + ' monitored as one')
             if self._n_errors:
                 level, text = 'error', f'{self._n_errors} callback error(s), last: ' \
                     f'{self._last_error}'
@@ -253,10 +302,37 @@ class ObserverNode(Node):
                 ('samples', self._n_samples), ('valid_samples', self._n_valid),
                 ('sample_rate_hz', rate), ('time_mode', 'sim' if self._sim else 'live'),
                 ('start_time_s', None if self._sampler.start_ns is None
-                 else self._sampler.start_ns * 1e-9)]))
+                 else self._sampler.start_ns * 1e-9),
+                ('annulus_sensors_out', sensors_text(sensors_out)),
+                ('last_sensor_event', self._sensor_events[-1][1] if self._sensor_events
+                 else '')]))
             self._diag_pub.publish(diagnostic_array(now.to_msg(), out))
         except Exception as exc:  # noqa: B902
             self._note_error(f'diagnostics: {exc}')
+
+    def _screen_status(self, j: int, topic: str, level: str, text: str) -> tuple:
+        """Level and text of input ``j`` after screening (worst first)."""
+        screen = self._screen
+        inp = self._inputs[j]
+        n_a = self._well.n_annulus
+        i = j - (screen.n_channels - n_a)          # annulus sensor index (0-based) or < 0
+        if i >= 0 and screen.sensors_out >> i & 1:
+            why = REASONS[screen.reasons[j]] if screen.reasons[j] != OK else 'recovering'
+            what = ('diagnosis suspended' if i == 0 else
+                    f'annulus segments {i} and {i + 1} monitored as one')
+            return 'error', f'{topic} out of use ({why}): {what}'
+        if screen.reasons[j] == FROZEN:
+            return 'error', f'{topic} frozen at {inp.last_value:.6g} (no change for ' \
+                f'{screen.config.frozen_s:g} s)'
+        if level != 'ok':
+            return level, text
+        if screen.reasons[j] == IMPLAUSIBLE or inp.window[IMPLAUSIBLE]:
+            return 'error', (f'{topic}: {inp.window[IMPLAUSIBLE]} implausible value(s) held '
+                             f'out, last {inp.last_value:.6g} (wrong unit?)')
+        n_spikes = inp.window[SPIKE]
+        if n_spikes:
+            return 'warn', f'{topic}: {n_spikes} spike(s) held out'
+        return level, text
 
 
 def main(args=None) -> int:

@@ -12,6 +12,7 @@ import math
 
 from packoff_monitor.core.detector import DetectorConfig
 from packoff_monitor.core.observer import ObserverConfig
+from packoff_monitor.core.screen import ScreenConfig
 from packoff_monitor.errors import PackoffError
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.parameter import Parameter
@@ -35,6 +36,7 @@ class ParamSpec:
 
 _OBS = ObserverConfig()
 _DET = DetectorConfig()
+_SCR = ScreenConfig()
 
 #: Parameters both nodes read.
 COMMON = (
@@ -85,6 +87,23 @@ OBSERVER = COMMON + (
     ParamSpec('sim_sample_delay_s', 10.0,
               'with use_sim_time: a sample at t waits for every input to deliver a newer '
               'message, but at most until /clock passes t + this, s of sim time', 0.0, 600.0),
+    # Input screening (core/screen.py), as the offline review does it.
+    ParamSpec('spike_window', _SCR.spike_window,
+              'Hampel window of the spike test, samples (odd)', 3, 1001),
+    ParamSpec('spike_sigma', _SCR.spike_sigma,
+              'spike threshold in robust standard deviations (1.4826 MAD)', 1.0, 1.0e6),
+    ParamSpec('spike_floor_pa', _SCR.spike_floor_pa,
+              'smallest spike threshold of a pressure, Pa', 0.0, 1.0e8),
+    ParamSpec('spike_floor_m3_s', _SCR.spike_floor_m3_s,
+              'smallest spike threshold of a flow, m3/s', 0.0, 1.0),
+    ParamSpec('frozen_s', _SCR.frozen_s,
+              'a pressure repeating exactly this long is frozen, s', 0.1, 86400.0),
+    ParamSpec('out_after_s', _SCR.out_after_s,
+              'an annulus sensor masked this long is taken out of use (segments merged), s',
+              0.1, 86400.0),
+    ParamSpec('back_after_s', _SCR.back_after_s,
+              'an annulus sensor out of use is back after this long of good values, s',
+              0.1, 86400.0),
 )
 
 #: Detector parameters (the DetectorConfig fields, the baseline and the services).
@@ -221,6 +240,12 @@ def observer_config(values: dict) -> ObserverConfig:
     """Build the ObserverConfig of a node's parameter values."""
     names = {f.name for f in fields(ObserverConfig)}
     return ObserverConfig(**{k: v for k, v in values.items() if k in names})
+
+
+def screen_config(values: dict) -> ScreenConfig:
+    """Build the ScreenConfig of a node's parameter values."""
+    names = {f.name for f in fields(ScreenConfig)}
+    return ScreenConfig(**{k: v for k, v in values.items() if k in names})
 
 
 def detector_config(values: dict) -> DetectorConfig:
