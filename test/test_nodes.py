@@ -18,6 +18,7 @@ import numpy as np
 from packoff_monitor import bagio
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
+from packoff_monitor.rig import RigSeries
 from packoff_monitor.ros import harness
 from packoff_monitor.well import load_well
 import pytest
@@ -368,3 +369,112 @@ def test_signal_ends_nodes_cleanly(rig_factory, sig):
     for proc in (obs, det):
         text = open(proc.log_path, encoding='utf-8').read()
         assert 'Traceback' not in text, text
+
+
+def test_detector_killed_mid_incident_re_raises_within_confirmation(
+        rig_factory, short_bag, short_offline, tmp_path):
+    """SIGKILL the detector while the pack-off is confirmed; restarted, it is back in <= 10 s.
+
+    The restarted detector reads the persisted baseline and the durable event log, which
+    shows the alarm raised and not cleared; it re-raises on its first full GLRT window
+    (100 estimates = the confirmation time) instead of window + confirmation.
+    """
+    path = tmp_path / 'baseline.yaml'
+    short_offline[0].baseline.save(path)
+    log = tmp_path / 'events.jsonl'
+    rig = rig_factory(baseline_file=str(path), event_log_file=str(log))
+    rig.start('observer')
+    rig.start('detector')
+    rig.wait_ready()
+    play = harness.start('play', [short_bag, '--rate', RATE, '--clock', '--start', 700,
+                                  '--wait-subscribers', 1, '--queue-depth', 100000],
+                         domain_id=rig.domain, log_path=tmp_path / 'play_kill.log')
+    rig.procs['play'] = play
+    w = rig.watcher
+
+    def logged():
+        return [json.loads(x) for x in log.read_text().splitlines()] if log.exists() else []
+    assert w.spin_until(lambda: any(r['event'] == 'raised' for r in logged()), 300.0,
+                        [rig.procs['detector']]), rig.logs()
+    det = rig.procs.pop('detector')
+    det.kill()
+    det.wait(10)
+    n_before = len(w.alarms)
+    rig.start('detector')
+    assert w.spin_until(lambda: [r['event'] for r in logged()].count('raised') == 2, 300.0,
+                        [rig.procs['detector']]), rig.logs()
+    first, again = [r for r in logged() if r['event'] == 'raised']
+    assert (again['incident'], again['segment']) == (first['incident'], first['segment']) \
+        == ('pack_off', 2)
+    assert again['onset_s'] == first['onset_s']
+    # The first verdict of the restarted detector: WARN for the restored alarm, at its first
+    # estimate; the re-raise comes within the confirmation time (100 samples at 10 Hz).
+    warn = [harness.status_values(s) for _, s in w.alarms[n_before:]
+            if s.level == b'\x01' and harness.status_values(s)['time']]
+    assert warn and warn[0]['incident'] == 'pack_off', rig.logs()
+    t_first = float(warn[0]['time'])
+    assert t_first < again['t_s'] <= t_first + 10.0 + 1e-6, (t_first, again)
+    # ... and the alarm is ERROR again on packoff/alarm
+    assert w.spin_until(lambda: w.alarms[-1][1].level == b'\x02', 30.0), rig.logs()
+    assert 'was active' in rig.logs()
+
+
+def _faulty_bag(short_bag, out):
+    """Write ``short_bag`` with faults on several topics before the pack-off (800 s)."""
+    s = bagio.read_rig_series(short_bag, 4)
+    m = s.matrix.copy()
+    k = {t: int(np.searchsorted(s.t_s, t)) for t in (720, 725, 727, 730, 731, 735, 740)}
+    m[k[720], 0] += 30e5                      # pump pressure: a +30 bar spike
+    m[k[725]:k[727], 2] /= 1e5                # drillstring pressure sent in bar
+    m[k[730], 5] = np.nan                     # choke flow: NaN
+    m[k[731], 1] = np.inf                     # choke pressure: +inf
+    m[k[735], 3] = -1.0                       # pump flow: absurd
+    m[k[740]:, 9] = m[k[740], 9]              # annulus sensor 3 frozen from 740 s on
+    bagio.write_rig_bag(out, RigSeries(s.t_s, m, s.start_ns))
+    return out
+
+
+def test_bad_values_are_named_on_diagnostics_and_raise_no_alarm(
+        rig_factory, short_bag, short_offline, calibration, tmp_path):
+    """Spike, bar-for-Pa, NaN, inf, absurd flow, frozen sensor: each named; no false alarm.
+
+    The pack-off that follows is raised in the merged segments 2-3 (sensor 3 is out of
+    use), as the offline review of the same bag says.
+    """
+    bag = _faulty_bag(short_bag, tmp_path / 'faulty')
+    path = tmp_path / 'baseline.yaml'
+    short_offline[0].baseline.save(path)
+    well = load_well(WELL)
+    series = bagio.read_rig_series(bag, 4)
+    model = HydraulicsModel(well, Calibration.load(calibration))
+    sub = series.between(int(np.searchsorted(series.t_s, 700.0)), len(series))
+    diag = diagnose(RigSeries(sub.t_s - sub.t_s[0], sub.matrix, sub.start_ns), model,
+                    baseline=short_offline[0].baseline)
+    offline = [(e.event, e.t_s, e.incident, e.segment) for e in diag.events]
+    assert [e[2:] for e in offline if e[0] == 'raised'] == [('pack_off', 2)]
+    rig = rig_factory(baseline_file=str(path))
+    rig.start('observer')
+    rig.start('detector')
+    rig.wait_ready()
+    rig.play(bag, '--start', 700)
+    end_s = sub.t_s[-1] - sub.t_s[0]
+    rig.wait_time(end_s)
+    assert_same_diagnosis(rig.watcher.events(), offline, end_s)
+    raised = [s for _, s in rig.watcher.alarms if s.level == b'\x02']
+    assert raised[0].message.startswith('PACK-OFF in annulus segments 2-3 (1980-330 m)')
+    assert harness.status_values(raised[0])['annulus_sensors_out'] == '3'
+    said = {}
+    for s in rig.watcher.diagnostics:
+        if s.level != b'\x00':
+            said.setdefault(s.name, []).append(s.message)
+
+    def told(topic, words):
+        msgs = said.get(f'packoff_monitor/observer/input/{topic}', [])
+        return any(words in m and '/' + topic in m for m in msgs)
+    assert told('rig/pump_pressure', 'spike'), said
+    assert told('rig/downhole/drillstring_pressure', 'implausible'), said
+    assert told('rig/choke_pressure', 'implausible'), said
+    assert told('rig/pump_flow', 'implausible'), said
+    assert told('rig/downhole/annulus_pressure_3', 'out of use'), said
+    assert any('segments 2-3' in m for m in said['packoff_monitor/detector/sensors']), said
+    assert rig.procs['observer'].poll() is None and rig.procs['detector'].poll() is None

@@ -649,6 +649,7 @@ class Detector:
         self._offset_d = np.zeros(4)
         self._offset_i = np.zeros(n_a)
         self._sensors_out = 0
+        self._restore = None
         self._proj = None
         self._i_hold_until = -math.inf
         self._groups = [[i + 1] for i in range(n_a)]
@@ -738,6 +739,29 @@ class Detector:
             if segment in g:
                 return g
         return [segment]
+
+    def restore(self, incident: str, segment=None, onset_s=None) -> None:
+        """Resume an alarm that was active when a previous detector process stopped.
+
+        The restarted detector has no GLRT window yet. Until its window is
+        full it reports ``warn`` for the restored incident; on the first
+        sample with a full window outside a hold it re-raises the alarm at
+        once if g is above h (no further confirmation: the alarm was
+        confirmed before the restart, so it is back within
+        ``window_samples`` = the confirmation time), or clears it if g is
+        below. Either way a ``raised`` or ``cleared`` event is emitted, so
+        the durable log stays consistent.
+        """
+        if incident not in INCIDENTS:
+            raise ValueError(f'cannot restore unknown incident {incident!r}')
+        self._restore = {'incident': incident,
+                         'segment': None if incident != 'pack_off' else segment,
+                         'onset': onset_s}
+
+    @property
+    def restoring(self) -> bool:
+        """Tell whether a restored alarm waits for the first full window."""
+        return self._restore is not None
 
     def start_learning(self, t_s: float) -> None:
         """Start collecting fault-free estimates from ``t_s`` on (the learn_baseline service)."""
@@ -946,6 +970,23 @@ class Detector:
         above = g_d > b.h_d or (use_i and g_i > self._h_i)
         low = g_d < cfg.clear_fraction * b.h_d and (
             not use_i or g_i < cfg.clear_fraction * self._h_i)
+        if self._restore is not None and self._active is None:
+            res = self._restore
+            if not self._glrt_d.full or holding:
+                return self._out(t, 'warn', res['incident'], res['segment'],
+                                 self._mag if res['incident'] == 'pack_off' else None,
+                                 g_d, g_i, res['onset'], holding=holding)
+            self._restore = None
+            if above:
+                self._active = dict(res)
+                self._quiet = 0
+                self._run = cfg.confirm_samples
+                mag = self._mag if res['incident'] == 'pack_off' else None
+                return self._out(t, 'error', res['incident'], res['segment'], mag, g_d, g_i,
+                                 res['onset'], 'raised', holding=holding)
+            out = self._out(t, 'ok', res['incident'], res['segment'], None, g_d, g_i,
+                            res['onset'], 'cleared', holding=holding)
+            return replace(out, message=self._cleared_message(res))
         event = None
         incident, segment = 'none', None
         if above and not holding:
@@ -1032,7 +1073,7 @@ class Detector:
         valid = np.asarray(estimates.valid, dtype=bool)
         b = self.baseline
         if (vals.ndim != 2 or vals.shape != (n, len(self._labels)) or valid.shape != (n,)
-                or self.config.rereference_after_change):
+                or self.config.rereference_after_change or self._restore is not None):
             return self._run_loop(estimates)
         with np.errstate(invalid='ignore'):
             ok = valid & np.all(np.isfinite(vals[:, :self._idx_q + 1]), axis=1)

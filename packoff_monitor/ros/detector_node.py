@@ -26,6 +26,7 @@ learning from the latest estimate on, for ``baseline_learn_duration_s``;
 """
 
 from dataclasses import replace
+import json
 import math
 from pathlib import Path
 import time
@@ -115,6 +116,9 @@ class DetectorNode(Node):
                                   f'annulus segments, the well {well.n_annulus}')
             self._baseline_source = f'loaded from {self._baseline_path}'
         self._detector = self._new_detector(baseline)
+        self._restore_start = None
+        if baseline is not None and self._event_log is not None:
+            self._restore_from_log()
         # Learning on start: estimates kept until the interval has passed.
         self._auto = baseline is None and p['learn_baseline_on_start']
         self._kept = []
@@ -154,6 +158,39 @@ class DetectorNode(Node):
         self._publish_state(force=True)
         self.get_logger().info(f'detecting on {well.name}; baseline: {self._baseline_text()}')
 
+    def _restore_from_log(self) -> None:
+        """Resume the alarm the event log shows raised and not cleared (a restart)."""
+        last = None
+        try:
+            with open(self._event_log, encoding='utf-8') as fh:
+                for n, line in enumerate(fh, 1):
+                    try:
+                        rec = json.loads(line)
+                    except ValueError:
+                        # A line cut by a crash while it was written: skip it, say so.
+                        self.get_logger().warning(f'{self._event_log}: line {n} unreadable, '
+                                                  'skipped')
+                        continue
+                    if isinstance(rec, dict) and rec.get('event') in ('raised', 'cleared'):
+                        last = rec
+        except FileNotFoundError:
+            return
+        except OSError as exc:
+            self.get_logger().error(f'{self._event_log}: cannot read ({exc.strerror})')
+            return
+        if last is None or last['event'] != 'raised':
+            return
+        try:
+            self._detector.restore(last['incident'], last.get('segment'), last.get('onset_s'))
+        except ValueError as exc:
+            self.get_logger().error(f'{self._event_log}: {exc}')
+            return
+        self._restore_start = last.get('start_time_s')
+        self.get_logger().warning(
+            f'{self._event_log}: {last.get("incident_message", last["incident"])} was active '
+            f'at t = {last["t_s"]:.1f} s when this detector last stopped; re-checking it on '
+            'the first full window')
+
     def _new_detector(self, baseline) -> Detector:
         return Detector(self._model, self._config, baseline)
 
@@ -185,6 +222,12 @@ class DetectorNode(Node):
             self._detector = self._new_detector(self._detector.baseline)
             self._first_t = None
             self._kept = []
+        if (self._start_time_s is None and self._detector.restoring
+                and self._restore_start is not None
+                and abs(start_time_s - self._restore_start) > 1e-3):
+            self.get_logger().info('the observer runs a new run: the alarm of the event log '
+                                   'is not resumed')
+            self._detector = self._new_detector(self._detector.baseline)
         self._start_time_s = start_time_s
         self._last_rx = time.monotonic()
         self._count += 1
