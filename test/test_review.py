@@ -164,3 +164,30 @@ def test_well_with_more_sensors_than_bag_names_topic(calibration, tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1
     assert '/rig/downhole/annulus_pressure_5' in lines[0] or 'a5' in lines[0], lines
+
+
+def test_frozen_sensor_bag_is_reviewed_with_merged_segments(calibration, tmp_path):
+    """A bag whose annulus sensor 3 freezes at 1500 s: said on stderr and in the summary.
+
+    The later pack-offs (true segments 2 and 3) are raised in the merged segments 2-3.
+    """
+    from packoff_monitor.rig import RigSeries
+
+    s = bagio.read_rig_series(BAGS / 'paper_packoff', 4)
+    m = s.matrix.copy()
+    k = int(np.searchsorted(s.t_s, 1500.0))
+    m[k:, 9] = m[k, 9]
+    bag = bagio.write_rig_bag(tmp_path / 'frozen', RigSeries(s.t_s, m, s.start_ns))
+    proc = run_tool('review', bag, '--well', WELL, '--calibration', calibration,
+                    '--out', tmp_path / 'o', '--quiet', '--no-plot')
+    assert proc.returncode == 0, proc.stderr
+    warned = [x for x in proc.stderr.splitlines() if 'annulus_pressure_3' in x]
+    assert any('frozen sample(s) held out (first at 1509.9 s)' in x for x in warned), warned
+    assert any('out of use (frozen): annulus segments 2 and 3 are monitored as one' in x
+               for x in warned), warned
+    assert 'sensor: at 1514.8 s: annulus sensor 3' in proc.stdout
+    events = [json.loads(x) for x in (tmp_path / 'o' / 'frozen' / 'events.jsonl')
+              .read_text().splitlines()]
+    raised = [(e['segment'], e['segment_bottom_m'], e['segment_top_m'])
+              for e in events if e['event'] == 'raised']
+    assert raised == [(1, 2530.0, 1980.0), (2, 1980.0, 330.0), (2, 1980.0, 330.0)]

@@ -74,6 +74,7 @@ class BagSummary:
     seconds: float
     damage: str | None
     peaks: list = ()   # per raised event: largest magnitude while active, Pa, or None
+    sensor_notes: list = ()   # one line per input that was screened out (spikes, frozen, out)
 
 
 @dataclass(frozen=True)
@@ -142,7 +143,9 @@ def alarm_messages(run, well, events, sample_rate_hz: float) -> tuple:
 
 
 def health_messages(diag, series, sample_rate_hz: float) -> list:
-    """``/diagnostics`` at 1 Hz: baseline state and input validity, as the nodes report."""
+    """``/diagnostics`` at 1 Hz: baseline state, input validity, sensors in use."""
+    from packoff_monitor.core.screen import sensors_text
+
     est = diag.estimates
     per_s = max(1, int(round(sample_rate_hz)))
     base = diag.baseline
@@ -164,7 +167,12 @@ def health_messages(diag, series, sample_rate_hz: float) -> list:
         inp = Status(LEVEL_OK if ok else LEVEL_WARN, 'packoff_monitor/inputs',
                      'inputs valid' if ok else 'invalid or missing input: adaptation held',
                      HARDWARE_ID, (('valid', 'true' if ok else 'false'),))
-        out.append((t, [b, inp]))
+        mask = int(est.values[k, -1])
+        sens = Status(LEVEL_OK if not mask else LEVEL_WARN, 'packoff_monitor/sensors',
+                      'all annulus sensors in use' if not mask else
+                      f'annulus sensor(s) {sensors_text(mask)} out of use: segments merged',
+                      HARDWARE_ID, (('annulus_sensors_out', sensors_text(mask)),))
+        out.append((t, [b, inp, sens]))
     return out
 
 
@@ -222,6 +230,9 @@ def review_bag(bag, well, model, args, out_root) -> BagSummary:
     diag = diagnose(series, model, ObserverConfig(sample_rate_hz=args.sample_rate),
                     DetectorConfig(sample_rate_hz=args.sample_rate),
                     baseline_interval_s=(start_s, end_s))
+    notes = sensor_notes(diag, series, bag)
+    for line in notes:
+        print(f'review: warning: {line}', file=sys.stderr)
     out = Path(out_root) / name
     out.mkdir(parents=True, exist_ok=True)
     records = events_jsonl(diag.events)
@@ -235,7 +246,30 @@ def review_bag(bag, well, model, args, out_root) -> BagSummary:
         write_bag(out / 'diagnosis.mcap', series, diag, well, args.sample_rate)
     return BagSummary(bag=name, duration_s=float(series.t_s[-1]), samples=len(series),
                       events=records, seconds=time.monotonic() - t0, damage=read.damage,
-                      peaks=peak_magnitudes(records, diag.run))
+                      peaks=peak_magnitudes(records, diag.run), sensor_notes=notes)
+
+
+def sensor_notes(diag, series, bag) -> list:
+    """One line per screening finding: spikes and frozen values per topic, sensors out.
+
+    Implausible values are reported before, by the bag check (``screen_series``).
+    """
+    from packoff_monitor.core.screen import FROZEN, SPIKE
+    from packoff_monitor.rig import channels
+
+    lines = []
+    if diag.reasons is not None:
+        for j, ch in enumerate(channels(series.n_annulus)):
+            col = diag.reasons[:, j]
+            for code, what in ((SPIKE, 'spike(s)'), (FROZEN, 'frozen sample(s)')):
+                idx = np.flatnonzero(col == code)
+                if len(idx):
+                    lines.append(f'{bag}: topic /{ch.topic}: {len(idx)} {what} held out '
+                                 f'(first at {series.t_s[idx[0]]:.1f} s)')
+    for ev in diag.sensor_events:
+        if ev.kind in ('out', 'in'):
+            lines.append(f'{bag}: at {ev.t_s:.1f} s: {ev.text.replace(ev.topic, "/" + ev.topic)}')
+    return lines
 
 
 def write_bag(path, series, diag, well, sample_rate_hz) -> None:
@@ -331,6 +365,9 @@ def print_summary(rows, stream=None) -> None:
         print(f'{r.bag:<24}{dur:>10}{len(raised):>8}  {"; ".join(parts) or "-"}', file=stream)
         if r.damage:
             print(f'{"":<24}  damaged bag: {r.damage}', file=stream)
+        outs = [n for n in r.sensor_notes if 'out of use' in n or 'back in use' in n]
+        for n in outs:
+            print(f'{"":<24}  sensor: {n.split(": ", 1)[1]}', file=stream)
 
 
 def main(argv=None) -> int:
