@@ -439,7 +439,8 @@ def test_bad_values_are_named_on_diagnostics_and_raise_no_alarm(
     """Spike, bar-for-Pa, NaN, inf, absurd flow, frozen sensor: each named; no false alarm.
 
     The pack-off that follows is raised in the merged segments 2-3 (sensor 3 is out of
-    use), as the offline review of the same bag says.
+    use), as the offline review of the same bag says. Replayed again (``/clock`` jumps
+    back), the nodes start a new run and say the same.
     """
     bag = _faulty_bag(short_bag, tmp_path / 'faulty')
     path = tmp_path / 'baseline.yaml'
@@ -478,3 +479,11 @@ def test_bad_values_are_named_on_diagnostics_and_raise_no_alarm(
     assert told('rig/downhole/annulus_pressure_3', 'out of use'), said
     assert any('segments 2-3' in m for m in said['packoff_monitor/detector/sensors']), said
     assert rig.procs['observer'].poll() is None and rig.procs['detector'].poll() is None
+    # The bag replayed again: /clock jumps back, both nodes start a new run, same verdict.
+    n_before = len(rig.watcher.events())
+    rig.play(bag, '--start', 700)
+    assert rig.watcher.spin_until(lambda: len(rig.watcher.events()) >= n_before + 2, 120.0,
+                                  rig.procs.values()), rig.logs()
+    again = rig.watcher.events()[n_before:]
+    assert [e[2:4] for e in again if e[0] == 'raised'] == [('pack_off', 2)], again
+    assert '/clock went backwards' in rig.logs()
