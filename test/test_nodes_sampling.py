@@ -3,7 +3,8 @@
 The sampler is checked against the offline review's zero-order hold
 (:func:`packoff_monitor.bagio.zero_order_hold`) on random message times,
 including deliveries reordered across channels as an executor under load
-delivers them.
+delivers them, a process starved in the middle of its callbacks, inputs that
+really stop, and messages lost by a queue.
 """
 
 from pathlib import Path
@@ -117,6 +118,237 @@ def test_sim_sampler_matches_offline_even_when_deliveries_are_reordered(shuffle)
     grid, expected = offline_samples(log, n, log[0][0], log[-1][0])
     assert [g for g, _ in got][:len(grid)] == grid.tolist()
     np.testing.assert_array_equal(np.array([v for _, v in got])[:len(grid)], expected)
+
+
+SILENCE_NS = 10 * 10 ** 9
+DELAY_NS = 10 * 10 ** 9
+
+
+def player_writes(log, tail_s=12.0, write_dt_ns=1_000_000):
+    """Return what ``play --clock`` writes: (source time = wall ns, kind, payload), in order.
+
+    ``/clock`` = t just before the first message of each log time t; the
+    player writes one log time every ``write_dt_ns`` of wall time (100x for
+    10 Hz), far faster than the node below follows.
+    """
+    written = []
+    wall = 0
+    last_clock = None
+    for t, c, v in log:
+        if last_clock is None or t > last_clock:
+            wall += write_dt_ns
+            written.append((wall, 'clock', t))
+            last_clock = t
+        wall += 1
+        written.append((wall, c, v))
+    for k in range(1, int(tail_s * 10) + 1):
+        wall += write_dt_ns
+        written.append((wall, 'clock', last_clock + k * PERIOD_NS))
+    return written
+
+
+def overloaded_node(written, n, rng, *, starve_p=0.02, starve_s=(11.0, 40.0),
+                    stall_s=2.0, idle_s=40.0):
+    """Deliver ``written`` to a Sampler as an overloaded single-threaded executor would.
+
+    Each topic is a reliable in-order queue; a message can be taken once written
+    and, for data, after a random transport stall of up to ``stall_s`` (a DDS
+    repair; ``play`` bounds the clock's lead, so a stall never exceeds it by much).
+    Each round of the wait set runs the 0.2 s wall timer (as the observer does:
+    :meth:`Sampler.touch` when it was late by more than 1 s) and then takes one
+    message of every ready topic, data topics first, then ``/clock``; before any
+    callback the process may get no CPU for ``starve_s`` seconds. After the last
+    message the timer alone runs for ``idle_s``. Return the samples formed and
+    the sampler.
+    """
+    s = Sampler(n, PERIOD_NS, sim=True, delay_ns=DELAY_NS, silence_ns=SILENCE_NS)
+    queues = {kind: [] for kind in list(range(n)) + ['clock']}
+    stall_until = {}
+    for src, kind, payload in written:
+        avail = src
+        if kind != 'clock':
+            if rng.random() < 0.01:
+                stall_until[kind] = src + int(rng.uniform(0.0, stall_s) * 1e9)
+            avail = max(src, stall_until.get(kind, 0))
+        queues[kind].append((avail, src, payload))
+    got = []
+    wall = 0
+    last_tick = None
+    pending = sum(len(q) for q in queues.values())
+
+    def starve():
+        nonlocal wall
+        if rng.random() < starve_p:
+            wall += int(rng.uniform(*starve_s) * 1e9)
+
+    def tick():
+        nonlocal last_tick
+        if last_tick is not None and wall - last_tick > 1_000_000_000:
+            s.touch(wall)
+        last_tick = wall
+        got.extend(s.ready(wall_ns=wall))
+
+    end = None
+    while True:
+        if pending == 0 and end is None:
+            end = wall + int(idle_s * 1e9)
+        if end is not None and wall > end:
+            break
+        if last_tick is None or wall - last_tick >= 200_000_000:
+            starve()
+            tick()
+        ready = [k for k, q in queues.items() if q and q[0][0] <= wall]
+        if not ready:
+            heads = [q[0][0] for q in queues.values() if q]
+            wall = max(wall, min(heads + [last_tick + 200_000_000]))
+            continue
+        for kind in ready:
+            starve()
+            _, src, payload = queues[kind].pop(0)
+            pending -= 1
+            if kind == 'clock':
+                s.clock(src, payload)
+            else:
+                s.push(kind, src, payload, wall_ns=wall)
+            got.extend(s.ready(wall_ns=wall))
+            wall += 200_000   # 0.2 ms a callback
+    return got, s
+
+
+def rig_log(rng, n_channels=3, n_times=600, start_ns=1_700_000_000_000_000_000):
+    """Return a log with every channel at every 0.1 s log time, as a rig logger writes it."""
+    log = []
+    for i in range(n_times):
+        for c in rng.permutation(n_channels):
+            log.append((start_ns + i * PERIOD_NS, int(c), float(rng.normal())))
+    return log
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_overloaded_node_forms_exactly_the_offline_samples(seed):
+    """Starved mid-round, clock far ahead, stalled topics: every sample is the review's.
+
+    Samples are held over (formed without proof) only at the end of the bag,
+    where nothing newer is written: the last log times and the clock's tail.
+    """
+    rng = np.random.default_rng(SEED + 100 + seed)
+    log = rig_log(rng) if seed % 2 == 0 else random_log(rng, n_channels=3, n_msgs=1500)
+    n = 3
+    got, s = overloaded_node(player_writes(log), n, rng)
+    grid, expected = offline_samples(log, n, log[0][0], log[-1][0])
+    assert [g for g, _ in got][:len(grid)] == grid.tolist()
+    np.testing.assert_array_equal(np.array([v for _, v in got])[:len(grid)], expected)
+    tail = len(got) - len(grid)
+    if seed % 2 == 0:
+        assert s.held_samples == tail + 1
+    else:   # jittered times: a channel's last message may come up to a second early
+        assert tail < s.held_samples <= tail + 10
+    assert s.late == [0] * n and s.lost == [0] * n and s.lost_clock == 0
+
+
+def test_starved_before_the_timer_runs_forms_nothing_early():
+    """The process is starved mid-round; a clock callback runs before the wall timer.
+
+    The inputs' messages wait in the queues meanwhile: the gap is no silence.
+    """
+    s = Sampler(2, PERIOD_NS, sim=True, delay_ns=DELAY_NS, silence_ns=SILENCE_NS)
+    t0 = 1_700_000_000_000_000_000
+    wall = 0
+    for i in range(400):   # the clock is delivered 40 s ahead; channel 1 only to 5 s
+        s.clock(10 * i, t0 + i * PERIOD_NS)
+    for i in range(400):
+        s.push(0, 10 * i + 1, float(i), wall_ns=wall)
+        if i <= 50:
+            s.push(1, 10 * i + 2, float(-i), wall_ns=wall)
+        wall += 100_000
+    formed = s.ready(wall_ns=wall)
+    assert len(formed) == 50   # up to 4.9 s: channel 1 delivered 5.0 s, written after
+    wall += 30 * 10 ** 9       # no CPU for 30 s, then /clock's callback runs first
+    s.clock(4000, t0 + 400 * PERIOD_NS)
+    assert s.ready(wall_ns=wall) == []
+    for i in range(51, 400):   # channel 1's queue is drained
+        s.push(1, 10 * i + 2, float(-i), wall_ns=wall)
+        formed += s.ready(wall_ns=wall)
+    assert [t for t, _ in formed] == [t0 + k * PERIOD_NS for k in range(399)]
+    assert [v[1] for _, v in formed] == [float(-k) for k in range(399)]
+    assert s.held_samples == 0 and s.late == [0, 0]
+
+
+def test_an_input_that_stops_holds_samples_for_a_bounded_time():
+    """A sensor that stops while the others go on: samples wait, then keep its last value."""
+    s = Sampler(2, PERIOD_NS, sim=True, delay_ns=DELAY_NS, silence_ns=SILENCE_NS)
+    t0 = 1_700_000_000_000_000_000
+    wall = 0
+    formed = []
+    first_held_wall = None
+    for i in range(2000):   # 200 s of bag at 10x; channel 1 stops at 20 s (2 s of wall)
+        s.clock(wall, t0 + i * PERIOD_NS, wall_ns=wall)
+        s.push(0, wall + 1, float(i), wall_ns=wall)
+        if i <= 200:
+            s.push(1, wall + 2, float(-i), wall_ns=wall)
+        formed += s.ready(wall_ns=wall)
+        if s.held_samples and first_held_wall is None:
+            first_held_wall = wall
+        wall += 10_000_000
+    assert first_held_wall <= 2 * 10 ** 9 + SILENCE_NS + 20_000_000
+    assert len(formed) == 1900   # up to the clock (199.9 s) minus the delay
+    assert [v[1] for _, v in formed[200:]] == [-200.0] * 1700   # held, as the review holds
+    assert [v[0] for _, v in formed] == [float(k) for k in range(1900)]
+    assert s.held_samples == 1700 and s.held == [0, 1700]
+    assert s.silent_ns(1) >= SILENCE_NS
+
+
+def test_a_stalled_topic_is_not_taken_for_a_silent_one():
+    """One topic delivers nothing for 15 s (a repair) while the others run ahead: wait for it.
+
+    The node is running all along (its wall timer ticks); what tells the stall from
+    a stopped sensor is that the player wrote the other topics only a few seconds
+    beyond the stalled one's last message.
+    """
+    s = Sampler(2, PERIOD_NS, sim=True, delay_ns=DELAY_NS, silence_ns=SILENCE_NS)
+    t0 = 1_700_000_000_000_000_000
+    write = 20_000_000   # the player wrote 300 log times at 5x, 6 s of its time
+    for i in range(300):   # the node, behind, has /clock and works through channel 0
+        s.clock(i * write, t0 + i * PERIOD_NS)
+    for i in range(51):
+        s.push(0, i * write + 1, float(i), wall_ns=0)
+        s.push(1, i * write + 2, float(-i), wall_ns=0)
+    formed = s.ready(wall_ns=0)
+    assert len(formed) == 50
+    wall = 0
+    for i in range(51, 300):   # channel 1 stalled meanwhile, for 12.5 s of the node's time
+        wall += 50_000_000
+        s.push(0, i * write + 1, float(i), wall_ns=wall)
+        formed += s.ready(wall_ns=wall)
+    assert s.silent_ns(1) > SILENCE_NS
+    assert len(formed) == 50 and s.held_samples == 0
+    for i in range(51, 300):   # the repair delivers it
+        s.push(1, i * write + 2, float(-i), wall_ns=wall)
+        formed += s.ready(wall_ns=wall)
+    assert [v[1] for _, v in formed] == [float(-k) for k in range(299)]
+    assert s.held_samples == 0 and s.late == [0, 0]
+
+
+def test_late_and_lost_messages_are_counted():
+    """A guess that went wrong, and gaps in the publication sequence numbers, are counted."""
+    s = Sampler(2, PERIOD_NS, sim=True, delay_ns=DELAY_NS, silence_ns=SILENCE_NS)
+    t0 = 1_700_000_000_000_000_000
+    for i in range(300):
+        s.clock(10 * i, t0 + i * PERIOD_NS, seq=i + 1 + (i >= 100))   # one clock lost
+        s.push(0, 10 * i + 1, float(i), wall_ns=0, seq=i + 1 if i < 50 else i + 4)
+    s.push(1, 2, 0.0, wall_ns=0, seq=1)
+    wall = 0
+    while wall < 15 * 10 ** 9:   # channel 1 silent (a repair stalled it, ros2 bag play)
+        wall += 200_000_000
+        s.touch(wall)
+        s.ready(wall_ns=wall)
+    assert s.held_samples > 0 and s.held[1] == s.held_samples
+    s.push(1, 12, 1.0, wall_ns=wall, seq=2)   # ...then its messages come after all
+    s.push(1, 22, 2.0, wall_ns=wall, seq=3)
+    assert s.late == [0, 2]
+    assert s.lost == [3, 0] and s.lost_clock == 1 and s.lost_total == 4
+    s.push(1, 10 ** 6, 3.0, wall_ns=wall, seq=1)   # a new writer: numbers restart, none lost
+    assert s.lost == [3, 0]
 
 
 def test_sim_sampler_restarts_when_the_clock_goes_back():

@@ -15,6 +15,19 @@ recorded time (this is what lets the observer form the offline review's
 samples; see :mod:`packoff_monitor.ros.sampling`); after the last message the
 clock is moved on by ``--tail-s`` so that the last samples are formed.
 
+Delivery (with ``--clock``): a node that cannot follow the chosen rate falls
+behind, and a reliable topic that fell behind is repaired topic by topic, so
+one topic may arrive seconds after a later ``/clock``, and its pending
+messages are lost if the player exits first. Before it exits the player
+therefore waits, at most ``--ack-timeout-s``, until every subscriber has
+acknowledged every message (and warns if one did not), so that the observer
+gets the whole bag and forms exactly the offline review's samples
+(:mod:`packoff_monitor.ros.sampling`). With ``--max-lead-s S`` (> 0) the
+player also never publishes a clock more than S s of bag time beyond what
+every subscriber has acknowledged, and plays on at the rate from there:
+flow control, at the cost of a DDS acknowledgement round (up to a heartbeat
+period) every S s of bag time.
+
 With ``--wait-subscribers N``, playing starts only once every rig input topic
 of the bag (or each ``--wait-topic``), and ``/clock``, has at least N matched
 subscriptions, or fails after ``--wait-s``. Exits 0 at the end of the bag.
@@ -60,6 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--queue-depth', type=int, default=10000, metavar='N',
                    help='history depth of each publisher: how far a slow subscriber may lag '
                         'without losing messages (default 10000)')
+    p.add_argument('--max-lead-s', type=float, default=0.0, metavar='S',
+                   help='with --clock: never publish a clock more than S s of bag time beyond '
+                        'what every subscriber acknowledged (default 0: no flow control)')
+    p.add_argument('--ack-timeout-s', type=float, default=120.0, metavar='S',
+                   help='wait at most S s for subscribers to acknowledge, while playing and '
+                        'at the end (default 120)')
     p.add_argument('--quiet', action='store_true', help='no summary line')
     return p
 
@@ -92,6 +111,10 @@ def _check_args(args) -> None:
         raise PackoffError('--wait-subscribers must be >= 0')
     if not (math.isfinite(args.wait_s) and args.wait_s > 0.0):
         raise PackoffError('--wait-s must be > 0')
+    if not (math.isfinite(args.max_lead_s) and args.max_lead_s >= 0.0):
+        raise PackoffError(f'--max-lead-s {args.max_lead_s:g}: must be >= 0')
+    if not (math.isfinite(args.ack_timeout_s) and args.ack_timeout_s > 0.0):
+        raise PackoffError(f'--ack-timeout-s {args.ack_timeout_s:g}: must be > 0')
 
 
 class Player:
@@ -136,8 +159,12 @@ class Player:
                                    f'{deadline_s:g} s (--wait-s)')
             time.sleep(0.01)
 
-    def wait_acked(self, timeout_s: float) -> None:
-        """Wait (bounded) until reliable subscribers acknowledged everything sent."""
+    def wait_acked(self, timeout_s: float) -> bool:
+        """Wait (bounded) until reliable subscribers acknowledged everything sent.
+
+        Returns False if some subscriber had not acknowledged after ``timeout_s``.
+        """
+        import rclpy
         from rclpy.duration import Duration
 
         pubs = list(self.publishers.values())
@@ -145,8 +172,15 @@ class Player:
             pubs.append(self.clock_pub)
         end = time.monotonic() + timeout_s
         for p in pubs:
-            left = max(0.0, end - time.monotonic())
-            p.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+            while True:
+                left = end - time.monotonic()
+                if left <= 0.0:
+                    return False
+                if p.wait_for_all_acked(Duration(nanoseconds=int(min(left, 0.5) * 1e9))):
+                    break
+                if not rclpy.ok():
+                    raise KeyboardInterrupt
+        return True
 
 
 def play(args) -> dict:
@@ -177,6 +211,10 @@ def play(args) -> dict:
         last_ns = first_ns
         wall0 = None
         behind_s = 0.0
+        waited_s = 0.0
+        ack_timeouts = 0
+        lead_ns = int(round(args.max_lead_s * 1e9)) if player.clock_pub is not None else 0
+        acked_ns = None   # every message logged at or before this was acknowledged
         pubs = player.publishers
         for topic, _, t_ns, raw in bagio.iter_raw(args.bag):
             if t_ns < first_ns or topic not in pubs:
@@ -194,6 +232,15 @@ def play(args) -> dict:
             if player.clock_pub is not None and (last_clock is None or t_ns > last_clock):
                 if not rclpy.ok():
                     raise KeyboardInterrupt
+                if lead_ns and last_clock is not None and t_ns - (acked_ns or first_ns) > lead_ns:
+                    # Flow control: the subscribers have everything up to last_clock first.
+                    t_wait = time.monotonic()
+                    if not player.wait_acked(args.ack_timeout_s):
+                        ack_timeouts += 1
+                    acked_ns = last_clock
+                    dt = time.monotonic() - t_wait
+                    waited_s += dt
+                    wall0 += dt   # play on at the rate from here, no catching up
                 player.publish_clock(t_ns)
                 last_clock = t_ns
             try:
@@ -204,15 +251,18 @@ def play(args) -> dict:
                 raise
             n += 1
             last_ns = t_ns
-        wall = 0.0 if wall0 is None else time.monotonic() - wall0
+        wall = 0.0 if wall0 is None else time.monotonic() - wall0 + waited_s
         if player.clock_pub is not None and args.tail_s > 0:
+            if not player.wait_acked(args.ack_timeout_s):
+                ack_timeouts += 1
             steps = max(1, int(math.ceil(args.tail_s * 10)))
             for i in range(1, steps + 1):
                 time.sleep(0.1 / rate)
                 player.publish_clock(last_ns + int(round(args.tail_s * 1e9 * i / steps)))
-        player.wait_acked(5.0)
+        if not player.wait_acked(args.ack_timeout_s):
+            ack_timeouts += 1
         return {'messages': n, 'sim_s': (last_ns - first_ns) * 1e-9, 'wall_s': wall,
-                'behind_s': behind_s}
+                'behind_s': behind_s, 'waited_s': waited_s, 'ack_timeouts': ack_timeouts}
     finally:
         node.destroy_node()
 
@@ -240,7 +290,11 @@ def main(argv=None) -> int:
         speed = summary['sim_s'] / summary['wall_s'] if summary['wall_s'] > 0 else math.nan
         print(f'play: {summary["messages"]} messages, {summary["sim_s"]:.1f} s of the bag in '
               f'{summary["wall_s"]:.1f} s ({speed:.1f}x), at most '
-              f'{summary["behind_s"]:.2f} s behind', file=sys.stderr)
+              f'{summary["behind_s"]:.2f} s behind, {summary["waited_s"]:.1f} s waiting for '
+              f'subscribers', file=sys.stderr)
+    if summary['ack_timeouts']:
+        print(f'play: warning: {summary["ack_timeouts"]} time(s) a subscriber did not '
+              f'acknowledge within --ack-timeout-s {args.ack_timeout_s:g}', file=sys.stderr)
     return 0
 
 
