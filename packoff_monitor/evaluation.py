@@ -28,7 +28,9 @@ import numpy as np
 from packoff_monitor.core.detector import Detector, DetectorConfig, learn_baseline
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, EstimateSeries, ObserverConfig
+from packoff_monitor.core.screen import InputScreen
 from packoff_monitor.core.synthetic import example_calibration, synthetic_series
+from packoff_monitor.rig import RigSeries
 from packoff_monitor.sim import scenario_from_dict, simulate
 from packoff_monitor.text import m3_s
 from packoff_monitor.well import Well, well_from_dict
@@ -154,14 +156,19 @@ def _incident(kind, start_s, onset, depth_m, key, value, name):
 
 
 def calibration_raw(seed: int = 20150102) -> dict:
-    """Return the fault-free flow sweep of a well (as bags/calibration_sweep.scenario.yaml).
+    """Return the fault-free flow sweep of a well.
 
-    Pump flow 300 -> 1100 L/min in 100 L/min steps (120 s each, 10 s ramps),
-    then choke 40, 60, 50 % at 1000 L/min; noise 0.001.
+    Pump flow 300 -> 1100 L/min in 100 L/min steps (300 s each, 10 s ramps),
+    then choke 40, 60, 50 % at 1000 L/min; noise 0.001. The bundled
+    bags/calibration_sweep holds each level 120 s, which is enough on the
+    paper's well; the 3400 m, 1400 kg/m³ well settles more slowly, and its
+    120 s levels left θ̂_b 0.25 % off at 900 L/min: 18 false alarms in 4 h.
     """
-    steps = [[120.0 * i, 300.0 + 100.0 * i] for i in range(9)] + [[1080.0, 1000.0]]
-    raw = _base_raw(1560.0, 0.001, seed, {'steps': steps, 'ramp_s': 10.0},
-                    choke={'steps': [[0, 50], [1200, 40], [1320, 60], [1440, 50]],
+    level_s = 300.0
+    steps = [[level_s * i, 300.0 + 100.0 * i] for i in range(9)] + [[9 * level_s, 1000.0]]
+    t_c = 9 * level_s + 120.0
+    raw = _base_raw(t_c + 360.0, 0.001, seed, {'steps': steps, 'ramp_s': 10.0},
+                    choke={'steps': [[0, 50], [t_c, 40], [t_c + 120, 60], [t_c + 240, 50]],
                            'ramp_s': 5.0})
     raw['noise'] = {'relative_std': 0.001}
     return raw
@@ -699,8 +706,12 @@ def evaluate_run(spec: RunSpec, well: Well, model: HydraulicsModel,
     t0 = time.process_time()
     sim = simulate(scenario_from_dict(spec.raw, source=spec.name, well=well))
     t1 = time.process_time()
-    est = AdaptiveObserver(model, observer_config).run(sim.series)
-    b = learn_baseline(est, BASELINE_S[0], BASELINE_S[1], detector_config)
+    # The product's path (review and the nodes): screened inputs, then the observer.
+    clean, sensors_out, _, _ = InputScreen(model.n_annulus).run(sim.series.t_s,
+                                                                sim.series.matrix)
+    est = AdaptiveObserver(model, observer_config).run(
+        RigSeries(sim.series.t_s, clean, sim.series.start_ns), sensors_out=sensors_out)
+    b = learn_baseline(est, BASELINE_S[0], BASELINE_S[1], detector_config, model=model)
     k0 = int(np.searchsorted(est.t_s, MONITOR_FROM_S))
     watched = EstimateSeries(est.t_s[k0:], est.values[k0:], est.labels, est.valid[k0:])
     run = Detector(model, detector_config, b).run(watched)

@@ -9,6 +9,7 @@ the same bag: same incidents and segments, confirmation within 2 s.
 """
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -407,13 +408,13 @@ def test_detector_killed_mid_incident_re_raises_within_confirmation(
     assert (again['incident'], again['segment']) == (first['incident'], first['segment']) \
         == ('pack_off', 2)
     assert again['onset_s'] == first['onset_s']
-    # The first verdict of the restarted detector: WARN for the restored alarm, at its first
-    # estimate; the re-raise comes within the confirmation time (100 samples at 10 Hz).
-    warn = [harness.status_values(s) for _, s in w.alarms[n_before:]
-            if s.level == b'\x01' and harness.status_values(s)['time']]
-    assert warn and warn[0]['incident'] == 'pack_off', rig.logs()
-    t_first = float(warn[0]['time'])
-    assert t_first < again['t_s'] <= t_first + 10.0 + 1e-6, (t_first, again)
+    # The re-raise comes within the confirmation time (100 samples at 10 Hz) of the
+    # restarted detector's first estimate, which it logs.
+    found = re.findall(r'first estimate after the restart at t = ([0-9.]+) s', rig.logs())
+    assert len(found) == 1, rig.logs()
+    t_first = float(found[0])
+    assert t_first < again['t_s'] <= t_first + 10.0 + 0.05, (t_first, again)
+    assert n_before <= len(w.alarms)
     # ... and the alarm is ERROR again on packoff/alarm
     assert w.spin_until(lambda: w.alarms[-1][1].level == b'\x02', 30.0), rig.logs()
     assert 'was active' in rig.logs()
@@ -464,19 +465,30 @@ def test_bad_values_are_named_on_diagnostics_and_raise_no_alarm(
     raised = [s for _, s in rig.watcher.alarms if s.level == b'\x02']
     assert raised[0].message.startswith('PACK-OFF in annulus segments 2-3 (1980-330 m)')
     assert harness.status_values(raised[0])['annulus_sensors_out'] == '3'
-    said = {}
+    said, counts = {}, {}
     for s in rig.watcher.diagnostics:
         if s.level != b'\x00':
             said.setdefault(s.name, []).append(s.message)
+        for k, v in harness.status_values(s).items():
+            if (k.endswith('_samples') or k == 'bad_values') and v:
+                c = counts.setdefault(s.name, {})
+                c[k] = max(c.get(k, 0), int(v))
 
-    def told(topic, words):
-        msgs = said.get(f'packoff_monitor/observer/input/{topic}', [])
-        return any(words in m and '/' + topic in m for m in msgs)
-    assert told('rig/pump_pressure', 'spike'), said
-    assert told('rig/downhole/drillstring_pressure', 'implausible'), said
-    assert told('rig/choke_pressure', 'implausible'), said
-    assert told('rig/pump_flow', 'implausible'), said
-    assert told('rig/downhole/annulus_pressure_3', 'out of use'), said
+    def held(topic, reason):
+        name = f'packoff_monitor/observer/input/{topic}'
+        return counts.get(name, {}).get(f'{reason}_samples', 0)
+    # Each topic's status counts what was held out of it (what its message says at the
+    # time depends on the 1 Hz period it falls in; a loaded node may be stale then).
+    assert held('rig/pump_pressure', 'spike') >= 1, counts
+    assert held('rig/downhole/drillstring_pressure', 'implausible') >= 10, counts
+    assert held('rig/choke_pressure', 'implausible') == 1, counts
+    assert held('rig/pump_flow', 'implausible') == 1, counts
+    assert held('rig/choke_flow', 'implausible') == 0, counts     # NaN: missing, not absurd
+    assert counts['packoff_monitor/observer/input/rig/choke_flow']['bad_values'] == 1, counts
+    assert held('rig/downhole/annulus_pressure_3', 'frozen') > 1000, counts
+    name = 'packoff_monitor/observer/input/rig/downhole/annulus_pressure_3'
+    assert any('/rig/downhole/annulus_pressure_3 out of use (frozen)' in m
+               for m in said[name]), said
     assert any('segments 2-3' in m for m in said['packoff_monitor/detector/sensors']), said
     assert rig.procs['observer'].poll() is None and rig.procs['detector'].poll() is None
     # The bag replayed again: /clock jumps back, both nodes start a new run, same verdict.

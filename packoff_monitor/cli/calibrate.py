@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='sampling rate of the pipeline, Hz (default 10)')
     p.add_argument('--steady-min-s', type=float, default=60.0,
                    help='shortest steady level used, s after settling (default 60)')
+    p.add_argument('--settle-s', type=float, default=30.0,
+                   help='time dropped at the start of each level, s (default 30; a deep '
+                        'well with heavy mud needs more, or longer levels)')
     p.add_argument('--no-plot', action='store_true', help='do not write the fit plot')
     add_remap_argument(p)
     return p
@@ -62,7 +65,8 @@ def main(argv=None) -> int:
                                        remap=parse_remaps(args.remap))
         series = screen_series(series, str(args.bag), warn=lambda line: print(
             f'calibrate: warning: {line}', file=sys.stderr))
-        cal = fit_calibration(series, well, steady_min_s=args.steady_min_s)
+        cal = fit_calibration(series, well, steady_min_s=args.steady_min_s,
+                              settle_s=args.settle_s)
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         cal.save(out)

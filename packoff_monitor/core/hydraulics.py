@@ -411,7 +411,7 @@ class SteadyLevel:
 
 def find_steady_levels(series: RigSeries, *, steady_min_s: float = 60.0,
                        settle_s: float = 30.0, rel_tol: float = 0.01,
-                       min_flow_m3_s: float = 1.0e-3) -> list:
+                       min_flow_m3_s: float = 1.0e-3, settle_fraction: float = 0.0) -> list:
     """Intervals of constant pump flow in a sweep.
 
     Parameters
@@ -422,6 +422,16 @@ def find_steady_levels(series: RigSeries, *, steady_min_s: float = 60.0,
         Minimum length of a steady interval after settling, s.
     settle_s : float
         Time dropped at the start of each interval (hydraulic transients), s.
+        An interval must last ``settle_s + steady_min_s`` to count.
+    settle_fraction : float
+        ... and at least this share of each interval is dropped [-] (0: only
+        ``settle_s``). A deep well with heavy mud settles slowly: on the
+        3400 m, 1400 kg/m³ evaluation well, 30 s of a 120 s level left θ̂_b
+        0.25 % off at 900 L/min (about one window standard deviation) and 18
+        false alarms in 4 h of drilling. Dropping more of short levels costs
+        averaging (on the paper well, half of each 120 s level gave a false
+        alarm after a flow change); hold the levels longer instead (300 s
+        left none on either well).
     rel_tol : float
         Flow counts as constant while within ``rel_tol`` of the interval's
         first (1 s averaged) value [-].
@@ -448,6 +458,7 @@ def find_steady_levels(series: RigSeries, *, steady_min_s: float = 60.0,
         if i == n or abs(qs[i] - ref) > rel_tol * max(abs(ref), min_flow_m3_s):
             first = start + int(round(settle_s / dt))
             if ref >= min_flow_m3_s and (i - first) * dt >= steady_min_s:
+                first = max(first, start + int(round(settle_fraction * (i - k - start))))
                 out.append((first, i - k))
             start = i
     return [(a, b) for a, b in out if b > a]
@@ -455,7 +466,8 @@ def find_steady_levels(series: RigSeries, *, steady_min_s: float = 60.0,
 
 def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0,
                     settle_s: float = 30.0, rel_tol: float = 0.01,
-                    min_levels: int = 3, compressible: bool = True) -> Calibration:
+                    min_levels: int = 3, compressible: bool = True,
+                    settle_fraction: float = 0.0) -> Calibration:
     """Fit eq. (2) per friction term, and g_c, on the steady levels of a flow sweep.
 
     Parameters
@@ -466,7 +478,7 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
         ``steady_min_s + settle_s``.
     well : Well
         The well.
-    steady_min_s, settle_s, rel_tol : float
+    steady_min_s, settle_s, rel_tol, settle_fraction : float
         See :func:`find_steady_levels`.
     min_levels : int
         Minimum number of distinct steady flow levels.
@@ -493,7 +505,7 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
     distinct choke opening (1 % bins).
     """
     levels = find_steady_levels(series, steady_min_s=steady_min_s, settle_s=settle_s,
-                                rel_tol=rel_tol)
+                                rel_tol=rel_tol, settle_fraction=settle_fraction)
     m = np.asarray(series.matrix, dtype=float)
     model_terms = FRICTION_TERMS(well.n_annulus)
     dummy = Calibration(k1_pa=dict.fromkeys(model_terms, 0.0),

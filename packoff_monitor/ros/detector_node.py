@@ -117,6 +117,7 @@ class DetectorNode(Node):
             self._baseline_source = f'loaded from {self._baseline_path}'
         self._detector = self._new_detector(baseline)
         self._restore_start = None
+        self._restore_noted = False
         if baseline is not None and self._event_log is not None:
             self._restore_from_log()
         # Learning on start: estimates kept until the interval has passed.
@@ -229,6 +230,10 @@ class DetectorNode(Node):
                                    'is not resumed')
             self._detector = self._new_detector(self._detector.baseline)
         self._start_time_s = start_time_s
+        if self._detector.restoring and not self._restore_noted:
+            self._restore_noted = True
+            self.get_logger().info(f'first estimate after the restart at t = {est.t_s:.1f} s: '
+                                   're-checking the alarm of the event log')
         self._last_rx = time.monotonic()
         self._count += 1
         self._count_window += 1

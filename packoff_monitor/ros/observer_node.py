@@ -111,7 +111,6 @@ class ObserverNode(Node):
         self._last_error = ''
         self._samples_window = 0
         self._valid_now = False
-        self._last_tick_ns = None
         self._pub = self.create_publisher(Float64MultiArray, 'packoff/estimates', STREAM_QOS,
                                           event_callbacks=quiet_publisher())
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
@@ -160,7 +159,8 @@ class ObserverNode(Node):
             try:
                 value = decode(raw)
                 if sim:
-                    sampler.push(j, info['source_timestamp'], value, time.monotonic_ns())
+                    sampler.push(j, info['source_timestamp'], value, time.monotonic_ns(),
+                                 seq=info.get('publication_sequence_number'))
                     inp.last_rx_ns = sampler.clock_ns
                 else:
                     now_ns = clock.now().nanoseconds
@@ -180,7 +180,8 @@ class ObserverNode(Node):
         """Sim time: a /clock message advances the sampling."""
         try:
             t_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
-            if self._sampler.clock(info['source_timestamp'], t_ns):
+            if self._sampler.clock(info['source_timestamp'], t_ns,
+                                   seq=info.get('publication_sequence_number')):
                 self.get_logger().warning('/clock went backwards: starting a new run')
                 self._observer.reset()
                 self._screen.reset()
@@ -191,10 +192,7 @@ class ObserverNode(Node):
     def _on_wall_timer(self):
         """Sim time: form samples that waited for an input that fell silent."""
         try:
-            now = time.monotonic_ns()
-            if self._last_tick_ns is not None and now - self._last_tick_ns > 1_000_000_000:
-                self._sampler.touch(now)   # this timer was late: the process was starved
-            self._last_tick_ns = now
+            self._sampler.touch(time.monotonic_ns())   # silence counts attended time only
             self._advance(None)
         except Exception as exc:  # noqa: B902
             self._note_error(f'sampling: {exc}')
@@ -253,11 +251,13 @@ class ObserverNode(Node):
             now_ns = now.nanoseconds
             stale_ns = self._p['stale_timeout_s'] * 1e9
             out = []
-            for inp in self._inputs:
+            smp = self._sampler
+            for j, inp in enumerate(self._inputs):
                 name = f'packoff_monitor/observer/input/{inp.topic}'
                 topic = self.resolve_topic_name(inp.topic)
                 values = [('topic', topic), ('messages', inp.count), ('bad_values', inp.bad),
-                          ('last_value', inp.last_value)]
+                          ('last_value', inp.last_value), ('held_samples', smp.held[j]),
+                          ('late_messages', smp.late[j]), ('lost_messages', smp.lost[j])]
                 values += [(f'{REASONS[r]}_samples', inp.masked[r])
                            for r in (IMPLAUSIBLE, SPIKE, FROZEN)]
                 j = len(out)
@@ -294,6 +294,10 @@ class ObserverNode(Node):
                 text = (f'estimating with annulus sensor(s) {sensors_text(sensors_out)} out '
                         'of use: segments ' + ', '.join(f'{g[0]}-{g[-1]}' for g in merged)
                         + ' monitored as one')
+            late = sum(smp.late)
+            if smp.lost_total or late:
+                level, text = 'warn', (f'{smp.lost_total} input message(s) lost, {late} late: '
+                                       'estimates may differ from the offline review')
             if self._n_errors:
                 level, text = 'error', f'{self._n_errors} callback error(s), last: ' \
                     f'{self._last_error}'
@@ -304,6 +308,8 @@ class ObserverNode(Node):
                 ('start_time_s', None if self._sampler.start_ns is None
                  else self._sampler.start_ns * 1e-9),
                 ('annulus_sensors_out', sensors_text(sensors_out)),
+                ('held_samples', smp.held_samples), ('late_messages', late),
+                ('lost_messages', smp.lost_total),
                 ('last_sensor_event', self._sensor_events[-1][1] if self._sensor_events
                  else '')]))
             self._diag_pub.publish(diagnostic_array(now.to_msg(), out))

@@ -82,7 +82,8 @@ OBSERVER = COMMON + (
               'with use_sim_time: subscribe to /clock best effort (needed for ros2 bag play, '
               'whose /clock is best effort) instead of reliable'),
     ParamSpec('sim_silence_s', 10.0,
-              'with use_sim_time: an input silent this long no longer holds samples back '
+              'with use_sim_time: an input silent this long (attended wall time) no longer '
+              'holds samples back '
               '(with sim_sample_delay_s), s of wall time', 0.0, 600.0),
     ParamSpec('sim_sample_delay_s', 10.0,
               'with use_sim_time: a sample at t waits for every input to deliver a newer '
