@@ -19,7 +19,7 @@ import numpy as np
 from packoff_monitor import bagio
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
-from packoff_monitor.rig import RigSeries
+from packoff_monitor.rig import channels, RigSeries
 from packoff_monitor.ros import harness
 from packoff_monitor.well import load_well
 import pytest
@@ -431,7 +431,24 @@ def _faulty_bag(short_bag, out):
     m[k[731], 1] = np.inf                     # choke pressure: +inf
     m[k[735], 3] = -1.0                       # pump flow: absurd
     m[k[740]:, 9] = m[k[740], 9]              # annulus sensor 3 frozen from 740 s on
-    bagio.write_rig_bag(out, RigSeries(s.t_s, m, s.start_ns))
+    series = RigSeries(s.t_s, m, s.start_ns)
+    # Header stamps of the pump pressure at 745 s: four repeated, one stepping back.
+    stamp = s.start_ns + np.round(s.t_s * 1e9).astype(np.int64)
+    p_stamp = stamp.copy()
+    j = int(np.searchsorted(s.t_s, 745.0))
+    p_stamp[j + 1:j + 4] = p_stamp[j]
+    p_stamp[j + 10:j + 12] = p_stamp[j - 50]
+    chans = channels(4)
+    enc = [bagio.encode_values(c.msgtype, p_stamp if i == 0 else stamp, m[:, i])
+           for i, c in enumerate(chans)]
+    with bagio.BagWriter(out) as bag:
+        topics = [bagio.absolute(c.topic) for c in chans]
+        for c, t in zip(chans, topics):
+            bag.add_connection(t, c.msgtype)
+        for n, t_ns in enumerate(stamp.tolist()):
+            for i, t in enumerate(topics):
+                bag.write_raw(t, t_ns, enc[i][n])
+    assert len(bagio.read_rig_series(out, 4)) == len(series)
     return out
 
 
@@ -470,7 +487,7 @@ def test_bad_values_are_named_on_diagnostics_and_raise_no_alarm(
         if s.level != b'\x00':
             said.setdefault(s.name, []).append(s.message)
         for k, v in harness.status_values(s).items():
-            if (k.endswith('_samples') or k == 'bad_values') and v:
+            if (k.endswith(('_samples', '_stamps')) or k == 'bad_values') and v:
                 c = counts.setdefault(s.name, {})
                 c[k] = max(c.get(k, 0), int(v))
 
@@ -485,6 +502,8 @@ def test_bad_values_are_named_on_diagnostics_and_raise_no_alarm(
     assert held('rig/pump_flow', 'implausible') == 1, counts
     assert held('rig/choke_flow', 'implausible') == 0, counts     # NaN: missing, not absurd
     assert counts['packoff_monitor/observer/input/rig/choke_flow']['bad_values'] == 1, counts
+    pp = counts['packoff_monitor/observer/input/rig/pump_pressure']
+    assert (pp['duplicate_stamps'], pp['out_of_order_stamps']) == (4, 1), counts
     assert held('rig/downhole/annulus_pressure_3', 'frozen') > 1000, counts
     name = 'packoff_monitor/observer/input/rig/downhole/annulus_pressure_3'
     assert any('/rig/downhole/annulus_pressure_3 out of use (frozen)' in m

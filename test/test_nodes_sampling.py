@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 from packoff_monitor import bagio
 from packoff_monitor.core.observer import estimate_labels
-from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure
+from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure, decode_stamp_ns
 from packoff_monitor.ros.detector_node import parse_estimates
 from packoff_monitor.ros.observer_node import estimates_message
 from packoff_monitor.ros.params import DETECTOR, OBSERVER
-from packoff_monitor.ros.sampling import ChannelHold, Sampler
+from packoff_monitor.ros.sampling import ChannelHold, Sampler, StampCheck
 import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import FluidPressure
@@ -366,8 +366,21 @@ def test_cdr_decoding_agrees_with_rclpy(frame_id):
     m = FluidPressure(fluid_pressure=2.534e7, variance=4.0)
     m.header.frame_id = frame_id
     m.header.stamp.sec = 1_700_000_000
+    m.header.stamp.nanosec = 123_456_789
     assert decode_fluid_pressure(serialize_message(m)) == 2.534e7
+    assert decode_stamp_ns(serialize_message(m)) == 1_700_000_000_123_456_789
     assert decode_float64(serialize_message(Float64(data=-1.5e-3))) == -1.5e-3
+
+
+def test_duplicate_and_out_of_order_stamps_are_counted():
+    """Repeated and backward header stamps are counted; a reset starts afresh."""
+    c = StampCheck()
+    for t in (1, 2, 2, 3, 1, 4, 4, 4):
+        c.push(t)
+    assert (c.duplicates, c.backwards) == (3, 1)
+    c.reset()
+    c.push(0)                       # a new run's first stamp is not "backwards"
+    assert (c.duplicates, c.backwards) == (3, 1)
 
 
 def test_estimates_message_round_trip():

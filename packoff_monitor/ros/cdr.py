@@ -38,3 +38,12 @@ def decode_fluid_pressure(raw) -> float:
     offset = 12 + n
     offset += -offset % 8
     return f64.unpack_from(raw, 4 + offset)[0]
+
+
+def decode_stamp_ns(raw) -> int:
+    """``header.stamp`` of a message that starts with a std_msgs/Header, ns."""
+    _, u32 = _structs(raw)
+    sec = u32.unpack_from(raw, 4)[0]
+    if sec >= 1 << 31:
+        sec -= 1 << 32                      # int32
+    return sec * 1_000_000_000 + u32.unpack_from(raw, 8)[0]

@@ -33,12 +33,12 @@ from packoff_monitor.core.observer import AdaptiveObserver
 from packoff_monitor.core.screen import (FROZEN, IMPLAUSIBLE, InputScreen, merged_groups, OK,
                                          REASONS, sensors_text, SPIKE)
 from packoff_monitor.rig import channels, FLUID_PRESSURE, RigSample
-from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure
+from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure, decode_stamp_ns
 from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, quiet_publisher,
                                         quiet_subscription, run_node, status, STREAM_QOS)
 from packoff_monitor.ros.params import (ConfigError, declare, OBSERVER, observer_config,
                                         screen_config)
-from packoff_monitor.ros.sampling import Sampler
+from packoff_monitor.ros.sampling import Sampler, StampCheck
 from packoff_monitor.well import load_well
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -68,7 +68,8 @@ def estimates_message(labels, values, t_s: float, valid: bool,
 class _Input:
     """Book-keeping of one input topic for /diagnostics."""
 
-    __slots__ = ('topic', 'count', 'bad', 'last_rx_ns', 'last_value', 'masked', 'window')
+    __slots__ = ('topic', 'count', 'bad', 'last_rx_ns', 'last_value', 'masked', 'window',
+                 'stamps', 'stamps_seen')
 
     def __init__(self, topic):
         self.topic = topic
@@ -78,6 +79,8 @@ class _Input:
         self.last_value = math.nan
         self.masked = [0] * len(REASONS)     # samples masked, per reason, since start
         self.window = [0] * len(REASONS)     # ... since the last /diagnostics
+        self.stamps = StampCheck()           # header stamps (FluidPressure only)
+        self.stamps_seen = (0, 0)            # (duplicates, backwards) at the last report
 
 
 class ObserverNode(Node):
@@ -155,9 +158,13 @@ class ObserverNode(Node):
         sim = self._sim
         clock = self.get_clock()
 
+        stamps = inp.stamps if is_pressure else None
+
         def callback(raw, info):
             try:
                 value = decode(raw)
+                if stamps is not None:
+                    stamps.push(decode_stamp_ns(raw))
                 if sim:
                     sampler.push(j, info['source_timestamp'], value, time.monotonic_ns(),
                                  seq=info.get('publication_sequence_number'))
@@ -185,6 +192,8 @@ class ObserverNode(Node):
                 self.get_logger().warning('/clock went backwards: starting a new run')
                 self._observer.reset()
                 self._screen.reset()
+                for inp in self._inputs:
+                    inp.stamps.reset()
             self._advance(None)
         except Exception as exc:  # noqa: B902
             self._note_error(f'/clock: {exc}')
@@ -257,7 +266,9 @@ class ObserverNode(Node):
                 topic = self.resolve_topic_name(inp.topic)
                 values = [('topic', topic), ('messages', inp.count), ('bad_values', inp.bad),
                           ('last_value', inp.last_value), ('held_samples', smp.held[j]),
-                          ('late_messages', smp.late[j]), ('lost_messages', smp.lost[j])]
+                          ('late_messages', smp.late[j]), ('lost_messages', smp.lost[j]),
+                          ('duplicate_stamps', inp.stamps.duplicates),
+                          ('out_of_order_stamps', inp.stamps.backwards)]
                 values += [(f'{REASONS[r]}_samples', inp.masked[r])
                            for r in (IMPLAUSIBLE, SPIKE, FROZEN)]
                 j = len(out)
@@ -338,6 +349,12 @@ class ObserverNode(Node):
         n_spikes = inp.window[SPIKE]
         if n_spikes:
             return 'warn', f'{topic}: {n_spikes} spike(s) held out'
+        dup = inp.stamps.duplicates - inp.stamps_seen[0]
+        back = inp.stamps.backwards - inp.stamps_seen[1]
+        inp.stamps_seen = (inp.stamps.duplicates, inp.stamps.backwards)
+        if dup or back:
+            return 'warn', (f'{topic}: {dup} duplicate and {back} out-of-order header '
+                            'stamp(s); samples use receipt times')
         return level, text
 
 

@@ -404,3 +404,35 @@ class Sampler:
                 out.append((t, values))
                 self._k += 1
         return out
+
+
+class StampCheck:
+    """Counts duplicate and out-of-order header stamps of one topic.
+
+    Samples are formed from receipt (or, replayed, log) times, never from
+    header stamps, so neither changes a sample; they are counted because
+    they say something is wrong upstream (a driver that repeats or reorders
+    its messages, a clock stepped back).
+    """
+
+    __slots__ = ('last_ns', 'duplicates', 'backwards')
+
+    def __init__(self):
+        """Start with no stamp seen."""
+        self.last_ns = None
+        self.duplicates = 0
+        self.backwards = 0
+
+    def push(self, stamp_ns: int) -> None:
+        """Record the stamp of the next message received."""
+        last = self.last_ns
+        if last is not None:
+            if stamp_ns == last:
+                self.duplicates += 1
+            elif stamp_ns < last:
+                self.backwards += 1
+        self.last_ns = stamp_ns
+
+    def reset(self) -> None:
+        """Forget the last stamp (a new run: its stamps start again)."""
+        self.last_ns = None
