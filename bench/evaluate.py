@@ -227,9 +227,10 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
     L.append('')
     L.append('## The methods and how the baselines were tuned')
     L.append('')
-    L.append('- **GLRT, Weibull thresholds**: the product: `AdaptiveObserver` → '
-             '`learn_baseline` on 300–2400 s → `Detector` (default `ObserverConfig`, '
-             '`DetectorConfig`), isolation and location included.')
+    L.append('- **GLRT, Weibull thresholds**: the product, as `review` runs it: '
+             '`InputScreen` → `AdaptiveObserver` → `learn_baseline` on 300–2400 s → '
+             '`Detector` (default `ScreenConfig`, `ObserverConfig`, `DetectorConfig`), '
+             'isolation and location included.')
     L.append('- **GLRT, χ² thresholds**: the same observer, baseline and detector with '
              '`h_D`, `h_I` replaced by the asymptotic χ² values of the baseline '
              '(`dataclasses.replace(baseline, h_d=baseline.chi2_d, h_i=baseline.chi2_i)`).')
@@ -447,7 +448,11 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
              f'{ev.TIMING["incipient"]["slot_s"]:.0f} s apart. Pack-offs sit in the middle '
              'of their segment. A gas influx ends its run (the gas needs about an hour to '
              'be circulated out). Each well is calibrated on its own simulated flow sweep '
-             '(300–1100 L/min, then choke 40/60/50 %) with `fit_calibration`.')
+             '(300–1100 L/min in 300 s levels, then choke 40/60/50 %) with '
+             '`fit_calibration`. With the 120 s levels of the bundled paper-well sweep, '
+             'the 3400 m heavy-mud well did not settle: θ̂_b stayed 0.25 % off at '
+             '900 L/min and the product raised 18 false alarms in 4 h (the previous '
+             'version of this page).')
     L.append('')
     L.append('| run | well | hours | incidents |')
     L.append('|---|---|---|---|')
