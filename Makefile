@@ -33,8 +33,10 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m pytest -q test/test_flake8.py test/test_pep257.py
 
+# The 24 h soak (bench/bench_soak.py, ~50 min) is run by hand; see README "Benchmarks".
 bench: $(STAMP)
-	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	for b in $(filter-out bench/bench_soak.py,$(wildcard bench/bench_*.py)); do \
+	    echo "== $$b"; $(PY) $$b || exit 1; done
 
 bags: $(STAMP)
 	$(PY) -m packoff_monitor simulate bags/calibration_sweep.scenario.yaml --out bags/calibration_sweep --force
