@@ -49,6 +49,9 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 NODE_NAME = 'packoff_observer'
 
+#: Messages a subscription callback takes from its queue after the one it was given.
+DRAIN_MAX = 1000
+
 #: Extra elements after the observer's labels in ``packoff/estimates``.
 EXTRA_LABELS = ('time_s', 'valid', 'start_time_s')
 
@@ -151,36 +154,67 @@ class ObserverNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def _make_callback(self, j: int, is_pressure: bool):
-        """Subscription callback of channel ``j`` (raw CDR bytes, decoded here: cheap)."""
+        """Subscription callback of channel ``j`` (raw CDR bytes, decoded here: cheap).
+
+        After the message the executor handed over, the callback takes what
+        else is already queued on the same subscription (up to
+        :data:`DRAIN_MAX`): the executor takes one message per subscription
+        per wait, and rebuilding its wait set costs far more than taking a
+        message, so at 1 kHz per topic it fell behind. A reliable topic's
+        messages still come in order; in sim time each keeps its source
+        timestamp, in live time a batch is keyed by the time it is taken.
+        """
         decode = decode_fluid_pressure if is_pressure else decode_float64
         inp = self._inputs[j]
         sampler = self._sampler
         sim = self._sim
         clock = self.get_clock()
-
         stamps = inp.stamps if is_pressure else None
+        msg_type = FluidPressure if is_pressure else Float64
+        subs = self._subs
+        topic = self._channels[j].topic
+
+        def one(raw, info, now_ns):
+            value = decode(raw)
+            if stamps is not None:
+                stamps.push(decode_stamp_ns(raw))
+            if sim:
+                sampler.push(j, info['source_timestamp'], value, time.monotonic_ns(),
+                             seq=info.get('publication_sequence_number'))
+                inp.last_rx_ns = sampler.clock_ns
+            else:
+                sampler.push(j, now_ns, value)
+                inp.last_rx_ns = now_ns
+            inp.count += 1
+            inp.last_value = value
+            if value != value or value in (math.inf, -math.inf):
+                inp.bad += 1
 
         def callback(raw, info):
+            now_ns = None if sim else clock.now().nanoseconds
             try:
-                value = decode(raw)
-                if stamps is not None:
-                    stamps.push(decode_stamp_ns(raw))
-                if sim:
-                    sampler.push(j, info['source_timestamp'], value, time.monotonic_ns(),
-                                 seq=info.get('publication_sequence_number'))
-                    inp.last_rx_ns = sampler.clock_ns
-                else:
-                    now_ns = clock.now().nanoseconds
-                    sampler.push(j, now_ns, value)
-                    inp.last_rx_ns = now_ns
-                inp.count += 1
-                inp.last_value = value
-                if value != value or value in (math.inf, -math.inf):
-                    inp.bad += 1
-                if not sim:
-                    self._advance(now_ns)
+                one(raw, info, now_ns)
             except Exception as exc:  # noqa: B902 - a node never dies of bad data
-                self._note_error(f'{self._channels[j].topic}: {exc}')
+                self._note_error(f'{topic}: {exc}')
+            sub = subs[j]
+            for _ in range(DRAIN_MAX):
+                try:
+                    with sub.handle:
+                        taken = sub.handle.take_message(msg_type, True)
+                except Exception as exc:  # noqa: B902 - e.g. the node shutting down
+                    self._note_error(f'{topic}: {exc}')
+                    break
+                if taken is None:
+                    break
+                try:
+                    one(taken[0], taken[1], now_ns)
+                except Exception as exc:  # noqa: B902
+                    self._note_error(f'{topic}: {exc}')
+            if not sim:
+                try:
+                    self._advance(now_ns)
+                except Exception as exc:  # noqa: B902
+                    self._note_error(f'sampling: {exc}')
         return callback
 
     def _on_clock(self, msg, info):
