@@ -1,4 +1,4 @@
-"""Cost of the diagnosis core per sample (observer + detector), in µs.
+"""Cost of the diagnosis core per sample (input screen, observer, detector), in µs.
 
 Run as ``python bench/bench_core.py [--hours H] [--stream]``. Data: the
 paper well at 10 Hz from the core's synthetic model (no simulator, no bag
@@ -20,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from packoff_monitor.core.detector import Detector, learn_baseline  # noqa: E402
 from packoff_monitor.core.hydraulics import HydraulicsModel  # noqa: E402
 from packoff_monitor.core.observer import AdaptiveObserver  # noqa: E402
+from packoff_monitor.core.screen import InputScreen  # noqa: E402
 from packoff_monitor.core.synthetic import (example_calibration, paper_well,  # noqa: E402
                                             synthetic_series)
 
@@ -49,6 +50,11 @@ def main() -> None:
     baseline = learn_baseline(AdaptiveObserver(model).run(series.between(0, 12000)),
                               100.0, 1100.0)
     n = len(series)
+    ts = time.perf_counter()
+    InputScreen(well.n_annulus).run(series.t_s, series.matrix)
+    t0 = time.perf_counter()
+    print(f'batch   screen:   {(t0 - ts) / n * 1e6:.1f} us/sample, {t0 - ts:.1f} s for '
+          f'{n / 36000:g} h')
     t0 = time.perf_counter()
     est = AdaptiveObserver(model).run(series)
     t1 = time.perf_counter()
@@ -61,6 +67,12 @@ def main() -> None:
     if args.stream:
         part = series.between(0, min(n, 36000))
         samples = list(part)
+        scr = InputScreen(well.n_annulus)
+        ts = time.perf_counter()
+        for s in samples:
+            scr.update(s.t_s, s.as_vector())
+        t0 = time.perf_counter()
+        print(f'stream screen:    {(t0 - ts) / len(samples) * 1e6:.1f} us/sample')
         obs = AdaptiveObserver(model)
         det = Detector(model, baseline=baseline)
         t0 = time.perf_counter()

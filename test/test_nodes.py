@@ -1,7 +1,7 @@
 """The observer and detector nodes as an operator runs them, over real DDS.
 
 Node processes are started with ``python -m packoff_monitor NAME``; bags are
-replayed with ``play --clock`` at 25x with ``use_sim_time``. Each test has
+replayed with ``play --clock`` at 40x with ``use_sim_time``. Each test has
 its own ROS_DOMAIN_ID and localhost discovery, and every wait has a
 deadline (no sleeps to synchronise). The reference is the offline pipeline
 (:func:`packoff_monitor.core.pipeline.diagnose`, what ``review`` runs) on
@@ -27,7 +27,7 @@ from std_srvs.srv import Trigger
 
 REPO = harness.REPO
 WELL = REPO / 'bags' / 'paper_well.yaml'
-RATE = 25.0   # x real time: the nodes sustain 25-43x here; faster, they fall behind
+RATE = 40.0   # x real time: the nodes sustain about 60x here (bench/bench_nodes.py)
 
 
 domain = harness.claim_test_domain
