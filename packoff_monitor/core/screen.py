@@ -152,6 +152,8 @@ class InputScreen:
         self._frozen_cols = np.flatnonzero(pressure)
         spike = pressure | np.array([c.key in _SPIKE_FLOWS for c in self.channels])
         self._spike_cols = np.flatnonzero(spike)
+        self._spike_set = frozenset(self._spike_cols.tolist())
+        self._frozen_set = frozenset(self._frozen_cols.tolist())
         self._floor = np.where(pressure, config.spike_floor_pa, config.spike_floor_m3_s)
         if config.spike_window < 3 or config.spike_window % 2 == 0:
             raise ValueError('spike_window must be odd and at least 3')
@@ -192,8 +194,8 @@ class InputScreen:
         cfg = self.config
         thr_k = cfg.spike_sigma * 1.4826
         half = cfg.spike_window // 2
-        spike_cols = set(self._spike_cols.tolist())
-        frozen_cols = set(self._frozen_cols.tolist())
+        spike_cols = self._spike_set
+        frozen_cols = self._frozen_set
         for j in range(self.n_channels):
             v = float(x[j])
             if v != v:
