@@ -8,6 +8,8 @@ two say the same thing in the same words. ROS-free.
 from dataclasses import dataclass
 import math
 
+from packoff_monitor.core.screen import sensors_text
+
 #: DiagnosticStatus levels (diagnostic_msgs/DiagnosticStatus constants, as ints).
 LEVEL_OK, LEVEL_WARN, LEVEL_ERROR, LEVEL_STALE = 0, 1, 2, 3
 LEVELS = {'ok': LEVEL_OK, 'warn': LEVEL_WARN, 'error': LEVEL_ERROR, 'stale': LEVEL_STALE}
@@ -64,16 +66,10 @@ def incident_status(out, *, acknowledged: bool = False) -> Status:
         ('time', _fmt(float(out.t_s))),
         ('acknowledged', 'true' if acknowledged else 'false'),
         ('learning_baseline', 'true' if out.learning else 'false'),
-        ('annulus_sensors_out', _sensor_list(getattr(out, 'sensors_out', 0))),
+        ('annulus_sensors_out', sensors_text(getattr(out, 'sensors_out', 0), sep=',')),
     )
     return Status(level=LEVELS[out.level], name=INCIDENT_STATUS, message=out.message,
                   hardware_id=HARDWARE_ID, values=values)
-
-
-def _sensor_list(sensors_out: int) -> str:
-    """Return '3' or '2,3': the annulus sensors out of use (empty when all are in use)."""
-    return ','.join(str(i + 1) for i in range(int(sensors_out).bit_length())
-                    if int(sensors_out) >> i & 1)
 
 
 def location_status(out) -> Status:

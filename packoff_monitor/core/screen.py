@@ -129,9 +129,10 @@ def merged_groups(n_annulus: int, sensors_out: int) -> list:
     return groups
 
 
-def sensors_text(sensors_out: int) -> str:
-    """Return '3' or '2, 3' for the sensors in ``sensors_out`` (1-based)."""
-    return ', '.join(str(i + 1) for i in range(sensors_out.bit_length()) if sensors_out >> i & 1)
+def sensors_text(sensors_out: int, sep: str = ', ') -> str:
+    """Return '3' or '2, 3' for the sensors in ``sensors_out`` (1-based; '' for none)."""
+    sensors_out = int(sensors_out)
+    return sep.join(str(i + 1) for i in range(sensors_out.bit_length()) if sensors_out >> i & 1)
 
 
 class InputScreen:
