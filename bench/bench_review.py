@@ -42,8 +42,8 @@ WELL = REPO / 'bags' / 'paper_well.yaml'
 SEED = 24
 
 
-def make_bag(path: Path, hours: float) -> int:
-    """Write the benchmark bag; return its number of messages."""
+def make_series(hours: float) -> RigSeries:
+    """Return the benchmark bag's samples (one fault-free hour repeated with fresh noise)."""
     from packoff_monitor.sim import scenario_from_dict, simulate
 
     hour = simulate(scenario_from_dict({
@@ -58,10 +58,15 @@ def make_bag(path: Path, hours: float) -> int:
     mats = [hour.matrix + rng.normal(size=hour.matrix.shape) * std for _ in range(reps)]
     n_total = int(round(hours * n_hour))
     matrix = np.concatenate(mats)[:n_total]
-    series = RigSeries(t_s=np.arange(n_total) / 10.0, matrix=matrix,
-                       start_ns=1_765_000_000_000_000_000)
+    return RigSeries(t_s=np.arange(n_total) / 10.0, matrix=matrix,
+                     start_ns=1_765_000_000_000_000_000)
+
+
+def make_bag(path: Path, hours: float) -> int:
+    """Write the benchmark bag; return its number of messages."""
+    series = make_series(hours)
     bagio.write_rig_bag(path, series)
-    return matrix.size
+    return series.matrix.size
 
 
 def time_raw(path) -> tuple:
