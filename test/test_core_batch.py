@@ -16,6 +16,7 @@ import numpy as np
 from packoff_monitor.core.detector import Detector, DetectorConfig, learn_baseline
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, Estimate, ObserverConfig
+from packoff_monitor.errors import DataError
 from packoff_monitor.rig import RigSeries
 from packoff_monitor.well import load_well
 import pytest
@@ -292,6 +293,44 @@ def test_detector_run_equals_update_other_tunings(model, bag, config):
     det = Detector(model, config, base)
     _same_run(det.run(est), outs)
     _same_state(det, ref)
+
+
+def test_learning_with_a_baseline_goes_on_detecting(model, bag):
+    """While a new baseline is learned the one in use detects; an alarm voids the new one."""
+    _, est, base = bag
+    plain = _stream_detector(Detector(model, DetectorConfig(), base), est)
+    raised = [o.t_s for o in plain if o.event == 'raised']
+    assert raised
+    a, b = Detector(model, DetectorConfig(), base), Detector(model, DetectorConfig(), base)
+    a.start_learning(float(est.t_s[0]))
+    b.start_learning(float(est.t_s[0]))
+    outs = _stream_detector(b, est)
+    _same_run(a.run(est), outs)
+    assert [o.level for o in outs] == [o.level for o in plain]
+    assert [o.event for o in outs] == [o.event for o in plain]
+    assert all(o.learning for o in outs) and not any(o.learning for o in plain)
+    for det in (a, b):
+        with pytest.raises(DataError, match=f'active at t = {raised[0]:.1f} s'):
+            det.stop_learning()
+        assert det.baseline is base and not det.learning
+
+
+def test_an_alarm_active_when_learning_starts_voids_the_new_baseline(model, bag):
+    """Learning begun during an alarm that clears before its end is refused too."""
+    _, est, base = bag
+    plain = _stream_detector(Detector(model, DetectorConfig(), base), est)
+    t_raised = next(o.t_s for o in plain if o.event == 'raised')
+    t_cleared = next(o.t_s for o in plain if o.event == 'cleared')
+    k = int(np.searchsorted(est.t_s, 0.5 * (t_raised + t_cleared)))
+    t_start = float(est.t_s[k])
+    det = Detector(model, DetectorConfig(), base)
+    det.run(est.between(0, k))
+    det.start_learning(t_start)
+    rest = det.run(est.between(k, len(est)))
+    assert [e.event for e in rest.events] == ['cleared']
+    with pytest.raises(DataError, match=f'active at t = {t_start:.1f} s'):
+        det.stop_learning()
+    assert det.baseline is base
 
 
 def test_detector_run_learning_and_without_baseline(model, bag):

@@ -140,19 +140,25 @@ def test_stream_batch_and_chunks_agree(model, quiet):
     np.testing.assert_array_equal(g, one.g_d)
 
 
-def test_online_learning_equals_offline(model, quiet):
-    """start_learning / stop_learning learns what learn_baseline learns."""
+@pytest.mark.parametrize('in_use', [False, True], ids=['no baseline', 'baseline in use'])
+def test_online_learning_equals_offline(model, quiet, in_use):
+    """start_learning / stop_learning learns what learn_baseline learns, with or without one."""
     est, b = quiet
-    det = Detector(model)
+    det = Detector(model, DetectorConfig(), b if in_use else None)
     out = None
+    g_learning = []
     for e in est:
         if e.t_s == pytest.approx(100.0):
             det.start_learning(e.t_s)
         out = det.update(e)
         assert out.level == 'ok' and out.incident == 'none'
+        if out.learning:
+            g_learning.append(out.g_d)
         if e.t_s == pytest.approx(900.0):
             assert out.learning
             base = det.stop_learning()
+    # With a baseline in use, detection went on while learning (g_D evaluated).
+    assert (max(g_learning) > 0.0) == in_use
     np.testing.assert_allclose(base.mu0_d, b.mu0_d, rtol=1e-12)
     assert base.h_d == pytest.approx(b.h_d, rel=1e-9)
     assert not out.learning and det.baseline is base

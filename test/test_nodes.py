@@ -291,10 +291,24 @@ def test_learn_baseline_service_acknowledge_and_restart(rig_factory, short_bag, 
     rig.wait_ready()
     base = [s for s in rig.watcher.diagnostics if s.name == 'packoff_monitor/detector/baseline']
     assert base and base[-1].level == b'\x00' and 'loaded from' in base[-1].message
+    # Learning a new baseline over the next 300 s, which hold the pack-off: the loaded one
+    # goes on detecting, and at the end the new one is refused as not fault-free.
+    saved = baseline.read_text()
+    resp = rig.watcher.call(Trigger, 'packoff/learn_baseline')
+    assert resp is not None and resp.success and 'detection goes on' in resp.message, resp
     rig.play(short_bag, '--start', 700)
-    rig.wait_time(200.0)
+    rig.wait_time(590.0)
     raised = [e for e in rig.watcher.events() if e[0] == 'raised']
     assert [e[2:4] for e in raised] == [('pack_off', 2)], rig.watcher.events()
+    assert raised[0][1] < 300.0
+    assert 'baseline not fault-free: an alarm was active' in rig.logs(), rig.logs()
+    assert baseline.read_text() == saved
+
+    def refused():
+        base = [s for s in rig.watcher.diagnostics
+                if s.name == 'packoff_monitor/detector/baseline']
+        return bool(base) and base[-1].level == b'\x01' and 'not fault-free' in base[-1].message
+    assert rig.watcher.spin_until(refused, 10.0), 'baseline status is not WARN, not fault-free'
 
 
 def test_acknowledge_active_alarm(rig_factory, short_bag, short_offline, tmp_path):

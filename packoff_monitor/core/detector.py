@@ -764,8 +764,17 @@ class Detector:
         return self._restore is not None
 
     def start_learning(self, t_s: float) -> None:
-        """Start collecting fault-free estimates from ``t_s`` on (the learn_baseline service)."""
-        self._learning = {'start_s': float(t_s), 'rows': []}
+        """Start collecting fault-free estimates from ``t_s`` on (the learn_baseline service).
+
+        With a baseline in use, detection goes on with it while the new one
+        is learned (so that a long learning interval leaves the well
+        watched); an alarm active at any time meanwhile (raised before or
+        while learning) voids the new baseline (:meth:`stop_learning`).
+        Without one, the detector reports ``ok`` / ``none`` with
+        ``learning`` set.
+        """
+        self._learning = {'start_s': float(t_s), 'rows': [],
+                          'alarm_s': float(t_s) if self._active is not None else None}
 
     @property
     def learning(self) -> bool:
@@ -778,13 +787,18 @@ class Detector:
         Raises
         ------
         DataError
-            If too few valid samples were collected; learning then stops and
-            the previous baseline stays.
+            If too few valid samples were collected, or an alarm was active
+            while learning; learning then stops and the previous baseline
+            stays.
         """
         if self._learning is None:
             raise DataError('stop_learning called without start_learning')
         rows = [r for r in self._learning['rows'] if r[1][-1] == 0]
+        alarm_s = self._learning['alarm_s']
         self._learning = None
+        if alarm_s is not None:
+            raise DataError(f'baseline not fault-free: an alarm was active at t = {alarm_s:.1f} s '
+                            'while learning; the baseline in use stays')
         m = self.config.window_samples
         if len(rows) < 5 * m:
             raise DataError(f'baseline learning collected {len(rows)} valid samples, needs '
@@ -799,8 +813,10 @@ class Detector:
 
     # ----------------------------------------------------------------- helpers
     def _out(self, t_s, level='ok', incident='none', segment=None, magnitude=None,
-             g_d=0.0, g_i=0.0, onset=None, event=None, learning=False, holding=False):
+             g_d=0.0, g_i=0.0, onset=None, event=None, learning=None, holding=False):
         b = self.baseline
+        if learning is None:
+            learning = self._learning is not None
         top = bottom = last = None
         if segment is not None:
             top, bottom, last = self._span(segment)
@@ -903,15 +919,20 @@ class Detector:
             return self._out(t, learning=self.learning)
         if self._learning is not None:
             self._learning['rows'].append((t, v.copy()))
-            out = self._out(t, learning=True)
-            return out
         if self.baseline is None:
             return self._out(t)
         if v[self._idx_m] != self._sensors_out:
             self._apply_sensors_out(int(v[self._idx_m]), t)
         out = self._step(t, v)
         self._last = out
+        if out.event == 'raised':
+            self._note_learning_alarm(t)
         return out
+
+    def _note_learning_alarm(self, t_s: float) -> None:
+        """Remember the first alarm active while learning (it voids the new baseline)."""
+        if self._learning is not None and self._learning['alarm_s'] is None:
+            self._learning['alarm_s'] = float(t_s)
 
     def _step(self, t, v) -> DetectorOutput:
         cfg = self.config
@@ -1094,10 +1115,9 @@ class Detector:
             if last.magnitude_pa is not None:
                 mag[0] = last.magnitude_pa
             gd[0], gi[0], hold[0] = last.g_d, last.g_i, last.holding
-        if self._learning is not None or b is None:
-            if self._learning is not None:
-                rows = self._learning['rows']
-                rows.extend(zip(t[kidx].tolist(), vals[kidx]))
+        if self._learning is not None:
+            self._learning['rows'].extend(zip(t[kidx].tolist(), vals[kidx]))
+        if b is None:
             pos = np.where(ok, 1, 0)         # good samples: ok / none; bad ones repeat _last
         else:
             # In chunks (bounded memory, one pass), cut where the sensors in use change.
@@ -1112,6 +1132,10 @@ class Detector:
                 self._run_batch(t[c], vals[c], (lev[a:e], inc[a:e], seg[a:e], mag[a:e],
                                                 gd[a:e], gi[a:e], hold[a:e]), events)
             pos = np.cumsum(ok)
+            for ev in events:
+                if ev.event == 'raised':
+                    self._note_learning_alarm(ev.t_s)
+                    break
         return DetectorRun(t.copy(), gd[pos], gi[pos], b.h_d if b else math.nan,
                            b.h_i if b else math.nan, lev[pos].astype(str),
                            inc[pos].astype(str), seg[pos], mag[pos], hold[pos], events)

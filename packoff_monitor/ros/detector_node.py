@@ -21,7 +21,9 @@ first one on are kept, and once their time passes
 ``review --baseline`` learns it, written to ``baseline_file`` (if set), and
 the kept estimates are run through the detector so that its state is the
 offline review's. ``packoff/learn_baseline`` (std_srvs/Trigger) starts
-learning from the latest estimate on, for ``baseline_learn_duration_s``;
+learning from the latest estimate on, for ``baseline_learn_duration_s``
+(detection goes on with the baseline in use meanwhile; an alarm active at any
+time while learning voids the new baseline and the old one stays);
 ``packoff/acknowledge`` acknowledges the active alarm.
 """
 
@@ -197,6 +199,9 @@ class DetectorNode(Node):
 
     def _baseline_text(self) -> str:
         if self._detector.baseline is not None:
+            if self._detector.learning and self._learn_until is not None:
+                return (f'{self._baseline_source}; learning a new one until '
+                        f't = {self._learn_until:.0f} s (packoff/learn_baseline)')
             return self._baseline_source
         if self._auto:
             a, b = self._learn_interval
@@ -301,6 +306,7 @@ class DetectorNode(Node):
 
     def _start_service_learning(self, t_s: float) -> None:
         self._auto = False
+        self._baseline_error = ''
         self._kept = []
         self._detector.start_learning(t_s)
         self._learn_start = t_s
@@ -384,6 +390,9 @@ class DetectorNode(Node):
                 self._start_service_learning(self._last_t)
                 response.message = (f'learning from t = {self._last_t:.1f} s for '
                                     f'{self._p["baseline_learn_duration_s"]:g} s')
+            if self._detector.baseline is not None:
+                response.message += ('; detection goes on with the baseline in use, and an '
+                                     'alarm active meanwhile voids the new one')
             response.success = True
             self.get_logger().info(response.message)
         except Exception as exc:  # noqa: B902
@@ -423,12 +432,15 @@ class DetectorNode(Node):
         det = self._detector
         b = det.baseline
         if b is not None:
-            level, text = 'ok', f'baseline {self._baseline_source}'
+            level, text = 'ok', f'baseline {self._baseline_text()}'
         elif self._auto or det.learning or self._learn_pending:
             level, text = 'warn', f'baseline: {self._baseline_text()}'
         else:
             level, text = 'error', f'no baseline: {self._baseline_text()}'
-        if self._baseline_error:
+        if self._baseline_error and b is not None:
+            # Detection goes on with the baseline in use: degraded, not failed.
+            level, text = 'warn', f'{text}; {self._baseline_error}'
+        elif self._baseline_error:
             level, text = 'error', self._baseline_error
         base = status('packoff_monitor/detector/baseline', level, text, hw, [
             ('h_d', None if b is None else float(b.h_d)),
