@@ -305,7 +305,6 @@ class ObserverNode(Node):
                           ('out_of_order_stamps', inp.stamps.backwards)]
                 values += [(f'{REASONS[r]}_samples', inp.masked[r])
                            for r in (IMPLAUSIBLE, SPIKE, FROZEN)]
-                j = len(out)
                 if inp.last_rx_ns is None:
                     level, text = 'error', f'no message received on {topic}'
                 else:
