@@ -28,9 +28,8 @@ import numpy as np
 from packoff_monitor.core.detector import Detector, DetectorConfig, learn_baseline
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, EstimateSeries, ObserverConfig
-from packoff_monitor.core.screen import InputScreen
+from packoff_monitor.core.pipeline import screen_and_estimate
 from packoff_monitor.core.synthetic import example_calibration, synthetic_series
-from packoff_monitor.rig import RigSeries
 from packoff_monitor.sim import scenario_from_dict, simulate
 from packoff_monitor.text import m3_s
 from packoff_monitor.well import Well, well_from_dict
@@ -707,10 +706,7 @@ def evaluate_run(spec: RunSpec, well: Well, model: HydraulicsModel,
     sim = simulate(scenario_from_dict(spec.raw, source=spec.name, well=well))
     t1 = time.process_time()
     # The product's path (review and the nodes): screened inputs, then the observer.
-    clean, sensors_out, _, _ = InputScreen(model.n_annulus).run(sim.series.t_s,
-                                                                sim.series.matrix)
-    est = AdaptiveObserver(model, observer_config).run(
-        RigSeries(sim.series.t_s, clean, sim.series.start_ns), sensors_out=sensors_out)
+    est, _, _ = screen_and_estimate(sim.series, model, observer_config)
     b = learn_baseline(est, BASELINE_S[0], BASELINE_S[1], detector_config, model=model)
     k0 = int(np.searchsorted(est.t_s, MONITOR_FROM_S))
     watched = EstimateSeries(est.t_s[k0:], est.values[k0:], est.labels, est.valid[k0:])

@@ -38,6 +38,27 @@ class Diagnosis:
     reasons: object = None
 
 
+def screen_and_estimate(series: RigSeries, model: HydraulicsModel,
+                        observer_config: ObserverConfig = ObserverConfig(),
+                        screen_config: ScreenConfig = None) -> tuple:
+    """Screen the inputs and run the observer on what the screen kept (the product's front end).
+
+    Returns
+    -------
+    tuple
+        ``(estimates, reasons, sensor_events)``: the observer's
+        :class:`EstimateSeries`, and the screen's reasons and sensor events
+        (:meth:`InputScreen.run`).
+    """
+    if screen_config is None:
+        screen_config = ScreenConfig(sample_rate_hz=observer_config.sample_rate_hz)
+    clean, sensors_out, reasons, sensor_events = InputScreen(
+        model.n_annulus, screen_config).run(series.t_s, series.matrix)
+    estimates = AdaptiveObserver(model, observer_config).run(
+        RigSeries(series.t_s, clean, series.start_ns), sensors_out=sensors_out)
+    return estimates, reasons, sensor_events
+
+
 def diagnose(series: RigSeries, model: HydraulicsModel,
              observer_config: ObserverConfig = ObserverConfig(),
              detector_config: DetectorConfig = DetectorConfig(),
@@ -71,12 +92,8 @@ def diagnose(series: RigSeries, model: HydraulicsModel,
     DataError
         If the baseline interval holds too few valid samples.
     """
-    if screen_config is None:
-        screen_config = ScreenConfig(sample_rate_hz=observer_config.sample_rate_hz)
-    clean, sensors_out, reasons, sensor_events = InputScreen(
-        model.n_annulus, screen_config).run(series.t_s, series.matrix)
-    estimates = AdaptiveObserver(model, observer_config).run(
-        RigSeries(series.t_s, clean, series.start_ns), sensors_out=sensors_out)
+    estimates, reasons, sensor_events = screen_and_estimate(series, model, observer_config,
+                                                            screen_config)
     if baseline is None:
         start_s, end_s = baseline_interval_s
         baseline = learn_baseline(estimates, float(start_s), float(end_s), detector_config,
