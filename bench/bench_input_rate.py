@@ -38,7 +38,9 @@ import time
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench_nodes import pct  # noqa: E402
 from bench_review import make_bag  # noqa: E402
+from bench_soak import proc_status  # noqa: E402
 import numpy as np  # noqa: E402
 from packoff_monitor import bagio  # noqa: E402
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel  # noqa: E402
@@ -58,25 +60,6 @@ def cpu_s(pid: int) -> float:
     with open(f'/proc/{pid}/stat', encoding='ascii') as fh:
         fields = fh.read().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / TICK
-
-
-def rss_mib(pid: int) -> dict:
-    """Return VmRSS and VmHWM of ``pid`` in MiB."""
-    out = {}
-    with open(f'/proc/{pid}/status', encoding='ascii') as fh:
-        for line in fh:
-            if line.startswith(('VmRSS:', 'VmHWM:')):
-                key, value = line.split(':', 1)
-                out[key] = int(value.split()[0]) / 1024.0
-    return out
-
-
-def pct(values) -> str:
-    """Return p50 / p99 in ms."""
-    if len(values) == 0:
-        return 'n/a'
-    v = np.asarray(values) * 1e3
-    return f'p50 {np.percentile(v, 50):.1f} ms, p99 {np.percentile(v, 99):.1f} ms (n={len(v)})'
 
 
 # ---------------------------------------------------------------- publisher process
@@ -223,7 +206,7 @@ def run(tmp: Path, seconds: float, rate_hz: float, n_pub: int, domain: int,
         w.spin_until(lambda: time.monotonic() >= t_end - 0.5, t_end - time.monotonic() + 5)
         b = counters()
         pub_cpu_b = [cpu_s(p.pid) for p in pubs if p.poll() is None]
-        rss = {k: rss_mib(p.pid) for k, p in nodes.items()}
+        rss = {k: proc_status(p.pid) for k, p in nodes.items()}
         w.spin_until(lambda: all(p.poll() is not None for p in pubs), 30.0)
         # The observer may still hold a backlog: count until it stops growing.
         drained = None
