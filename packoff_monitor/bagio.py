@@ -189,7 +189,7 @@ def _gather(buf: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
 
 
 def write_rig_bag(path, series: RigSeries, *, frame_id: str = '', extra=None,
-                  compress: bool = True) -> Path:
+                  compress: bool = True, header_stamps_ns=None) -> Path:
     """Write the rig channels of ``series`` as a bag, log time = header stamp = sample time.
 
     Parameters
@@ -205,10 +205,16 @@ def write_rig_bag(path, series: RigSeries, *, frame_id: str = '', extra=None,
         topics (e.g. the simulator's ground truth).
     compress : bool
         zstd chunk compression (PLATFORM.md: ~3x smaller).
+    header_stamps_ns : dict of int to ndarray, or None
+        Header stamps (ns, one per sample) of some channels (by column) in
+        place of the sample times: a driver that repeats or reorders its
+        stamps. Log times stay the sample times.
     """
     chans = channels(series.n_annulus)
     stamp_ns = series.start_ns + np.round(np.asarray(series.t_s) * 1e9).astype(np.int64)
-    encoded = [encode_values(c.msgtype, stamp_ns, series.matrix[:, j], frame_id=frame_id)
+    headers = header_stamps_ns or {}
+    encoded = [encode_values(c.msgtype, headers.get(j, stamp_ns), series.matrix[:, j],
+                             frame_id=frame_id)
                for j, c in enumerate(chans)]
     with BagWriter(path, compress=compress) as bag:
         for c in chans:

@@ -19,7 +19,7 @@ import numpy as np
 from packoff_monitor import bagio
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
-from packoff_monitor.rig import channels, RigSeries
+from packoff_monitor.rig import RigSeries
 from packoff_monitor.ros import harness
 from packoff_monitor.well import load_well
 import pytest
@@ -452,16 +452,7 @@ def _faulty_bag(short_bag, out):
     j = int(np.searchsorted(s.t_s, 745.0))
     p_stamp[j + 1:j + 4] = p_stamp[j]
     p_stamp[j + 10:j + 12] = p_stamp[j - 50]
-    chans = channels(4)
-    enc = [bagio.encode_values(c.msgtype, p_stamp if i == 0 else stamp, m[:, i])
-           for i, c in enumerate(chans)]
-    with bagio.BagWriter(out) as bag:
-        topics = [bagio.absolute(c.topic) for c in chans]
-        for c, t in zip(chans, topics):
-            bag.add_connection(t, c.msgtype)
-        for n, t_ns in enumerate(stamp.tolist()):
-            for i, t in enumerate(topics):
-                bag.write_raw(t, t_ns, enc[i][n])
+    bagio.write_rig_bag(out, series, header_stamps_ns={0: p_stamp})
     assert len(bagio.read_rig_series(out, 4)) == len(series)
     return out
 
