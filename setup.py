@@ -6,7 +6,7 @@ from setuptools import find_packages, setup
 
 PACKAGE = 'packoff_monitor'
 
-#: ``ros2 run packoff_monitor NAME`` -> module:function (SPEC.md, "Executables").
+#: ``ros2 run packoff_monitor NAME`` -> module:function (docs/interface.md, "Executables").
 EXECUTABLES = {
     'observer': 'packoff_monitor.ros.observer_node:main',
     'detector': 'packoff_monitor.ros.detector_node:main',
@@ -19,7 +19,9 @@ EXECUTABLES = {
 setup(
     name=PACKAGE,
     version='0.1.0',
-    packages=find_packages(exclude=['test', 'test.*', 'bench']),
+    # packoff_testbed (evaluation and node harness) is test support, not product.
+    packages=find_packages(exclude=['test', 'test.*', 'bench', 'packoff_testbed',
+                                    'packoff_testbed.*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),

@@ -1,6 +1,6 @@
 # The well of the paper's Sec. 4 (Willersrud et al., IFAC 2015): a 2530 m
 # vertical well drilled with water, four wired-pipe annulus sensors.
-# SI units throughout. Keys as in SPEC.md ("The well file").
+# SI units throughout. Keys as in docs/interface.md ("The well file").
 name: paper-well
 vertical_depth_m: 2530.0                      # h_TVD; vertical: measured depth = vertical depth
 drillstring: {inner_diameter_m: 0.1086, outer_diameter_m: 0.127}

@@ -23,16 +23,14 @@ from pathlib import Path
 import sys
 import time
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_review import make_series, WELL  # noqa: E402
-import numpy as np  # noqa: E402
-from packoff_monitor import bagio  # noqa: E402
-from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel  # noqa: E402
-from packoff_monitor.core.pipeline import diagnose  # noqa: E402
-from packoff_monitor.validate import screen_series  # noqa: E402
-from packoff_monitor.well import load_well  # noqa: E402
+import numpy as np
+from packoff_monitor import bagio
+from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
+from packoff_monitor.core.pipeline import diagnose
+from packoff_monitor.validate import screen_series
+from packoff_monitor.well import load_well
+from packoff_testbed.bench_support import make_series, WELL
 
 REPO = Path(__file__).resolve().parents[1]
 START_S = 300.0

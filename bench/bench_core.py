@@ -9,19 +9,14 @@ the offline review uses) and, with ``--stream``, the per-sample
 """
 
 import argparse
-from pathlib import Path
-import sys
 import time
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from packoff_monitor.core.detector import Detector, learn_baseline  # noqa: E402
-from packoff_monitor.core.hydraulics import HydraulicsModel  # noqa: E402
-from packoff_monitor.core.observer import AdaptiveObserver  # noqa: E402
-from packoff_monitor.core.screen import InputScreen  # noqa: E402
-from packoff_monitor.core.synthetic import (example_calibration, paper_well,  # noqa: E402
+from packoff_monitor.core.detector import Detector, learn_baseline
+from packoff_monitor.core.hydraulics import HydraulicsModel
+from packoff_monitor.core.observer import AdaptiveObserver
+from packoff_monitor.core.screen import InputScreen
+from packoff_monitor.core.synthetic import (example_calibration, paper_well,
                                             synthetic_series)
 
 L_MIN = 1.0e-3 / 60.0

@@ -35,18 +35,14 @@ import sys
 import tempfile
 import time
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_nodes import pct  # noqa: E402
-from bench_review import make_bag  # noqa: E402
-from bench_soak import proc_status  # noqa: E402
-import numpy as np  # noqa: E402
-from packoff_monitor import bagio  # noqa: E402
-from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel  # noqa: E402
-from packoff_monitor.core.pipeline import diagnose  # noqa: E402
-from packoff_monitor.ros import harness  # noqa: E402
-from packoff_monitor.well import load_well  # noqa: E402
+import numpy as np
+from packoff_monitor import bagio
+from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
+from packoff_monitor.core.pipeline import diagnose
+from packoff_monitor.well import load_well
+from packoff_testbed import node_harness as harness
+from packoff_testbed.bench_support import make_bag, pct, proc_status
 
 REPO = harness.REPO
 WELL = REPO / 'bags' / 'paper_well.yaml'

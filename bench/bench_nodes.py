@@ -31,13 +31,13 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from packoff_monitor import bagio  # noqa: E402
-from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel  # noqa: E402
-from packoff_monitor.core.pipeline import diagnose  # noqa: E402
-from packoff_monitor.ros import harness  # noqa: E402
-from packoff_monitor.well import load_well  # noqa: E402
+from packoff_monitor import bagio
+from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
+from packoff_monitor.core.pipeline import diagnose
+from packoff_monitor.well import load_well
+from packoff_testbed import node_harness as harness
+from packoff_testbed.bench_support import pct
 
 REPO = harness.REPO
 RATES = (25.0, 50.0, 75.0, 100.0)
@@ -68,14 +68,6 @@ def prepare(tmp: Path):
     baseline = tmp / 'baseline.yaml'
     diag.baseline.save(baseline)
     return cal, bag, baseline, series
-
-
-def pct(values) -> str:
-    """p50 / p99 in ms."""
-    if len(values) == 0:
-        return 'n/a'
-    v = np.asarray(values) * 1e3
-    return f'p50 {np.percentile(v, 50):.2f} ms, p99 {np.percentile(v, 99):.2f} ms (n={len(v)})'
 
 
 def bench_latency(tmp, cal, baseline, series, start_s, end_s, domain=95):

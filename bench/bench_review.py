@@ -28,45 +28,12 @@ import sys
 import tempfile
 import time
 
-import numpy as np
+from packoff_monitor import bagio
+from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
+from packoff_monitor.well import load_well
+from packoff_testbed.bench_support import make_bag, WELL
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from packoff_monitor import bagio  # noqa: E402
-from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel  # noqa: E402
-from packoff_monitor.rig import RigSeries  # noqa: E402
-from packoff_monitor.well import load_well  # noqa: E402
-
-WELL = REPO / 'bags' / 'paper_well.yaml'
-SEED = 24
-
-
-def make_series(hours: float) -> RigSeries:
-    """Return the benchmark bag's samples (one fault-free hour repeated with fresh noise)."""
-    from packoff_monitor.sim import scenario_from_dict, simulate
-
-    hour = simulate(scenario_from_dict({
-        'well': str(WELL), 'duration_s': 3600.0, 'sample_rate_hz': 10.0, 'seed': SEED,
-        'noise': {'relative_std': 0.0},
-        'pump_flow_l_min': 1000.0, 'backpressure_pump_flow_l_min': 0.0,
-        'choke': {'opening_pct': 50.0}, 'incidents': []}, source='bench')).clean
-    reps = int(np.ceil(hours))
-    n_hour = len(hour)
-    rng = np.random.default_rng(SEED)
-    std = 0.001 * np.abs(hour.matrix.mean(axis=0))
-    mats = [hour.matrix + rng.normal(size=hour.matrix.shape) * std for _ in range(reps)]
-    n_total = int(round(hours * n_hour))
-    matrix = np.concatenate(mats)[:n_total]
-    return RigSeries(t_s=np.arange(n_total) / 10.0, matrix=matrix,
-                     start_ns=1_765_000_000_000_000_000)
-
-
-def make_bag(path: Path, hours: float) -> int:
-    """Write the benchmark bag; return its number of messages."""
-    series = make_series(hours)
-    bagio.write_rig_bag(path, series)
-    return series.matrix.size
 
 
 def time_raw(path) -> tuple:

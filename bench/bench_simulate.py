@@ -6,14 +6,13 @@ the time per output sample and the real-time factor.
 
 import argparse
 from pathlib import Path
-import sys
 import time
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from packoff_monitor.sim import scenario_from_dict, simulate  # noqa: E402
-from packoff_monitor.well import load_well  # noqa: E402
+from packoff_monitor.sim import scenario_from_dict, simulate
+from packoff_monitor.well import load_well
+
+REPO = Path(__file__).resolve().parents[1]
 
 WELL = REPO / 'bags' / 'paper_well.yaml'
 BUDGET_S = 60.0

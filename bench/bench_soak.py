@@ -38,35 +38,19 @@ import sys
 import tempfile
 import time
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_review import make_bag  # noqa: E402
-from packoff_monitor import bagio  # noqa: E402
-from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel  # noqa: E402
-from packoff_monitor.core.pipeline import diagnose  # noqa: E402
-from packoff_monitor.ros import harness  # noqa: E402
-from packoff_monitor.well import load_well  # noqa: E402
+from packoff_monitor import bagio
+from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
+from packoff_monitor.core.pipeline import diagnose
+from packoff_monitor.well import load_well
+from packoff_testbed import node_harness as harness
+from packoff_testbed.bench_support import make_bag, proc_status
 
 REPO = harness.REPO
 WELL = REPO / 'bags' / 'paper_well.yaml'
 QUEUE = 200000          # input and player queue depth, as in bench_nodes
 BASELINE_S = (300.0, 2400.0)
 HOUR_S = 3600.0
-
-
-def proc_status(pid: int) -> dict:
-    """Return VmRSS and VmHWM of ``pid`` in MiB (empty once the process is gone)."""
-    out = {}
-    try:
-        with open(f'/proc/{pid}/status', encoding='ascii') as fh:
-            for line in fh:
-                if line.startswith(('VmRSS:', 'VmHWM:')):
-                    key, value = line.split(':', 1)
-                    out[key] = int(value.split()[0]) / 1024.0
-    except OSError:
-        pass
-    return out
 
 
 def prepare(work: Path, hours: float) -> tuple:

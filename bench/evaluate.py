@@ -16,15 +16,14 @@ import math
 from pathlib import Path
 import pickle
 import subprocess
-import sys
 import time
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-import numpy as np  # noqa: E402
-from packoff_monitor import evaluation as ev  # noqa: E402
-from packoff_monitor.well import load_well  # noqa: E402
+import numpy as np
+from packoff_monitor.well import load_well
+from packoff_testbed import evaluation as ev
+
+REPO = Path(__file__).resolve().parents[1]
 
 WELL_FILES = {
     'paper': REPO / 'bags' / 'paper_well.yaml',

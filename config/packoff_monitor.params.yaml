@@ -5,13 +5,13 @@
 #
 # Installed as share/packoff_monitor/config/packoff_monitor.params.yaml. One file serves
 # both nodes ("/**" matches any node name); a node ignores the keys it does not use.
-# SI units (SPEC.md). The defaults below are the ones the offline review uses, so that a
+# SI units (docs/interface.md). The defaults below are the ones the offline review uses, so that a
 # bag replayed through the nodes and the same bag reviewed offline give the same diagnosis.
 # `ros2 param describe /packoff_observer <name>` shows each parameter's unit and range.
 /**:
   ros__parameters:
     # --- both nodes ---------------------------------------------------------------------
-    well_file: /etc/packoff_monitor/well.yaml          # required: the well file (SPEC.md)
+    well_file: /etc/packoff_monitor/well.yaml          # required: the well file (docs/interface.md)
     calibration_file: /etc/packoff_monitor/calibration.yaml   # required: from `calibrate`
     sample_rate_hz: 10.0            # Hz, zero-order-hold sampling of the rig topics
     nominal_flow_m3_s: 0.016666666666666666   # m3/s (1000 L/min)

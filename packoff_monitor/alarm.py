@@ -116,7 +116,7 @@ def append_event_log(path, record: dict) -> None:
 
 
 def event_record(out) -> dict:
-    """One ``events.jsonl`` object (SPEC.md) for an output whose ``event`` is set."""
+    """One ``events.jsonl`` object (docs/interface.md) for an output whose ``event`` is set."""
     return {
         'event': out.event,
         't_s': round(float(out.t_s), 3),

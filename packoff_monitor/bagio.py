@@ -10,7 +10,7 @@ is ~3x slower than iterating raw ones), so the fixed-layout rig messages
 from their CDR bytes with numpy; anything else goes through the typestore.
 :func:`decode_values` is tested against the typestore's own deserialiser.
 
-Sampling (SPEC.md): sample ``k`` is at ``start_ns + k * period_ns`` where
+Sampling (docs/interface.md): sample ``k`` is at ``start_ns + k * period_ns`` where
 ``start_ns`` is the log time of the bag's first message; each channel's
 value is the latest one logged at or before that time (zero-order hold),
 NaN before its first message.
@@ -36,7 +36,7 @@ TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 _FLUSH_MESSAGES = 200_000
 
 _NO_TIME = QosTime(sec=0, nsec=0)
-#: Reliable + transient local, depth 1: how the alarm topics are offered (SPEC.md).
+#: Reliable + transient local, depth 1: how the alarm topics are offered (docs/interface.md).
 LATCHED_QOS = Qos(history=QosHistory.KEEP_LAST, depth=1, reliability=QosReliability.RELIABLE,
                   durability=QosDurability.TRANSIENT_LOCAL, deadline=_NO_TIME,
                   lifespan=_NO_TIME, liveliness=QosLiveliness.AUTOMATIC,
@@ -720,7 +720,7 @@ class BagSeries:
 def read_rig_series(path, n_annulus: int, *, sample_rate_hz: float = 10.0,
                     remap: Mapping[str, str] | None = None,
                     stop_on_damage: bool = False, progress=None) -> RigSeries | BagSeries:
-    """Sample a bag's rig channels by zero-order hold (SPEC.md, "Sampling").
+    """Sample a bag's rig channels by zero-order hold (docs/interface.md, "Sampling").
 
     Parameters
     ----------
@@ -778,7 +778,7 @@ DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
 def multiarray_prefix(labels) -> bytes:
     """CDR bytes of a Float64MultiArray up to its data, for labels given as one dimension.
 
-    ``layout.dim[0].label`` is the labels comma-separated (SPEC.md); the
+    ``layout.dim[0].label`` is the labels comma-separated (docs/interface.md); the
     message is ``prefix + values.astype('<f8').tobytes()``; tested against the
     typestore's serialiser.
     """
@@ -806,7 +806,9 @@ def diagnostic_array(stamp_ns: int, statuses) -> object:
 
 def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
                         alarms, locations, diagnostics, compress: bool = True) -> Path:
-    """Write the output topics of a review as a rosbag2 MCAP bag (SPEC.md, "Output topics").
+    """Write the output topics of a review as a rosbag2 MCAP bag.
+
+    The topics are those of docs/interface.md, "Output topics".
 
     Parameters
     ----------

@@ -1,7 +1,7 @@
 """The rig's measurement channels: names, default topics, types and records.
 
 This module is ROS-free. It is the single place that says which topic
-carries which quantity (SPEC.md, "Input topics"); the bag layer and the
+carries which quantity (docs/interface.md, "Input topics"); the bag layer and the
 rclpy layer both use it.
 
 Two records carry measurements into the core:
@@ -23,7 +23,7 @@ class Channel(NamedTuple):
     """One scalar input channel."""
 
     key: str          # attribute name in RigSample / RigSeries
-    topic: str        # default topic, relative (SPEC.md)
+    topic: str        # default topic, relative (docs/interface.md)
     msgtype: str      # ROS 2 message type name
     unit: str         # SI unit of the value
 

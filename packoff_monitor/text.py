@@ -6,7 +6,7 @@ Field units appear only here; everything else in the package is SI.
 PA_PER_BAR = 1.0e5
 M3_S_PER_L_MIN = 1.0e-3 / 60.0
 
-#: Incident keys (SPEC.md) and how an operator reads them.
+#: Incident keys (docs/interface.md) and how an operator reads them.
 INCIDENT_NAMES = {
     'none': 'no incident',
     'lost_circulation': 'LOST CIRCULATION',

@@ -1,4 +1,4 @@
-"""The well file (SPEC.md): geometry, sensors and fluid, in SI units.
+"""The well file (docs/interface.md): geometry, sensors and fluid, in SI units.
 
 A vertical well is assumed (measured depth = vertical depth). Annulus
 sensor 1 is the deepest; segment ``i`` (1-based) lies between annulus sensor
@@ -21,7 +21,7 @@ GRAVITY_M_S2 = 9.81
 class Segment:
     """One annulus segment between two pressure sensors.
 
-    ``index`` is 1-based as in SPEC.md; depths in m, top shallower than bottom.
+    ``index`` is 1-based as in docs/interface.md; depths in m, top shallower than bottom.
     """
 
     index: int
@@ -124,7 +124,7 @@ def yaml_float(value: Any) -> Any:
     """Return ``value`` as float if it is a number written as YAML 1.1 leaves it.
 
     PyYAML follows YAML 1.1, which reads ``2.2e9`` (no sign in the exponent)
-    as a string; SPEC.md writes numbers that way, so such strings are
+    as a string; docs/interface.md writes numbers that way, so such strings are
     converted. Anything else is returned unchanged.
     """
     if isinstance(value, str):
@@ -230,5 +230,5 @@ def load_yaml(path, error_cls=WellFileError) -> Any:
 
 
 def load_well(path) -> Well:
-    """Load and validate a well file (SPEC.md)."""
+    """Load and validate a well file (docs/interface.md)."""
     return well_from_dict(load_yaml(path), source=str(path))

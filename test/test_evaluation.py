@@ -13,8 +13,8 @@ import importlib.util
 import math
 from pathlib import Path
 
-from packoff_monitor import evaluation as ev
 from packoff_monitor.well import load_well
+from packoff_testbed import evaluation as ev
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent

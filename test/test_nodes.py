@@ -20,8 +20,8 @@ from packoff_monitor import bagio
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.rig import RigSeries
-from packoff_monitor.ros import harness
 from packoff_monitor.well import load_well
+from packoff_testbed import node_harness as harness
 import pytest
 from std_srvs.srv import Trigger
 
@@ -240,7 +240,7 @@ def test_replay_gives_the_offline_diagnosis(rig_factory, short_bag, short_offlin
     assert float(located[0]['segment_bottom_m']) == 1980.0
     assert float(located[0]['segment_top_m']) == 1230.0
     assert w.magnitudes and max(m for _, m in w.magnitudes) > 1.0e5
-    # Alarm content (SPEC.md).
+    # Alarm content (docs/interface.md).
     raised = [s for _, s in w.alarms if s.level == b'\x02']
     assert raised, 'no ERROR alarm seen'
     v = harness.status_values(raised[0])

@@ -6,8 +6,8 @@ import sys
 import numpy as np
 from packoff_monitor import bagio
 from packoff_monitor.rig import RigSeries
-from packoff_monitor.ros import harness
 from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure
+from packoff_testbed import node_harness as harness
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock

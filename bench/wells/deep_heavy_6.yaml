@@ -1,5 +1,5 @@
 # Evaluation well: deeper than the paper's, a denser mud and six wired-pipe
-# annulus sensors. SI units; keys as in SPEC.md ("The well file").
+# annulus sensors. SI units; keys as in docs/interface.md ("The well file").
 name: deep-heavy-6
 vertical_depth_m: 3400.0
 drillstring: {inner_diameter_m: 0.1086, outer_diameter_m: 0.127}

@@ -1,5 +1,5 @@
 # Evaluation well: shallower than the paper's, a denser mud, a wider hole and
-# three wired-pipe annulus sensors. SI units; keys as in SPEC.md.
+# three wired-pipe annulus sensors. SI units; keys as in docs/interface.md.
 name: shallow-heavy-3
 vertical_depth_m: 1800.0
 drillstring: {inner_diameter_m: 0.1086, outer_diameter_m: 0.127}

@@ -37,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
         description='Fit friction coefficients (eq. 2) and the choke characteristic from a '
                     'fault-free flow-sweep bag.')
     p.add_argument('bag', help='the flow-sweep bag (rosbag2 directory)')
-    p.add_argument('--well', required=True, help='the well file (YAML, SPEC.md)')
+    p.add_argument('--well', required=True, help='the well file (YAML, docs/interface.md)')
     p.add_argument('--out', required=True, help='calibration file to write (YAML)')
     p.add_argument('--sample-rate', type=float, default=10.0, metavar='HZ',
                    help='sampling rate of the pipeline, Hz (default 10)')

@@ -8,7 +8,7 @@
 Runs the same pipeline as the ``observer`` and ``detector`` nodes, without
 DDS, on samples formed from each bag's log times by zero-order hold, and
 writes for each bag ``DIR/<bag name>/``: ``events.jsonl``, ``report.png`` and
-``diagnosis.mcap`` (SPEC.md). Ends with a summary table.
+``diagnosis.mcap`` (docs/interface.md). Ends with a summary table.
 """
 
 import argparse
@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog='python -m packoff_monitor review',
         description='Post-incident review of rig bags: events, report figure, diagnosis bag.')
     p.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 bag directories')
-    p.add_argument('--well', required=True, help='the well file (YAML, SPEC.md)')
+    p.add_argument('--well', required=True, help='the well file (YAML, docs/interface.md)')
     p.add_argument('--calibration', required=True, help='calibration file from calibrate')
     p.add_argument('--baseline', default='300:2400', metavar='START_S:END_S',
                    help='fault-free interval to learn mu0, S and thresholds from, s since '

@@ -6,7 +6,7 @@ The friction in each part ``j`` of the flow path is modelled as
 
 for the terms ``j`` in :func:`FRICTION_TERMS`: the drillstring ``'d'``, the
 bit ``'b'``, the whole annulus ``'a'`` and the annulus segments
-``'a1'..'aN'`` (segment 1 deepest, SPEC.md). Each term is measured by a
+``'a1'..'aN'`` (segment 1 deepest, docs/interface.md). Each term is measured by a
 pressure difference corrected for hydrostatics (eq. 1e-1h):
 
     y_d  = p_p + ρ g h_1 - p_d                       (= θ_d f_d, eq. 1e)

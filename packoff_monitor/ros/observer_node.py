@@ -1,6 +1,6 @@
 """The ``observer`` node: rig topics in, adaptive-observer estimates out.
 
-Subscribes to the SPEC.md input topics (relative names, so a namespace or a
+Subscribes to the docs/interface.md input topics (relative names, so a namespace or a
 remapping moves them; N_a from the well file), holds the latest value of
 each channel, forms a zero-order-hold sample at every ``1 / sample_rate_hz``
 of the node clock (:mod:`packoff_monitor.ros.sampling`: the same samples as

@@ -40,7 +40,7 @@ _SCR = ScreenConfig()
 
 #: Parameters both nodes read.
 COMMON = (
-    ParamSpec('well_file', '', 'the well file (YAML, SPEC.md); required', required=True),
+    ParamSpec('well_file', '', 'the well file (YAML, docs/interface.md); required', required=True),
     ParamSpec('calibration_file', '', 'calibration file written by calibrate (YAML); required',
               required=True),
     ParamSpec('sample_rate_hz', _OBS.sample_rate_hz,

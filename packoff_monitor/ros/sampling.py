@@ -2,7 +2,7 @@
 
 The observer node receives the rig channels as independent topics and must
 form the same samples as the offline review does from a bag's log times
-(SPEC.md, "Sampling"): a sample at time t takes, for each channel, the
+(docs/interface.md, "Sampling"): a sample at time t takes, for each channel, the
 latest value received at or before t, NaN before the first.
 
 Two ways of knowing "at or before t" are supported by :class:`Sampler`:

@@ -19,7 +19,7 @@ from packoff_monitor.errors import ScenarioError, WellFileError
 from packoff_monitor.text import m3_s
 from packoff_monitor.well import load_well, load_yaml, Well, well_from_dict, yaml_float
 
-#: Incident types the simulator knows (SPEC.md incident keys).
+#: Incident types the simulator knows (docs/interface.md incident keys).
 INCIDENT_TYPES = ('pack_off', 'lost_circulation', 'drillstring_washout', 'gas_influx',
                   'bit_nozzle_plugging')
 

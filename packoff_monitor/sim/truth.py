@@ -37,7 +37,7 @@ class TruthIncident:
     depth_m : float
         m.
     segment : int or None
-        1-based annulus segment (SPEC.md) holding ``depth_m``; None for bit
+        1-based annulus segment (docs/interface.md) holding ``depth_m``; None for bit
         nozzle plugging (inside the drillstring).
     peak_pressure_drop_pa : float or None
         Pack-off: largest noise-free local pressure drop, Pa; bit nozzle
