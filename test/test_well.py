@@ -61,3 +61,29 @@ def test_missing_and_unparsable_file(tmp_path):
     bad.write_text('name: [unclosed\n')
     with pytest.raises(WellFileError, match='not valid YAML'):
         load_well(bad)
+
+
+def test_field_units_are_named():
+    """A number in field units is refused naming the key and the unit it looks like."""
+    raw = _raw()
+    raw['drillstring']['inner_diameter_m'] = 4.276
+    with pytest.raises(WellFileError, match=r"'drillstring.inner_diameter_m' .*inches\?"):
+        well_from_dict(raw, source='w.yaml')
+    raw = _raw()
+    raw['fluid']['density_kg_m3'] = 8.33
+    with pytest.raises(WellFileError, match=r"'fluid.density_kg_m3' .*in ppg\? 8.33 ppg = 998"):
+        well_from_dict(raw, source='w.yaml')
+
+
+def test_geometry_fingerprint():
+    """Same geometry, same fingerprint; fluid and name do not enter it; a sensor moved does."""
+    well = load_well(PAPER)
+    raw = _raw()
+    raw['name'] = 'renamed'
+    raw['fluid']['density_kg_m3'] = 1200.0
+    raw['vertical_depth_m'] = 2530.0000001
+    same = well_from_dict(raw)
+    assert well.geometry_fingerprint() == same.geometry_fingerprint()
+    assert well.geometry_fingerprint().startswith('sha256:')
+    raw['annulus_sensor_depths_m'] = [2530.0, 1980.0, 1230.0, 331.0]
+    assert well_from_dict(raw).geometry_fingerprint() != well.geometry_fingerprint()
