@@ -48,3 +48,20 @@ def test_mostly_bad_channel_is_refused():
     m[:, 2] = 2.0e2              # drillstring pressure in bar throughout
     with pytest.raises(DataError, match='/rig/downhole/drillstring_pressure: 100 %'):
         screen_series(RigSeries(s.t_s, m), 'bag')
+
+
+@pytest.mark.parametrize('bag', ['calibration_sweep', 'paper_packoff'])
+def test_bundled_bags_fit_the_paper_well(bag):
+    """The paper well's head (248 bar at 2530 m) plus a few bar of friction: accepted."""
+    from pathlib import Path
+
+    from packoff_monitor import bagio
+    from packoff_monitor.validate import check_against_well, check_hydrostatic_head
+    from packoff_monitor.well import load_well
+
+    bags = Path(__file__).resolve().parents[1] / 'bags'
+    well = load_well(bags / 'paper_well.yaml')
+    series = screen_series(bagio.read_rig_series(bags / bag, 4), bag)
+    check_against_well(series, well, bag)
+    sensor, measured, static = check_hydrostatic_head(series, well, bag)
+    assert sensor == 1 and 1.0 < measured / static < 1.03
