@@ -9,6 +9,12 @@ Reads a fault-free flow-sweep bag, finds its steady flow levels, fits
 hydrostatic-corrected pressure drops (the paper's Sec. 4), prints the fit
 quality (R², RMS residual in bar) and writes CAL.yaml, with a plot of the
 fits beside it (``CAL.png``).
+
+Before fitting, the bag is checked against the well file (the hydrostatic
+head its depths and density imply, the choke opening's unit:
+:func:`packoff_monitor.validate.check_against_well`). CAL.yaml names the well
+and carries a fingerprint of its geometry, so that ``review`` refuses it for
+another well.
 """
 
 import argparse
@@ -18,7 +24,7 @@ import sys
 from packoff_monitor.cli.common import add_remap_argument, fail, parse_remaps
 from packoff_monitor.errors import PackoffError
 from packoff_monitor.text import bar, l_min
-from packoff_monitor.validate import screen_series
+from packoff_monitor.validate import check_against_well, screen_series
 
 TERM_NAMES = {'d': 'drillstring', 'b': 'bit', 'a': 'annulus (whole)'}
 
@@ -65,8 +71,9 @@ def main(argv=None) -> int:
                                        remap=parse_remaps(args.remap))
         series = screen_series(series, str(args.bag), warn=lambda line: print(
             f'calibrate: warning: {line}', file=sys.stderr))
+        check_against_well(series, well, str(args.bag))
         cal = fit_calibration(series, well, steady_min_s=args.steady_min_s,
-                              settle_s=args.settle_s)
+                              settle_s=args.settle_s).for_well(well)
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         cal.save(out)
@@ -84,7 +91,7 @@ def main(argv=None) -> int:
               f'{cal.r_squared.get(t, float("nan")):>9.4f}'
               f'{bar(cal.residual_rms_pa.get(t, float("nan"))):>13.4f}')
     print(f'choke characteristic: {len(cal.choke.opening_pct)} opening(s)')
-    print(f'wrote {out}')
+    print(f'wrote {out} (for well {well.name}, geometry {cal.well_fingerprint})')
     if not args.no_plot:
         png = out.with_suffix('.png')
         plot_fits(series, well, cal, png)

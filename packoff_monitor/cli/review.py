@@ -26,7 +26,7 @@ from packoff_monitor.alarm import (alarm_key, event_record, HARDWARE_ID, inciden
 from packoff_monitor.cli.common import add_remap_argument, fail, parse_remaps, Progress
 from packoff_monitor.errors import PackoffError
 from packoff_monitor.text import bar, incident_message
-from packoff_monitor.validate import screen_series
+from packoff_monitor.validate import check_against_well, screen_series
 
 
 def parse_interval(text: str) -> tuple:
@@ -223,6 +223,7 @@ def review_bag(bag, well, model, args, out_root) -> BagSummary:
     if read.damage:
         print(f'{name}: warning: {read.damage}; reviewing the '
               f'{series.t_s[-1]:.0f} s before it', file=sys.stderr)
+    check_against_well(series, well, str(bag))
     start_s, end_s = parse_interval(args.baseline)
     if series.t_s[-1] < end_s:
         raise PackoffError(f'{bag}: bag lasts {series.t_s[-1]:.0f} s, shorter than the '
@@ -380,7 +381,9 @@ def main(argv=None) -> int:
         parse_interval(args.baseline)
         parse_remaps(args.remap)
         well = load_well(args.well)
-        model = HydraulicsModel(well, Calibration.load(args.calibration))
+        model = HydraulicsModel(well, Calibration.load(
+            args.calibration, well=well,
+            warn=lambda line: print(f'review: warning: {line}', file=sys.stderr)))
         rows = []
         for bag in args.bags:
             rows.append(review_bag(bag, well, model, args, args.out))

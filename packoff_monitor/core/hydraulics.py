@@ -21,7 +21,7 @@ steady levels of a fault-free flow sweep (the paper's Sec. 4 regression) and
 the choke characteristic g_c(u_c) of eq. (1b).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from pathlib import Path
 from typing import Mapping
@@ -109,6 +109,11 @@ class Calibration:
     compressible_hydrostatics : bool
         The hydrostatics the coefficients were fitted with (see
         :class:`HydraulicsModel`); the model uses the same.
+    well_fingerprint : str
+        :meth:`Well.geometry_fingerprint` of the well it was made for ('' in
+        calibrations written before it was recorded).
+    well_geometry : dict
+        :meth:`Well.geometry` of that well, to say what differs.
     """
 
     k1_pa: dict
@@ -120,6 +125,8 @@ class Calibration:
     residual_pa: dict = field(default_factory=dict)
     well_name: str = ''
     compressible_hydrostatics: bool = True
+    well_fingerprint: str = ''
+    well_geometry: dict = field(default_factory=dict)
 
     @property
     def terms(self) -> tuple:
@@ -127,10 +134,63 @@ class Calibration:
         n = sum(1 for k in self.k1_pa if k.startswith('a') and k != 'a')
         return FRICTION_TERMS(n)
 
+    def for_well(self, well: Well) -> 'Calibration':
+        """Return this calibration stamped with ``well``'s name and geometry fingerprint."""
+        return replace(self, well_name=well.name,
+                       well_fingerprint=well.geometry_fingerprint(),
+                       well_geometry=well.geometry())
+
+    def check_well(self, well: Well, source: str = '<memory>', warn=None) -> None:
+        """Refuse this calibration for ``well`` unless it was made for it.
+
+        It must have every friction term of the well, name the same well and carry the
+        fingerprint of the same geometry (depths, diameters, sensor depths). A
+        calibration without the fingerprint (written before it was recorded) is
+        accepted, with one line to ``warn``.
+
+        Raises
+        ------
+        CalibrationError
+            One line naming ``source``, the key and what differs.
+        """
+        missing = [t for t in FRICTION_TERMS(well.n_annulus) if t not in self.k1_pa]
+        if missing:
+            raise CalibrationError(f'{source}: calibration has no friction term '
+                                   f'{missing[0]!r} for well {well.name!r} '
+                                   f'({well.n_annulus} annulus sensors)')
+        redo = 'run calibrate on a flow sweep of this well'
+        if self.well_name and self.well_name != well.name:
+            raise CalibrationError(f'{source}: key well_name: made for well '
+                                   f'{self.well_name!r}, not for {well.name!r} of '
+                                   f'{well.source}; {redo}')
+        if not self.well_fingerprint:
+            if warn is not None:
+                named = f'well {self.well_name!r}' if self.well_name else 'no well'
+                warn(f'{source}: no key well_fingerprint (a calibration from before they '
+                     f'recorded the well geometry; it names {named}): cannot check it was '
+                     f'made for the geometry of {well.source}; recalibrate to make it '
+                     'checkable')
+            return
+        if self.well_fingerprint != well.geometry_fingerprint():
+            now = well.geometry()
+            diff = [k for k in now if self.well_geometry.get(k) != now[k]]
+            what = (f'{diff[0]} {self.well_geometry.get(diff[0])} in the calibration, '
+                    f'{now[diff[0]]} in {well.source}') if diff else \
+                f'fingerprint {self.well_fingerprint}, {well.source} has ' \
+                f'{well.geometry_fingerprint()}'
+            raise CalibrationError(f'{source}: key well_fingerprint: made for another '
+                                   f'geometry of well {well.name!r} ({what}); {redo}')
+
     def to_dict(self) -> dict:
         """Plain-type mapping, as written by :meth:`save`."""
+        stamp = {}
+        if self.well_fingerprint:
+            stamp = {'well_fingerprint': self.well_fingerprint,
+                     'well_geometry': {k: (list(v) if isinstance(v, (list, tuple)) else v)
+                                       for k, v in self.well_geometry.items()}}
         return {
             'well_name': self.well_name,
+            **stamp,
             'compressible_hydrostatics': bool(self.compressible_hydrostatics),
             'k1_pa': {k: float(v) for k, v in self.k1_pa.items()},
             'k2_pa_s2_m6': {k: float(v) for k, v in self.k2_pa_s2_m6.items()},
@@ -208,21 +268,44 @@ class Calibration:
             if len(v) != len(levels):
                 raise CalibrationError(f'{source}: key fit.residual_pa.{k} must have one '
                                        'value per fit.flow_levels_m3_s')
+        name = raw.get('well_name', '')
+        fingerprint = raw.get('well_fingerprint', '')
+        geometry = raw.get('well_geometry', {})
+        if not isinstance(name, str) or not isinstance(fingerprint, str):
+            raise CalibrationError(f'{source}: keys well_name and well_fingerprint must be '
+                                   'strings')
+        if not isinstance(geometry, Mapping):
+            raise CalibrationError(f'{source}: key well_geometry must be a mapping')
+        geometry = {str(k): (list(v) if isinstance(v, (list, tuple)) else v)
+                    for k, v in geometry.items()}
         return cls(k1_pa=k1, k2_pa_s2_m6=k2, choke=ChokeCharacteristic(u, g), r_squared=r2,
                    residual_rms_pa=rms, flow_levels_m3_s=levels, residual_pa=resid,
-                   well_name=str(raw.get('well_name', '')),
-                   compressible_hydrostatics=bool(raw.get('compressible_hydrostatics', True)))
+                   well_name=name,
+                   compressible_hydrostatics=bool(raw.get('compressible_hydrostatics', True)),
+                   well_fingerprint=fingerprint, well_geometry=geometry)
 
     @classmethod
-    def load(cls, path) -> 'Calibration':
+    def load(cls, path, well: Well | None = None, warn=None) -> 'Calibration':
         """Read a calibration YAML written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : path-like
+            The file.
+        well : Well or None
+            If given, the calibration must have been made for it (:meth:`check_well`).
+        warn : callable or None
+            Called with one line when the file cannot be checked against ``well``.
 
         Raises
         ------
         CalibrationError
             One line naming the file and the key.
         """
-        return cls.from_dict(load_yaml(path, CalibrationError), source=str(path))
+        cal = cls.from_dict(load_yaml(path, CalibrationError), source=str(path))
+        if well is not None:
+            cal.check_well(well, str(path), warn)
+        return cal
 
 
 class HydraulicsModel:
