@@ -25,7 +25,7 @@ import time
 
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.series import read_rig_series
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.validate import screen_series
@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     ends = [float(e) for e in args.ends.split(',')]
     well = load_well(WELL)
-    sweep = bagio.read_rig_series(REPO / 'bags' / 'calibration_sweep', well.n_annulus)
+    sweep = read_rig_series(REPO / 'bags' / 'calibration_sweep', well.n_annulus)
     cal = fit_calibration(screen_series(sweep, 'calibration_sweep'), well)
     model = HydraulicsModel(well, cal)
     t0 = time.perf_counter()

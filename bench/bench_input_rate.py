@@ -37,7 +37,7 @@ import time
 
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.series import read_rig_series
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.well import load_well
@@ -134,7 +134,7 @@ def prepare(tmp: Path, seconds: float) -> tuple:
     bag = tmp / 'nominal'
     make_bag(bag, (START_S + seconds + 60.0) / 3600.0)
     well = load_well(WELL)
-    series = bagio.read_rig_series(bag, well.n_annulus)
+    series = read_rig_series(bag, well.n_annulus)
     diag = diagnose(series, HydraulicsModel(well, Calibration.load(cal)),
                     baseline_interval_s=(100.0, START_S))
     baseline = tmp / 'baseline.yaml'

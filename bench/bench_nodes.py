@@ -32,7 +32,7 @@ import time
 import numpy as np
 
 
-from packoff_monitor import bagio
+from packoff_monitor.bag.series import read_rig_series
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.well import load_well
@@ -62,7 +62,7 @@ def prepare(tmp: Path):
     bag = tmp / 'bench'
     tool('simulate', tmp / 'bench.scenario.yaml', '--out', bag)
     well = load_well(WELL)
-    series = bagio.read_rig_series(bag, well.n_annulus)
+    series = read_rig_series(bag, well.n_annulus)
     diag = diagnose(series, HydraulicsModel(well, Calibration.load(cal)),
                     baseline_interval_s=(100.0, 700.0))
     baseline = tmp / 'baseline.yaml'

@@ -28,7 +28,8 @@ import sys
 import tempfile
 import time
 
-from packoff_monitor import bagio
+from packoff_monitor.bag.series import read_rig_series
+from packoff_monitor.bag.typestore import TYPESTORE
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.well import load_well
 from packoff_testbed.bench_support import make_bag, WELL
@@ -53,7 +54,7 @@ def time_deserialise(path) -> float:
     t0 = time.perf_counter()
     with Reader(path) as reader:
         for conn, _, raw in reader.messages():
-            bagio.TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+            TYPESTORE.deserialize_cdr(raw, conn.msgtype)
     return time.perf_counter() - t0
 
 
@@ -76,7 +77,7 @@ def time_core(path, cal) -> tuple:
 
     well = load_well(WELL)
     model = HydraulicsModel(well, cal)
-    series = bagio.read_rig_series(path, well.n_annulus)
+    series = read_rig_series(path, well.n_annulus)
     t0 = time.perf_counter()
     est = AdaptiveObserver(model, ObserverConfig()).run(series)
     t1 = time.perf_counter()

@@ -39,7 +39,7 @@ import tempfile
 import time
 
 
-from packoff_monitor import bagio
+from packoff_monitor.bag.series import read_rig_series
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.well import load_well
@@ -67,7 +67,7 @@ def prepare(work: Path, hours: float) -> tuple:
                         '--out', str(cal), '--no-plot'], cwd=REPO, check=True,
                        capture_output=True, env=harness.node_env(0))
     well = load_well(WELL)
-    series = bagio.read_rig_series(bag, well.n_annulus)
+    series = read_rig_series(bag, well.n_annulus)
     diag = diagnose(series, HydraulicsModel(well, Calibration.load(cal)),
                     baseline_interval_s=BASELINE_S)
     baseline = work / 'baseline.yaml'

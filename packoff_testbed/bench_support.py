@@ -3,7 +3,7 @@
 from pathlib import Path
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.write import write_rig_bag
 from packoff_monitor.rig import RigSeries
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,7 +34,7 @@ def make_series(hours: float) -> RigSeries:
 def make_bag(path: Path, hours: float) -> int:
     """Write the benchmark bag; return its number of messages."""
     series = make_series(hours)
-    bagio.write_rig_bag(path, series)
+    write_rig_bag(path, series)
     return series.matrix.size
 
 

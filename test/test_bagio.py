@@ -1,7 +1,15 @@
 """Bag layer: bulk CDR codec against rosbags' and rclpy's serialisers, round trips, errors."""
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.codec import (decode_values, encode_values, FLOAT64_MULTI_ARRAY,
+                                       multiarray_prefix)
+from packoff_monitor.bag.read import _fast_read, bag_topics, iter_raw, read_channels
+from packoff_monitor.bag.series import read_rig_series
+from packoff_monitor.bag.topics import absolute
+from packoff_monitor.bag.typestore import TYPESTORE
+from packoff_monitor.bag.write import (BagWriter, DIAGNOSTIC_ARRAY, write_diagnosis_bag,
+                                       write_rig_bag)
+from packoff_monitor.core.sampling import zero_order_hold
 from packoff_monitor.errors import BagError
 from packoff_monitor.rig import channels, FLOAT64, FLUID_PRESSURE, RigSeries
 import pytest
@@ -21,37 +29,37 @@ def test_bulk_encoding_matches_typestore(frame_id):
     rng = np.random.default_rng(SEED)
     stamps = rng.integers(0, 2**31 * 10**9, size=20)  # int32 seconds
     values = rng.normal(size=20) * 1e7
-    raws = bagio.encode_values(FLUID_PRESSURE, stamps, values, frame_id=frame_id)
+    raws = encode_values(FLUID_PRESSURE, stamps, values, frame_id=frame_id)
     for raw, stamp, value in zip(raws, stamps, values):
-        msg = bagio.TYPESTORE.deserialize_cdr(raw, FLUID_PRESSURE)
+        msg = TYPESTORE.deserialize_cdr(raw, FLUID_PRESSURE)
         assert msg.fluid_pressure == value
         assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == stamp
         assert msg.header.frame_id == frame_id
         # identical bytes to the typestore's own serialiser
-        assert bagio.TYPESTORE.serialize_cdr(msg, FLUID_PRESSURE) == raw
-    np.testing.assert_array_equal(bagio.decode_values(FLUID_PRESSURE, raws), values)
+        assert TYPESTORE.serialize_cdr(msg, FLUID_PRESSURE) == raw
+    np.testing.assert_array_equal(decode_values(FLUID_PRESSURE, raws), values)
 
 
 def test_bulk_decoding_of_typestore_messages_float64():
-    Float64 = bagio.TYPESTORE.types[FLOAT64]
+    Float64 = TYPESTORE.types[FLOAT64]
     values = [0.0, -1.5, 1e-300, 3.25e7]
-    raws = [bagio.TYPESTORE.serialize_cdr(Float64(data=v), FLOAT64) for v in values]
-    assert raws == bagio.encode_values(FLOAT64, np.zeros(4, int), np.array(values))
-    np.testing.assert_array_equal(bagio.decode_values(FLOAT64, raws), values)
+    raws = [TYPESTORE.serialize_cdr(Float64(data=v), FLOAT64) for v in values]
+    assert raws == encode_values(FLOAT64, np.zeros(4, int), np.array(values))
+    np.testing.assert_array_equal(decode_values(FLOAT64, raws), values)
 
 
 def test_mixed_frame_ids_decode():
-    Msg = bagio.TYPESTORE.types[FLUID_PRESSURE]
-    Header = bagio.TYPESTORE.types['std_msgs/msg/Header']
-    Time = bagio.TYPESTORE.types['builtin_interfaces/msg/Time']
+    Msg = TYPESTORE.types[FLUID_PRESSURE]
+    Header = TYPESTORE.types['std_msgs/msg/Header']
+    Time = TYPESTORE.types['builtin_interfaces/msg/Time']
     raws, values = [], []
     for k, fid in enumerate(['', 'a', 'ab', 'abc', 'abcd', 'abcde', 'abcdefghi']):
         v = 1e5 * (k + 1)
         msg = Msg(header=Header(stamp=Time(sec=k, nanosec=7), frame_id=fid),
                   fluid_pressure=v, variance=2.0)
-        raws.append(bagio.TYPESTORE.serialize_cdr(msg, FLUID_PRESSURE))
+        raws.append(TYPESTORE.serialize_cdr(msg, FLUID_PRESSURE))
         values.append(v)
-    np.testing.assert_array_equal(bagio.decode_values(FLUID_PRESSURE, raws), values)
+    np.testing.assert_array_equal(decode_values(FLUID_PRESSURE, raws), values)
 
 
 def test_round_trip_and_rclpy_agrees(tmp_path):
@@ -60,15 +68,15 @@ def test_round_trip_and_rclpy_agrees(tmp_path):
     from std_msgs.msg import Float64
 
     series = _series()
-    path = bagio.write_rig_bag(tmp_path / 'rig', series)
-    topics = bagio.bag_topics(path)
-    assert topics == {bagio.absolute(c.topic): c.msgtype for c in channels(4)}
-    back = bagio.read_rig_series(path, 4)
+    path = write_rig_bag(tmp_path / 'rig', series)
+    topics = bag_topics(path)
+    assert topics == {absolute(c.topic): c.msgtype for c in channels(4)}
+    back = read_rig_series(path, 4)
     np.testing.assert_allclose(back.t_s, series.t_s, atol=1e-9)
     np.testing.assert_array_equal(back.matrix, series.matrix)
     assert back.start_ns == series.start_ns
     seen = 0
-    for topic, msgtype, t_ns, raw in bagio.iter_raw(path):
+    for topic, msgtype, t_ns, raw in iter_raw(path):
         cls = FluidPressure if msgtype == FLUID_PRESSURE else Float64
         msg = deserialize_message(raw, cls)
         if msgtype == FLUID_PRESSURE:
@@ -78,34 +86,34 @@ def test_round_trip_and_rclpy_agrees(tmp_path):
 
 
 def test_zero_order_hold_takes_latest_at_or_before():
-    data = bagio.ChannelData(np.array([100, 200, 300]), np.array([1.0, 2.0, 3.0]))
-    out = bagio.zero_order_hold(data, np.array([50, 100, 199, 200, 1000]))
+    out = zero_order_hold(np.array([100, 200, 300]), np.array([1.0, 2.0, 3.0]),
+                          np.array([50, 100, 199, 200, 1000]))
     np.testing.assert_array_equal(out, [np.nan, 1.0, 1.0, 2.0, 3.0])
 
 
 def test_missing_bag_and_missing_topic(tmp_path):
     with pytest.raises(BagError, match='bag not found'):
-        bagio.read_rig_series(tmp_path / 'nope', 4)
-    path = bagio.write_rig_bag(tmp_path / 'rig', _series(n_annulus=3))
+        read_rig_series(tmp_path / 'nope', 4)
+    path = write_rig_bag(tmp_path / 'rig', _series(n_annulus=3))
     with pytest.raises(BagError, match='/rig/downhole/annulus_pressure_4 is not in the bag'):
-        bagio.read_rig_series(path, 4)
+        read_rig_series(path, 4)
 
 
 def test_remap(tmp_path):
     series = _series(n_annulus=1)
     path = tmp_path / 'rig'
-    with bagio.BagWriter(path) as bag:
+    with BagWriter(path) as bag:
         chans = channels(1)
         names = ['/well7/' + c.topic.split('/')[-1] for c in chans]
         stamps = series.start_ns + np.round(series.t_s * 1e9).astype(np.int64)
         for c, name in zip(chans, names):
             bag.add_connection(name, c.msgtype)
         for j, (c, name) in enumerate(zip(chans, names)):
-            raws = bagio.encode_values(c.msgtype, stamps, series.matrix[:, j])
+            raws = encode_values(c.msgtype, stamps, series.matrix[:, j])
             for t, raw in zip(stamps, raws):
                 bag.write_raw(name, int(t), raw)
     remap = {c.topic: name for c, name in zip(chans, names)}
-    back = bagio.read_rig_series(path, 1, remap=remap)
+    back = read_rig_series(path, 1, remap=remap)
     np.testing.assert_array_equal(back.matrix, series.matrix)
 
 
@@ -113,12 +121,12 @@ def test_multiarray_prefix_matches_typestore():
     labels = ('theta_d', 'theta_b', 'theta_a', 'delta_q_m3_s', 't')
     for n_values in (len(labels),):
         values = np.arange(n_values, dtype=float) * 1.5 - 2.0
-        raw = bagio.multiarray_prefix(labels) + values.astype('<f8').tobytes()
-        msg = bagio.TYPESTORE.deserialize_cdr(raw, bagio.FLOAT64_MULTI_ARRAY)
+        raw = multiarray_prefix(labels) + values.astype('<f8').tobytes()
+        msg = TYPESTORE.deserialize_cdr(raw, FLOAT64_MULTI_ARRAY)
         assert msg.layout.dim[0].label == ','.join(labels)
         assert msg.layout.dim[0].size == len(labels)
         np.testing.assert_array_equal(msg.data, values)
-        assert bytes(bagio.TYPESTORE.serialize_cdr(msg, bagio.FLOAT64_MULTI_ARRAY)) == raw
+        assert bytes(TYPESTORE.serialize_cdr(msg, FLOAT64_MULTI_ARRAY)) == raw
 
 
 def test_diagnosis_bag_round_trip(tmp_path):
@@ -132,14 +140,14 @@ def test_diagnosis_bag_round_trip(tmp_path):
     values = np.column_stack([1 + t_s, -t_s])
     status = Status(level=2, name='packoff_monitor/incident', message='PACK-OFF',
                     hardware_id='packoff_monitor', values=(('incident', 'pack_off'),))
-    path = bagio.write_diagnosis_bag(
+    path = write_diagnosis_bag(
         tmp_path / 'diag', start_ns=10**18, t_s=t_s, labels=labels, values=values,
         magnitude=(t_s, 2e5 * t_s), alarms=[(0.5, status)], locations=[],
         diagnostics=[(1.0, [status, status])])
-    topics = bagio.bag_topics(path)
-    assert topics['/packoff/alarm'] == bagio.DIAGNOSTIC_ARRAY
+    topics = bag_topics(path)
+    assert topics['/packoff/alarm'] == DIAGNOSTIC_ARRAY
     rows = []
-    for topic, _, t_ns, raw in bagio.iter_raw(path):
+    for topic, _, t_ns, raw in iter_raw(path):
         if topic == '/packoff/estimates':
             msg = deserialize_message(raw, Float64MultiArray)
             assert msg.layout.dim[0].label == 'theta_a,delta_q_m3_s'
@@ -161,27 +169,27 @@ def _long_series(n=30000, n_annulus=4):
 
 def test_indexed_fast_read_equals_rosbags_iteration(tmp_path):
     series = _long_series()
-    path = bagio.write_rig_bag(tmp_path / 'rig', series, frame_id='rig_floor')
-    topics = {bagio.absolute(c.topic): c.msgtype for c in channels(4)}
-    fast, start_fast, _ = bagio.read_channels(path, topics, fast=True)
-    slow, start_slow, _ = bagio.read_channels(path, topics, fast=False)
+    path = write_rig_bag(tmp_path / 'rig', series, frame_id='rig_floor')
+    topics = {absolute(c.topic): c.msgtype for c in channels(4)}
+    fast, start_fast, _ = read_channels(path, topics, fast=True)
+    slow, start_slow, _ = read_channels(path, topics, fast=False)
     assert start_fast == start_slow == series.start_ns
     for t in topics:
         np.testing.assert_array_equal(fast[t].log_time_ns, slow[t].log_time_ns)
         np.testing.assert_array_equal(fast[t].values, slow[t].values)
-    assert bagio._fast_read(path, topics, None) is not None  # the index path was taken
+    assert _fast_read(path, topics, None) is not None  # the index path was taken
 
 
 def test_truncated_bag_is_read_up_to_the_damage(tmp_path):
     series = _long_series()
-    path = bagio.write_rig_bag(tmp_path / 'rig', series)
+    path = write_rig_bag(tmp_path / 'rig', series)
     mcap = next(path.glob('*.mcap'))
     size = mcap.stat().st_size
     with open(mcap, 'r+b') as fh:
         fh.truncate(size // 2)
     with pytest.raises(BagError, match='cannot open bag'):
-        bagio.read_rig_series(path, 4)
-    got = bagio.read_rig_series(path, 4, stop_on_damage=True)
+        read_rig_series(path, 4)
+    got = read_rig_series(path, 4, stop_on_damage=True)
     assert 'damaged' in got.damage and 'read up to log time' in got.damage
     n = len(got.series)
     assert 0.3 * len(series) < n < 0.6 * len(series)
@@ -189,16 +197,16 @@ def test_truncated_bag_is_read_up_to_the_damage(tmp_path):
 
 
 def test_corrupt_and_empty_bags(tmp_path):
-    path = bagio.write_rig_bag(tmp_path / 'rig', _long_series(n=3000))
+    path = write_rig_bag(tmp_path / 'rig', _long_series(n=3000))
     mcap = next(path.glob('*.mcap'))
     data = bytearray(mcap.read_bytes())
     data[:8] = b'not-mcap'
     mcap.write_bytes(bytes(data))
     for stop_on_damage in (False, True):
         with pytest.raises(BagError) as err:
-            bagio.read_rig_series(path, 4, stop_on_damage=stop_on_damage)
+            read_rig_series(path, 4, stop_on_damage=stop_on_damage)
         assert str(path) in str(err.value) and '\n' not in str(err.value)
     empty = tmp_path / 'empty'
     empty.mkdir()
     with pytest.raises(BagError, match='cannot open bag'):
-        bagio.read_rig_series(empty, 4)
+        read_rig_series(empty, 4)

@@ -23,11 +23,11 @@ sim = pytest.importorskip('packoff_monitor.sim')
 
 
 def _read(name, n_annulus):
-    bagio = pytest.importorskip('packoff_monitor.bagio')
+    bag_series = pytest.importorskip('packoff_monitor.bag.series')
     path = BAGS / name
     if not (path / 'metadata.yaml').exists():
         pytest.skip(f'{path} not present')
-    return bagio.read_rig_series(path, n_annulus)
+    return bag_series.read_rig_series(path, n_annulus)
 
 
 @pytest.fixture(scope='module')

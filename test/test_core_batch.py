@@ -48,8 +48,8 @@ def model():
     """Paper well calibrated on the bundled sweep (or its scenario, simulated)."""
     well = load_well(BAGS / 'paper_well.yaml')
     if (BAGS / 'calibration_sweep' / 'metadata.yaml').exists():
-        bagio = pytest.importorskip('packoff_monitor.bagio')
-        series = bagio.read_rig_series(BAGS / 'calibration_sweep', well.n_annulus)
+        bag_series = pytest.importorskip('packoff_monitor.bag.series')
+        series = bag_series.read_rig_series(BAGS / 'calibration_sweep', well.n_annulus)
     else:
         series = sim.simulate(sim.load_scenario(BAGS / 'calibration_sweep.scenario.yaml')).series
     return HydraulicsModel(well, fit_calibration(series, well))

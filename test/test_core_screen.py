@@ -3,7 +3,7 @@
 from pathlib import Path
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.series import read_rig_series
 from packoff_monitor.core.detector import Baseline, Detector, learn_baseline
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, Estimate
@@ -24,14 +24,14 @@ A1, A2, A3 = 7, 8, 9
 def model():
     """Well model calibrated on the bundled flow sweep."""
     well = load_well(WELL)
-    sweep = bagio.read_rig_series(REPO / 'bags' / 'calibration_sweep', well.n_annulus)
+    sweep = read_rig_series(REPO / 'bags' / 'calibration_sweep', well.n_annulus)
     return HydraulicsModel(well, fit_calibration(sweep, well))
 
 
 @pytest.fixture(scope='module')
 def packoff_series():
     """Read the bundled three-pack-off bag (segments 1, 2, 3 at 2700, 3600, 4800 s)."""
-    return bagio.read_rig_series(REPO / 'bags' / 'paper_packoff', 4)
+    return read_rig_series(REPO / 'bags' / 'paper_packoff', 4)
 
 
 def _rows(n, seed=1):

@@ -16,7 +16,8 @@ import sys
 import time
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.series import read_rig_series
+from packoff_monitor.bag.write import write_rig_bag
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.rig import RigSeries
@@ -69,7 +70,7 @@ def offline_diagnosis(bag, calibration, interval):
     """Return the offline diagnosis of ``bag`` (what ``review`` computes) and its end, s."""
     well = load_well(WELL)
     model = HydraulicsModel(well, Calibration.load(calibration))
-    series = bagio.read_rig_series(bag, well.n_annulus)
+    series = read_rig_series(bag, well.n_annulus)
     return diagnose(series, model, baseline_interval_s=tuple(interval)), series.t_s[-1]
 
 
@@ -436,7 +437,7 @@ def test_detector_killed_mid_incident_re_raises_within_confirmation(
 
 def _faulty_bag(short_bag, out):
     """Write ``short_bag`` with faults on several topics before the pack-off (800 s)."""
-    s = bagio.read_rig_series(short_bag, 4)
+    s = read_rig_series(short_bag, 4)
     m = s.matrix.copy()
     k = {t: int(np.searchsorted(s.t_s, t)) for t in (720, 725, 727, 730, 731, 735, 740)}
     m[k[720], 0] += 30e5                      # pump pressure: a +30 bar spike
@@ -452,8 +453,8 @@ def _faulty_bag(short_bag, out):
     j = int(np.searchsorted(s.t_s, 745.0))
     p_stamp[j + 1:j + 4] = p_stamp[j]
     p_stamp[j + 10:j + 12] = p_stamp[j - 50]
-    bagio.write_rig_bag(out, series, header_stamps_ns={0: p_stamp})
-    assert len(bagio.read_rig_series(out, 4)) == len(series)
+    write_rig_bag(out, series, header_stamps_ns={0: p_stamp})
+    assert len(read_rig_series(out, 4)) == len(series)
     return out
 
 
@@ -469,7 +470,7 @@ def test_bad_values_are_named_on_diagnostics_and_raise_no_alarm(
     path = tmp_path / 'baseline.yaml'
     short_offline[0].baseline.save(path)
     well = load_well(WELL)
-    series = bagio.read_rig_series(bag, 4)
+    series = read_rig_series(bag, 4)
     model = HydraulicsModel(well, Calibration.load(calibration))
     sub = series.between(int(np.searchsorted(series.t_s, 700.0)), len(series))
     diag = diagnose(RigSeries(sub.t_s - sub.t_s[0], sub.matrix, sub.start_ns), model,

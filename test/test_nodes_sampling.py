@@ -1,7 +1,7 @@
 """The pieces of the nodes that need no DDS: sampling, CDR decoding, messages, parameters.
 
 The sampler is checked against the offline review's zero-order hold
-(:func:`packoff_monitor.bagio.zero_order_hold`) on random message times,
+(:func:`packoff_monitor.core.sampling.zero_order_hold`, the same rule) on random message times,
 including deliveries reordered across channels as an executor under load
 delivers them, a process starved in the middle of its callbacks, inputs that
 really stop, and messages lost by a queue.
@@ -10,13 +10,13 @@ really stop, and messages lost by a queue.
 from pathlib import Path
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.codec import decode_float64, decode_fluid_pressure, decode_stamp_ns
 from packoff_monitor.core.observer import estimate_labels
-from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure, decode_stamp_ns
+from packoff_monitor.core.sampling import ChannelHold, zero_order_hold
 from packoff_monitor.ros.detector_node import parse_estimates
 from packoff_monitor.ros.observer_node import estimates_message
 from packoff_monitor.ros.params import DETECTOR, OBSERVER
-from packoff_monitor.ros.sampling import ChannelHold, Sampler, StampCheck
+from packoff_monitor.ros.sampling import Sampler, StampCheck
 import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import FluidPressure
@@ -37,13 +37,13 @@ def random_log(rng, n_channels=4, n_msgs=400, start_ns=1_700_000_000_000_000_000
 
 
 def offline_samples(log, n_channels, start_ns, end_ns):
-    """Form the review's samples of ``log`` (bagio.zero_order_hold), (n, n_channels)."""
+    """Form the review's samples of ``log`` (core.sampling.zero_order_hold), (n, n_channels)."""
     grid = start_ns + np.arange((end_ns - start_ns) // PERIOD_NS + 1) * PERIOD_NS
     cols = []
     for j in range(n_channels):
         times = np.array([t for t, c, _ in log if c == j], dtype=np.int64)
         vals = np.array([v for _, c, v in log if c == j])
-        cols.append(bagio.zero_order_hold(bagio.ChannelData(times, vals), grid))
+        cols.append(zero_order_hold(times, vals, grid))
     return grid, np.column_stack(cols)
 
 

@@ -4,9 +4,9 @@ import subprocess
 import sys
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.codec import decode_float64, decode_fluid_pressure
+from packoff_monitor.bag.write import write_rig_bag
 from packoff_monitor.rig import RigSeries
-from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure
 from packoff_testbed import node_harness as harness
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -30,7 +30,7 @@ def tiny_bag(tmp_path_factory):
                               np.zeros(N), 0.016 + 2e-6 * k, np.full(N, 50.0),
                               2.5e7 + k, 1.9e7 + k])
     path = tmp_path_factory.mktemp('bag') / 'tiny'
-    bagio.write_rig_bag(path, RigSeries(k * 0.1, matrix, START_NS))
+    write_rig_bag(path, RigSeries(k * 0.1, matrix, START_NS))
     return path
 
 

@@ -13,7 +13,11 @@ import subprocess
 import sys
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.codec import decode_values
+from packoff_monitor.bag.read import bag_start_ns, bag_topics, iter_raw
+from packoff_monitor.bag.series import read_rig_series
+from packoff_monitor.bag.write import write_rig_bag
+from packoff_monitor.rig import FLOAT64
 from packoff_monitor.sim import load_truth
 import pytest
 
@@ -83,9 +87,9 @@ def test_magnitude_at_peak_within_15_percent(reviewed):
     out, _ = reviewed
     truth = load_truth(BAGS / 'paper_packoff')
     mags = {}
-    for topic, _, t_ns, raw in bagio.iter_raw(out / 'diagnosis.mcap', {'/packoff/magnitude'}):
-        mags[t_ns] = bagio.decode_values(bagio.FLOAT64, [raw])[0]
-    start_ns = bagio.bag_start_ns(BAGS / 'paper_packoff')
+    for topic, _, t_ns, raw in iter_raw(out / 'diagnosis.mcap', {'/packoff/magnitude'}):
+        mags[t_ns] = decode_values(FLOAT64, [raw])[0]
+    start_ns = bag_start_ns(BAGS / 'paper_packoff')
     t_mag = (np.array(sorted(mags)) - start_ns) * 1e-9
     v_mag = np.array([mags[k] for k in sorted(mags)])
     for inc in (i for i in truth.incidents if i.type == 'pack_off'):
@@ -105,7 +109,7 @@ def test_report_and_diagnosis_bag(reviewed):
     out, _ = reviewed
     png = out / 'report.png'
     assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and png.stat().st_size > 100_000
-    topics = bagio.bag_topics(out / 'diagnosis.mcap')
+    topics = bag_topics(out / 'diagnosis.mcap')
     assert topics == {'/packoff/estimates': 'std_msgs/msg/Float64MultiArray',
                       '/packoff/alarm': 'diagnostic_msgs/msg/DiagnosticArray',
                       '/packoff/location': 'diagnostic_msgs/msg/DiagnosticArray',
@@ -115,7 +119,7 @@ def test_report_and_diagnosis_bag(reviewed):
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64MultiArray
     levels, first_est = set(), None
-    for topic, _, _, raw in bagio.iter_raw(out / 'diagnosis.mcap',
+    for topic, _, _, raw in iter_raw(out / 'diagnosis.mcap',
                                            {'/packoff/alarm', '/packoff/estimates'}):
         if topic == '/packoff/alarm':
             status = deserialize_message(raw, DiagnosticArray).status[0]
@@ -173,11 +177,11 @@ def test_frozen_sensor_bag_is_reviewed_with_merged_segments(calibration, tmp_pat
     """
     from packoff_monitor.rig import RigSeries
 
-    s = bagio.read_rig_series(BAGS / 'paper_packoff', 4)
+    s = read_rig_series(BAGS / 'paper_packoff', 4)
     m = s.matrix.copy()
     k = int(np.searchsorted(s.t_s, 1500.0))
     m[k:, 9] = m[k, 9]
-    bag = bagio.write_rig_bag(tmp_path / 'frozen', RigSeries(s.t_s, m, s.start_ns))
+    bag = write_rig_bag(tmp_path / 'frozen', RigSeries(s.t_s, m, s.start_ns))
     proc = run_tool('review', bag, '--well', WELL, '--calibration', calibration,
                     '--out', tmp_path / 'o', '--quiet', '--no-plot')
     assert proc.returncode == 0, proc.stderr

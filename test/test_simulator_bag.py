@@ -3,7 +3,9 @@
 from pathlib import Path
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.read import bag_topics, iter_raw
+from packoff_monitor.bag.series import read_rig_series
+from packoff_monitor.bag.typestore import TYPESTORE
 from packoff_monitor.cli.simulate import main, TRUTH_TOPICS
 from packoff_monitor.rig import channels
 from packoff_monitor.sim import load_scenario, load_truth, simulate
@@ -39,11 +41,11 @@ def test_bag_holds_the_simulated_series(simulated):
     scenario, out = simulated
     assert (out / 'metadata.yaml').exists()
     expected = simulate(load_scenario(scenario))
-    series = bagio.read_rig_series(out, 4, sample_rate_hz=10.0)
+    series = read_rig_series(out, 4, sample_rate_hz=10.0)
     assert len(series) == len(expected.series)
     np.testing.assert_array_equal(series.matrix, expected.series.matrix)
     assert series.start_ns == expected.series.start_ns
-    topics = bagio.bag_topics(out)
+    topics = bag_topics(out)
     for c in channels(4):
         assert topics['/' + c.topic] == c.msgtype
     for topic, msgtype in TRUTH_TOPICS.items():
@@ -56,9 +58,9 @@ def test_truth_topics_decode_with_rosbags_and_rclpy(simulated):
     _, out = simulated
     truth = load_truth(out)
     drops, segments, names = [], [], []
-    for topic, msgtype, t_ns, raw in bagio.iter_raw(out, list(TRUTH_TOPICS)):
+    for topic, msgtype, t_ns, raw in iter_raw(out, list(TRUTH_TOPICS)):
         assert msgtype == TRUTH_TOPICS[topic]
-        ours = bagio.TYPESTORE.deserialize_cdr(raw, msgtype)
+        ours = TYPESTORE.deserialize_cdr(raw, msgtype)
         theirs = deserialize_message(raw, String if msgtype.endswith('String') else Float64)
         assert ours.data == theirs.data
         {'/sim/truth/packoff_pressure_drop_pa': drops, '/sim/truth/segment': segments,

@@ -55,14 +55,13 @@ def main(argv=None) -> int:
     """Run ``calibrate``; return the exit code."""
     args = build_parser().parse_args(argv)
     try:
-        from packoff_monitor import bagio
+        from packoff_monitor.bag.series import read_rig_series
         from packoff_monitor.core.hydraulics import fit_calibration
         from packoff_monitor.well import load_well
 
         well = load_well(args.well)
-        series = bagio.read_rig_series(args.bag, well.n_annulus,
-                                       sample_rate_hz=args.sample_rate,
-                                       remap=parse_remaps(args.remap))
+        series = read_rig_series(args.bag, well.n_annulus, sample_rate_hz=args.sample_rate,
+                                 remap=parse_remaps(args.remap))
         series = screen_series(series, str(args.bag), warn=lambda line: print(
             f'calibrate: warning: {line}', file=sys.stderr))
         cal = fit_calibration(series, well, steady_min_s=args.steady_min_s,

@@ -185,15 +185,15 @@ class Player:
 
 def play(args) -> dict:
     """Play ``args.bag``; return a summary (messages, sim and wall seconds)."""
-    from packoff_monitor import bagio
+    from packoff_monitor.bag.read import bag_start_ns, bag_topics, iter_raw
     import rclpy
 
-    topics = bagio.bag_topics(args.bag)
+    topics = bag_topics(args.bag)
     remap = {_absolute(k): v for k, v in parse_remaps(args.remap).items()}
     for src in remap:
         if src not in topics:
             raise PackoffError(f'--remap: topic {src} is not in {args.bag}')
-    start_ns = bagio.bag_start_ns(args.bag)
+    start_ns = bag_start_ns(args.bag)
     first_ns = start_ns + int(round(args.start * 1e9))
     rig_topics = [t for t in (_absolute(c.topic) for c in channels(64)) if t in topics]
     node = rclpy.create_node('packoff_play', start_parameter_services=False)
@@ -216,7 +216,7 @@ def play(args) -> dict:
         lead_ns = int(round(args.max_lead_s * 1e9)) if player.clock_pub is not None else 0
         acked_ns = None   # every message logged at or before this was acknowledged
         pubs = player.publishers
-        for topic, _, t_ns, raw in bagio.iter_raw(args.bag):
+        for topic, _, t_ns, raw in iter_raw(args.bag):
             if t_ns < first_ns or topic not in pubs:
                 continue
             if wall0 is None:

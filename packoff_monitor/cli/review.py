@@ -207,7 +207,7 @@ def _truth(bag):
 
 def review_bag(bag, well, model, args, out_root) -> BagSummary:
     """Review one bag; write its outputs; return its summary row."""
-    from packoff_monitor import bagio
+    from packoff_monitor.bag.series import read_rig_series
     from packoff_monitor.core.detector import DetectorConfig
     from packoff_monitor.core.observer import ObserverConfig
     from packoff_monitor.core.pipeline import diagnose
@@ -215,9 +215,9 @@ def review_bag(bag, well, model, args, out_root) -> BagSummary:
     t0 = time.monotonic()
     bag = Path(bag)
     name = bag.name.rstrip('/') or bag.resolve().name
-    read = bagio.read_rig_series(bag, well.n_annulus, sample_rate_hz=args.sample_rate,
-                                 remap=parse_remaps(args.remap), stop_on_damage=True,
-                                 progress=Progress(f'{name}: reading', enabled=not args.quiet))
+    read = read_rig_series(bag, well.n_annulus, sample_rate_hz=args.sample_rate,
+                           remap=parse_remaps(args.remap), stop_on_damage=True,
+                           progress=Progress(f'{name}: reading', enabled=not args.quiet))
     series = screen_series(read.series, str(bag),
                            warn=lambda line: print(f'review: warning: {line}', file=sys.stderr))
     if read.damage:
@@ -274,7 +274,7 @@ def sensor_notes(diag, series, bag) -> list:
 
 def write_bag(path, series, diag, well, sample_rate_hz) -> None:
     """Write ``diagnosis.mcap``: the output topics of the nodes, from the batch run."""
-    from packoff_monitor import bagio
+    from packoff_monitor.bag.write import write_diagnosis_bag
 
     path = Path(path)
     if path.exists():
@@ -283,7 +283,7 @@ def write_bag(path, series, diag, well, sample_rate_hz) -> None:
     alarms, locations = alarm_messages(run, well, diag.events, sample_rate_hz)
     mag = np.asarray(run.magnitude_pa, dtype=float)
     has = np.isfinite(mag)
-    bagio.write_diagnosis_bag(
+    write_diagnosis_bag(
         path, start_ns=series.start_ns, t_s=diag.estimates.t_s, labels=diag.estimates.labels,
         values=diag.estimates.values, magnitude=(run.t_s[has], mag[has]), alarms=alarms,
         locations=locations, diagnostics=health_messages(diag, series, sample_rate_hz))

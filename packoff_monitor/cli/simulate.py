@@ -27,14 +27,15 @@ TRUTH_RATE_HZ = 1.0
 
 
 def truth_writer(result):
-    """Return a ``bagio.write_rig_bag`` ``extra`` hook that writes the truth topics.
+    """Return a ``bag.write.write_rig_bag`` ``extra`` hook that writes the truth topics.
 
     At :data:`TRUTH_RATE_HZ`: ``/sim/truth/packoff_pressure_drop_pa``
     (Float64, Pa, sum over active pack-offs), ``/sim/truth/segment``
     (Float64, 1-based segment of the active pack-off, 0 = none) and
     ``/sim/truth/incident`` (String, SPEC incident key or ``none``).
     """
-    from packoff_monitor import bagio
+    from packoff_monitor.bag.codec import encode_values
+    from packoff_monitor.bag.typestore import TYPESTORE
 
     truth = result.truth
     series = result.series
@@ -49,7 +50,7 @@ def truth_writer(result):
         seg = truth.packoff_segment(float(truth.t_s[k]))
         segments[n] = 0.0 if seg is None else float(seg)
     drops = truth.packoff_pressure_drop_pa[idx]
-    string_cls = bagio.TYPESTORE.types['std_msgs/msg/String']
+    string_cls = TYPESTORE.types['std_msgs/msg/String']
 
     def extra(bag):
         for topic, msgtype in TRUTH_TOPICS.items():
@@ -57,7 +58,7 @@ def truth_writer(result):
         f64 = 'std_msgs/msg/Float64'
         for topic, values in (('/sim/truth/packoff_pressure_drop_pa', drops),
                               ('/sim/truth/segment', segments)):
-            raws = bagio.encode_values(f64, stamp_ns, values)
+            raws = encode_values(f64, stamp_ns, values)
             for t_ns, raw in zip(stamp_ns.tolist(), raws):
                 bag.write_raw(topic, t_ns, raw)
         for t_ns, name in zip(stamp_ns.tolist(), names):
@@ -115,7 +116,7 @@ def main(argv=None) -> int:
     parser.add_argument('--no-compress', action='store_true', help='no zstd compression')
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        from packoff_monitor import bagio
+        from packoff_monitor.bag.write import write_rig_bag
         from packoff_monitor.sim import load_scenario, simulate
         from packoff_monitor.sim.truth import truth_path, write_truth
 
@@ -130,7 +131,7 @@ def main(argv=None) -> int:
         result = simulate(scenario)
         elapsed = time.perf_counter() - t0
         extra, every = truth_writer(result)
-        bagio.write_rig_bag(out, result.series, extra=extra, compress=not args.no_compress)
+        write_rig_bag(out, result.series, extra=extra, compress=not args.no_compress)
         meta = {'scenario': str(args.scenario), 'well': scenario.well_path,
                 'duration_s': scenario.duration_s,
                 'sample_rate_hz': scenario.sample_rate_hz, 'seed': scenario.seed,

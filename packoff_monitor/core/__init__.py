@@ -18,4 +18,7 @@ detector
     Detection, isolation, localization, confirmation and magnitude (eq. 15).
 pipeline
     :func:`diagnose`, what the offline review calls.
+sampling
+    The sampling rule (zero-order hold on the pipeline's grid) that the
+    review's bag reading and the observer node's sampler both call.
 """

@@ -28,12 +28,12 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from packoff_monitor.bag.codec import decode_float64, decode_fluid_pressure, decode_stamp_ns
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver
 from packoff_monitor.core.screen import (FROZEN, IMPLAUSIBLE, InputScreen, merged_groups, OK,
                                          REASONS, sensors_text, SPIKE)
 from packoff_monitor.rig import channels, FLUID_PRESSURE, RigSample
-from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure, decode_stamp_ns
 from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, quiet_publisher,
                                         quiet_subscription, run_node, status, STREAM_QOS)
 from packoff_monitor.ros.params import (ConfigError, declare, OBSERVER, observer_config,

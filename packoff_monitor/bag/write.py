@@ -1,0 +1,188 @@
+"""Writing bags: rig bags (the simulator's, the tests') and a review's diagnosis bag.
+
+Bags are rosbag2 directories (``metadata.yaml`` + one ``.mcap`` file) as
+``ros2 bag record -s mcap`` writes them, readable by ``ros2 bag play`` on a
+rig computer; topic names are absolute (``/rig/pump_pressure``). The
+fixed-layout messages are encoded in bulk by :mod:`packoff_monitor.bag.codec`,
+the others by rosbags' typestore.
+"""
+
+from pathlib import Path
+
+import numpy as np
+from packoff_monitor.bag.codec import encode_values, FLOAT64_MULTI_ARRAY, multiarray_prefix
+from packoff_monitor.bag.errors import BagError
+from packoff_monitor.bag.topics import absolute
+from packoff_monitor.bag.typestore import TYPESTORE
+from packoff_monitor.rig import channels, FLOAT64, RigSeries
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                QosReliability, QosTime)
+from rosbags.rosbag2 import Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
+
+#: ``diagnostic_msgs/msg/DiagnosticArray`` (``packoff/alarm``, ``packoff/location``,
+#: ``/diagnostics``).
+DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
+
+_NO_TIME = QosTime(sec=0, nsec=0)
+#: Reliable + transient local, depth 1: how the alarm topics are offered (docs/interface.md).
+LATCHED_QOS = Qos(history=QosHistory.KEEP_LAST, depth=1, reliability=QosReliability.RELIABLE,
+                  durability=QosDurability.TRANSIENT_LOCAL, deadline=_NO_TIME,
+                  lifespan=_NO_TIME, liveliness=QosLiveliness.AUTOMATIC,
+                  liveliness_lease_duration=_NO_TIME, avoid_ros_namespace_conventions=False)
+
+
+class BagWriter:
+    """Write a rosbag2 MCAP bag (zstd chunk compression), one connection per topic.
+
+    Use as a context manager::
+
+        with BagWriter(path) as bag:
+            bag.add_connection('/rig/pump_flow', 'std_msgs/msg/Float64')
+            bag.write('/rig/pump_flow', t_ns, msg)       # a typestore message
+            bag.write_raw('/rig/pump_flow', t_ns, cdr)   # or its CDR bytes
+    """
+
+    def __init__(self, path, *, compress: bool = True):
+        """Prepare a bag at ``path`` (a directory that must not exist yet)."""
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f'{self.path}: output bag already exists')
+        self._writer = Writer(self.path, version=8, storage_plugin=StoragePlugin.MCAP)
+        if compress:
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._connections = {}
+
+    def __enter__(self) -> 'BagWriter':
+        """Open the bag."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        """Close the bag (writes metadata.yaml)."""
+        self._writer.close()
+
+    def add_connection(self, topic: str, msgtype: str, *, latched: bool = False) -> None:
+        """Declare ``topic`` of ``msgtype``; ``latched`` records transient-local QoS."""
+        qos = (LATCHED_QOS,) if latched else ()
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=qos)
+
+    def write(self, topic: str, t_ns: int, msg) -> None:
+        """Serialise and write one typestore message at log time ``t_ns``."""
+        conn = self._connections[topic]
+        self._writer.write(conn, int(t_ns), TYPESTORE.serialize_cdr(msg, conn.msgtype))
+
+    def write_raw(self, topic: str, t_ns: int, data: bytes) -> None:
+        """Write one message's CDR bytes at log time ``t_ns``."""
+        self._writer.write(self._connections[topic], int(t_ns), data)
+
+
+def write_rig_bag(path, series: RigSeries, *, frame_id: str = '', extra=None,
+                  compress: bool = True, header_stamps_ns=None) -> Path:
+    """Write the rig channels of ``series`` as a bag, log time = header stamp = sample time.
+
+    Parameters
+    ----------
+    path : path-like
+        The bag directory to create.
+    series : RigSeries
+        Samples; NaN values are written as they are (a sensor that lies).
+    frame_id : str
+        Header frame id for the pressure messages.
+    extra : callable or None
+        ``extra(bag: BagWriter)`` is called before closing, to add further
+        topics (e.g. the simulator's ground truth).
+    compress : bool
+        zstd chunk compression (PLATFORM.md: ~3x smaller).
+    header_stamps_ns : dict of int to ndarray, or None
+        Header stamps (ns, one per sample) of some channels (by column) in
+        place of the sample times: a driver that repeats or reorders its
+        stamps. Log times stay the sample times.
+    """
+    chans = channels(series.n_annulus)
+    stamp_ns = series.start_ns + np.round(np.asarray(series.t_s) * 1e9).astype(np.int64)
+    headers = header_stamps_ns or {}
+    encoded = [encode_values(c.msgtype, headers.get(j, stamp_ns), series.matrix[:, j],
+                             frame_id=frame_id)
+               for j, c in enumerate(chans)]
+    with BagWriter(path, compress=compress) as bag:
+        for c in chans:
+            bag.add_connection(absolute(c.topic), c.msgtype)
+        topics = [absolute(c.topic) for c in chans]
+        for k, t_ns in enumerate(stamp_ns.tolist()):
+            for j, topic in enumerate(topics):
+                bag.write_raw(topic, t_ns, encoded[j][k])
+        if extra is not None:
+            extra(bag)
+    return Path(path)
+
+
+def diagnostic_array(stamp_ns: int, statuses) -> object:
+    """Build a typestore DiagnosticArray from :class:`packoff_monitor.alarm.Status` records."""
+    types = TYPESTORE.types
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    header = types['std_msgs/msg/Header'](
+        stamp=types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nsec), frame_id='')
+    kv = types['diagnostic_msgs/msg/KeyValue']
+    status = [types['diagnostic_msgs/msg/DiagnosticStatus'](
+        level=int(s.level), name=s.name, message=s.message, hardware_id=s.hardware_id,
+        values=[kv(key=k, value=v) for k, v in s.values]) for s in statuses]
+    return types[DIAGNOSTIC_ARRAY](header=header, status=status)
+
+
+def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
+                        alarms, locations, diagnostics, compress: bool = True) -> Path:
+    """Write the output topics of a review as a rosbag2 MCAP bag.
+
+    The topics are those of docs/interface.md, "Output topics".
+
+    Parameters
+    ----------
+    path : path-like
+        Bag directory to create.
+    start_ns : int
+        Absolute time of ``t_s = 0``, ns.
+    t_s : ndarray, shape (n,)
+        Sample times of the estimates, s.
+    labels : sequence of str
+        Estimate labels.
+    values : ndarray, shape (n, len(labels))
+        ``packoff/estimates``.
+    magnitude : (t_s array, values array)
+        ``packoff/magnitude`` samples, s and Pa.
+    alarms, locations : list of (t_s, Status)
+        ``packoff/alarm`` and ``packoff/location`` messages (on change and at 1 Hz).
+    diagnostics : list of (t_s, list of Status)
+        ``/diagnostics`` messages.
+    compress : bool
+        zstd chunk compression.
+    """
+    stamps = start_ns + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+    prefix = multiarray_prefix(labels)
+    vals = np.ascontiguousarray(values, dtype='<f8')
+    mag_t, mag_v = magnitude
+    mag_ns = start_ns + np.round(np.asarray(mag_t) * 1e9).astype(np.int64)
+    mag_raw = encode_values(FLOAT64, mag_ns, np.asarray(mag_v, dtype=float))
+    streams = [
+        ('/packoff/estimates', stamps.tolist(), (prefix + row.tobytes() for row in vals)),
+        ('/packoff/magnitude', mag_ns.tolist(), iter(mag_raw)),
+    ]
+    with BagWriter(path, compress=compress) as bag:
+        bag.add_connection('/packoff/estimates', FLOAT64_MULTI_ARRAY)
+        bag.add_connection('/packoff/alarm', DIAGNOSTIC_ARRAY, latched=True)
+        bag.add_connection('/packoff/location', DIAGNOSTIC_ARRAY, latched=True)
+        bag.add_connection('/packoff/magnitude', FLOAT64)
+        bag.add_connection('/diagnostics', DIAGNOSTIC_ARRAY)
+        for topic, times, raws in streams:
+            for t_ns, raw in zip(times, raws):
+                bag.write_raw(topic, t_ns, raw)
+        for topic, items in (('/packoff/alarm', alarms), ('/packoff/location', locations)):
+            for t, status in items:
+                t_ns = start_ns + int(round(t * 1e9))
+                bag.write(topic, t_ns, diagnostic_array(t_ns, [status]))
+        for t, statuses in diagnostics:
+            t_ns = start_ns + int(round(t * 1e9))
+            bag.write('/diagnostics', t_ns, diagnostic_array(t_ns, statuses))
+    return Path(path)
