@@ -70,8 +70,7 @@ def hold_index(keys_ns, bounds_ns, *, inclusive: bool = True) -> np.ndarray:
     ndarray of int, shape (n,)
         -1 where no key qualifies.
     """
-    side = 'right' if inclusive else 'left'
-    return np.searchsorted(keys_ns, bounds_ns, side=side) - 1
+    return np.asarray(keys_ns).searchsorted(bounds_ns, side='right' if inclusive else 'left') - 1
 
 
 def zero_order_hold(keys_ns, values, bounds_ns, *, inclusive: bool = True) -> np.ndarray:
@@ -87,9 +86,12 @@ def zero_order_hold(keys_ns, values, bounds_ns, *, inclusive: bool = True) -> np
 def _held(keys_ns, values, bounds_ns, inclusive: bool) -> tuple:
     """:func:`zero_order_hold` and the :func:`hold_index` it took."""
     idx = hold_index(keys_ns, bounds_ns, inclusive=inclusive)
-    out = np.full(len(idx), np.nan)
-    ok = idx >= 0
-    out[ok] = np.asarray(values, dtype=float)[idx[ok]]
+    if len(values) == 0:
+        return np.full(len(idx), np.nan), idx
+    out = np.asarray(values, dtype=float)[idx]   # a copy; idx -1 is masked next
+    none = idx < 0
+    if none.any():
+        out[none] = np.nan
     return out, idx
 
 
@@ -99,45 +101,55 @@ class ChannelHold:
     Values are pushed with non-decreasing keys (an earlier key is held at
     the latest one, so the order stays that of arrival); queries come with
     non-decreasing bounds, and entries no later query can need are dropped,
-    so memory stays bounded by the lag.
+    so memory stays bounded by the lag. The values are kept in numpy
+    buffers, so that a query is :func:`zero_order_hold` over them.
     """
 
-    __slots__ = ('_keys', '_values')
+    __slots__ = ('_keys', '_values', '_start', '_end')
 
-    #: Entries kept (at most 10 % more; a channel that is never sampled cannot grow without
-    #: bound).
+    #: Entries kept at most (a channel that is never sampled cannot grow without bound).
     MAX_ITEMS = 100000
+    _CAPACITY = 64
 
     def __init__(self):
         """Start empty."""
-        self._keys = []
-        self._values = []
+        self._keys = np.zeros(self._CAPACITY, dtype=np.int64)
+        self._values = np.zeros(self._CAPACITY)
+        self._start = self._end = 0     # the entries held are [_start, _end)
 
     def push(self, key_ns: int, value: float) -> None:
         """Add ``value`` received with ``key_ns``."""
-        keys = self._keys
-        if keys and key_ns < keys[-1]:
+        start, end = self._start, self._end
+        if end > start and key_ns < self._keys[end - 1]:
             # Out-of-order key (clock reset, reordered source times): keep order.
-            key_ns = keys[-1]
-        keys.append(key_ns)
-        self._values.append(value)
-        if len(keys) > self.MAX_ITEMS + self.MAX_ITEMS // 10:
-            del keys[:-self.MAX_ITEMS]      # the oldest, in one go rather than one a push
-            del self._values[:-self.MAX_ITEMS]
+            key_ns = self._keys[end - 1]
+        if end == len(self._keys):
+            self._make_room()
+            start, end = self._start, self._end
+        self._keys[end] = key_ns
+        self._values[end] = value
+        self._end = end + 1
+        if self._end - start > self.MAX_ITEMS:
+            self._start = self._end - self.MAX_ITEMS
+
+    def _make_room(self) -> None:
+        """Move the entries held to the front, in buffers twice as large if half full."""
+        n = self._end - self._start
+        size = len(self._keys) * (2 if 2 * n > len(self._keys) else 1)
+        keys, values = np.zeros(size, dtype=np.int64), np.zeros(size)
+        keys[:n] = self._keys[self._start:self._end]
+        values[:n] = self._values[self._start:self._end]
+        self._keys, self._values, self._start, self._end = keys, values, 0, n
 
     def values_at(self, bounds_ns, *, inclusive: bool) -> np.ndarray:
         """:func:`zero_order_hold` of the values held at ``bounds_ns`` (non-decreasing).
 
         Drops the entries before the one the last bound takes.
         """
-        keys = self._keys
-        if not keys:
-            return np.full(len(bounds_ns), np.nan)
-        out, idx = _held(keys, self._values, bounds_ns, inclusive)
-        drop = int(idx[-1]) if len(idx) else 0
-        if drop > 0:
-            del keys[:drop]
-            del self._values[:drop]
+        start, end = self._start, self._end
+        out, idx = _held(self._keys[start:end], self._values[start:end], bounds_ns, inclusive)
+        if len(idx) and idx[-1] > 0:
+            self._start = start + int(idx[-1])
         return out
 
     def value_before(self, bound_ns: int, *, inclusive: bool) -> float:
@@ -146,4 +158,4 @@ class ChannelHold:
 
     def __len__(self) -> int:
         """Return the number of entries held."""
-        return len(self._keys)
+        return self._end - self._start

@@ -3,7 +3,13 @@
 The observer node receives the rig channels as independent topics and must
 form the same samples as the offline review does from a bag's log times
 (docs/interface.md, "Sampling"): a sample at time t takes, for each channel, the
-latest value received at or before t, NaN before the first.
+latest value received at or before t, NaN before the first. That rule is
+:mod:`packoff_monitor.core.sampling`'s, which the review calls over a bag's
+whole arrays: :class:`Sampler` holds each channel's recent values in a
+:class:`~packoff_monitor.core.sampling.ChannelHold` and forms the samples
+that are due with the same function. What is the node's here is when a
+sample is due and which key a value is held under, and the counting of
+samples formed without proof (held over, late, lost).
 
 Two ways of knowing "at or before t" are supported by :class:`Sampler`:
 
@@ -79,53 +85,9 @@ node, and every sample formed without proof is counted.
 """
 
 from collections import deque
-import math
 
 import numpy as np
-
-
-class ChannelHold:
-    """The recent values of one channel, keyed by a non-decreasing integer key.
-
-    Queries must come with non-decreasing bounds; entries no query can need
-    any more are dropped, so memory stays bounded by the lag.
-    """
-
-    __slots__ = ('_items',)
-
-    #: Entries kept at most (a channel that is never sampled cannot grow without bound).
-    MAX_ITEMS = 100000
-
-    def __init__(self):
-        """Start empty."""
-        self._items = deque(maxlen=self.MAX_ITEMS)
-
-    def push(self, key: int, value: float) -> None:
-        """Add ``value`` received with ``key`` (ns)."""
-        items = self._items
-        if items and key < items[-1][0]:
-            # Out-of-order key (clock reset, reordered source times): keep order.
-            key = items[-1][0]
-        items.append((key, value))
-
-    def value_before(self, bound: int, *, inclusive: bool) -> float:
-        """Latest value with key <= ``bound`` (or < when not ``inclusive``); NaN if none."""
-        items = self._items
-        if inclusive:
-            while len(items) > 1 and items[1][0] <= bound:
-                items.popleft()
-            if items and items[0][0] <= bound:
-                return items[0][1]
-        else:
-            while len(items) > 1 and items[1][0] < bound:
-                items.popleft()
-            if items and items[0][0] < bound:
-                return items[0][1]
-        return math.nan
-
-    def __len__(self) -> int:
-        """Return the number of entries held."""
-        return len(self._items)
+from packoff_monitor.core.sampling import ChannelHold, grid_ns
 
 
 class Sampler:
@@ -366,44 +328,52 @@ class Sampler:
             ``(t_ns, values)`` per sample, values shape (n_channels,), in
             time order.
         """
-        out = []
         if self.sim:
             self._attend(wall_ns)
             if not self._anchor_sim():
-                return out
-            limit = self.clock_ns - self.delay_ns
-            while True:
-                t = self.start_ns + self._k * self.period_ns
-                bound = self._bound_sim(t)
-                if bound is None:
-                    break
-                if min(self._last_key) < bound:
-                    # Rule 2: only past the delay, and only if every channel waited for is
-                    # silent over attended time.
-                    if t > limit:
-                        break
-                    behind = self._behind(bound)
-                    if not self._may_hold_over(behind):
-                        break
-                    self.held_samples += 1
-                    for j in behind:
-                        self.held[j] += 1
-                        self._held_bound[j] = bound
-                values = np.array([h.value_before(bound, inclusive=False)
-                                   for h in self._holds])
-                out.append((t, values))
-                self._k += 1
+                return []
+            times, bounds = self._due_sim()
+            inclusive = False
         else:
-            if self.start_ns is None or now_ns is None:
-                return out
-            while True:
-                t = self.start_ns + self._k * self.period_ns
-                if t > now_ns:
+            if self.start_ns is None or now_ns is None or self.next_sample_ns > now_ns:
+                return []
+            times = bounds = grid_ns(self.start_ns, period_ns=self.period_ns, first=self._k,
+                                     end_ns=now_ns).tolist()
+            inclusive = True
+        if not times:
+            return []
+        self._k += len(times)
+        bounds = np.asarray(bounds, dtype=np.int64)
+        columns = np.column_stack([h.values_at(bounds, inclusive=inclusive)
+                                   for h in self._holds])
+        return list(zip(times, columns))
+
+    def _due_sim(self) -> tuple:
+        """Sim mode: times and source-time bounds of the samples that can be formed now."""
+        times, bounds = [], []
+        limit = self.clock_ns - self.delay_ns
+        k = self._k
+        while True:
+            t = self.start_ns + k * self.period_ns
+            bound = self._bound_sim(t)
+            if bound is None:
+                break
+            if min(self._last_key) < bound:
+                # Rule 2: only past the delay, and only if every channel waited for is
+                # silent over attended time.
+                if t > limit:
                     break
-                values = np.array([h.value_before(t, inclusive=True) for h in self._holds])
-                out.append((t, values))
-                self._k += 1
-        return out
+                behind = self._behind(bound)
+                if not self._may_hold_over(behind):
+                    break
+                self.held_samples += 1
+                for j in behind:
+                    self.held[j] += 1
+                    self._held_bound[j] = bound
+            times.append(t)
+            bounds.append(bound)
+            k += 1
+        return times, bounds
 
 
 class StampCheck:
