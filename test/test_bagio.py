@@ -1,6 +1,7 @@
 """Bag layer: bulk CDR codec against rosbags' and rclpy's serialisers, round trips, errors."""
 
 import numpy as np
+from packoff_monitor.bag import codec
 from packoff_monitor.bag.codec import (decode_values, encode_values, FLOAT64_MULTI_ARRAY,
                                        multiarray_prefix)
 from packoff_monitor.bag.read import _fast_read, bag_topics, iter_raw, read_channels
@@ -60,6 +61,30 @@ def test_mixed_frame_ids_decode():
         raws.append(TYPESTORE.serialize_cdr(msg, FLUID_PRESSURE))
         values.append(v)
     np.testing.assert_array_equal(decode_values(FLUID_PRESSURE, raws), values)
+
+
+def test_big_endian_messages_decode_like_little_endian_ones():
+    """The bulk gather and the one-message decoders read the same offsets, either endianness."""
+    Msg = TYPESTORE.types[FLUID_PRESSURE]
+    Header = TYPESTORE.types['std_msgs/msg/Header']
+    Time = TYPESTORE.types['builtin_interfaces/msg/Time']
+    Float64 = TYPESTORE.types[FLOAT64]
+    raws, values = [], []
+    for k, fid in enumerate(['', 'a', 'abcd', 'abcdefghi']):
+        msg = Msg(header=Header(stamp=Time(sec=k, nanosec=7), frame_id=fid),
+                  fluid_pressure=1e5 * (k + 1), variance=2.0)
+        raws.append(bytes(TYPESTORE.serialize_cdr(msg, FLUID_PRESSURE,
+                                                  little_endian=bool(k % 2))))
+        values.append(1e5 * (k + 1))
+        assert codec.decode_fluid_pressure(raws[-1]) == values[-1]
+        assert codec.decode_stamp_ns(raws[-1]) == k * 10**9 + 7
+    np.testing.assert_array_equal(decode_values(FLUID_PRESSURE, raws), values)
+    f64 = [bytes(TYPESTORE.serialize_cdr(Float64(data=v), FLOAT64, little_endian=le))
+           for v, le in ((1.5, False), (-2.0, True))]
+    np.testing.assert_array_equal(decode_values(FLOAT64, f64), [1.5, -2.0])
+    assert [codec.decode_float64(r) for r in f64] == [1.5, -2.0]
+    with pytest.raises(ValueError, match='too short'):
+        decode_values(FLUID_PRESSURE, [raws[0][:-9]])
 
 
 def test_round_trip_and_rclpy_agrees(tmp_path):

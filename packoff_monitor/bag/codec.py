@@ -142,13 +142,17 @@ def gather_values(buf: np.ndarray, starts: np.ndarray, msgtype: str,
         at = starts + fluid_pressure_at(n_fid.astype(np.int64))
     else:
         raise ValueError(f'bulk decoding not supported for {msgtype}')
+    at[~little] = starts[~little]   # big endian: decoded one by one below
     if np.any(at + 8 > limit):
         raise ValueError(f'{msgtype}: message too short for its type')
     out = _gather(buf, at, 8).view('<f8').ravel().copy()
     if not np.all(little):
         decode = _DECODE_ONE[msgtype]
         for k in np.flatnonzero(~little):
-            out[k] = decode(bytes(buf[starts[k]:limit[k]]))
+            try:
+                out[k] = decode(bytes(buf[starts[k]:limit[k]]))
+            except struct.error:
+                raise ValueError(f'{msgtype}: message too short for its type') from None
     return out
 
 
