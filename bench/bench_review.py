@@ -10,7 +10,13 @@ In one run, on the same bag:
 2. rosbags iterating and deserialising every message (``deserialize_cdr``);
 3. the whole ``review`` command (events, report.png, diagnosis.mcap), as a
    separate process;
-4. the core alone per sample: observer and detector on the sampled series.
+4. the core alone per sample: observer and detector on the sampled series;
+5. side by side, the bag layer's reading of the rig values through the MCAP
+   index (``packoff_monitor.bag.read.read_channels``: records read by the
+   ``mcap`` library, message indexes and values by numpy), the same with
+   ``mcap``'s own message index records (``mcap.records.MessageIndex``, a
+   Python tuple per message), and ``mcap``'s message iteration
+   (``SeekingReader.iter_messages``) against rosbags' (1).
 
 The bag: one hour of the simulator's fault-free paper well at 1000 L/min,
 repeated with fresh seeded noise (0.001 x mean) to the asked length, and
@@ -21,16 +27,21 @@ across machines than absolute times.
 """
 
 import argparse
+import contextlib
 from pathlib import Path
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
+from unittest import mock
 
+from packoff_monitor.bag.read import read_channels
 from packoff_monitor.bag.series import read_rig_series
+from packoff_monitor.bag.topics import absolute
 from packoff_monitor.bag.typestore import TYPESTORE
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
+from packoff_monitor.rig import channels
 from packoff_monitor.well import load_well
 from packoff_testbed.bench_support import make_bag, WELL
 
@@ -56,6 +67,45 @@ def time_deserialise(path) -> float:
         for conn, _, raw in reader.messages():
             TYPESTORE.deserialize_cdr(raw, conn.msgtype)
     return time.perf_counter() - t0
+
+
+def time_mcap_iteration(path) -> float:
+    """Seconds for the ``mcap`` library to iterate every raw message (no decoding)."""
+    from mcap.reader import make_reader
+    t0 = time.perf_counter()
+    for f in sorted(Path(path).glob('*.mcap')):
+        with open(f, 'rb') as fh:
+            for _ in make_reader(fh).iter_messages(log_time_order=False):
+                pass
+    return time.perf_counter() - t0
+
+
+def time_gather(path, *, mcap_message_index: bool = False) -> float:
+    """Seconds to read the rig values through the MCAP index, as ``review`` does.
+
+    With ``mcap_message_index``, the message index records are parsed by
+    ``mcap.records.MessageIndex`` instead of numpy (the alternative measured).
+    """
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import MessageIndex
+    import numpy as np
+    from packoff_monitor.bag import mcap_index
+
+    def by_mcap(self, offset, records):
+        self._fh.seek(offset + mcap_index.RECORD_PREFIX_BYTES)
+        entries = MessageIndex.read(ReadDataStream(self._fh)).records
+        pairs = np.array(entries, dtype=np.int64).reshape(-1, 2)
+        return mcap_index.MessageEntries(pairs[:, 0], pairs[:, 1])
+
+    topics = {absolute(c.topic): c.msgtype for c in channels(load_well(WELL).n_annulus)}
+    patch = (mock.patch.object(mcap_index.IndexedFile, '_message_index', by_mcap)
+             if mcap_message_index else contextlib.nullcontext())
+    with patch:
+        t0 = time.perf_counter()
+        _, _, damage = read_channels(path, topics)
+        dt = time.perf_counter() - t0
+    assert damage is None
+    return dt
 
 
 def time_review(path, cal, out) -> float:
@@ -117,6 +167,9 @@ def main() -> int:
         shutil.rmtree(out, ignore_errors=True)
         rev_s = time_review(bag, cal_path, out)
         n, obs_s, det_s = time_core(bag, cal)
+        gather_s = time_gather(bag)
+        gather_mi_s = time_gather(bag, mcap_message_index=True)
+        mcap_s = time_mcap_iteration(bag)
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
@@ -124,7 +177,10 @@ def main() -> int:
     print(f'{"step":<44}{"seconds":>10}{"x raw":>8}')
     for name, sec in (('rosbags: iterate raw messages', raw_s),
                       ('rosbags: iterate + deserialise', des_s),
-                      ('review (whole command, all outputs)', rev_s)):
+                      ('review (whole command, all outputs)', rev_s),
+                      ('mcap: iterate raw messages', mcap_s),
+                      ('bag layer: rig values through the index', gather_s),
+                      ('  the same, mcap MessageIndex records', gather_mi_s)):
         print(f'{name:<44}{sec:>10.1f}{sec / raw_s:>8.2f}')
     print(f'core per sample: observer {obs_s * 1e6:.1f} us, detector {det_s * 1e6:.1f} us, '
           f'total {(obs_s + det_s) * 1e6:.1f} us')
