@@ -12,14 +12,15 @@ and its decompression) are read by the ``mcap`` package, the MCAP format's
 reference implementation (``mcap.records``, ``mcap.reader``,
 ``mcap.stream_reader``). Its ``MessageIndex.read`` is not used: it builds a
 Python tuple per message. Measured side by side on the 2 h benchmark bag
-(792 000 messages, ``bench/bench_review.py --hours 2``, this 2-core machine):
-gathering the rig values through this module takes 0.54-0.59 s, the same
-as the former hand-written record parser; with ``mcap``'s message index
-records 7.7 s (14x); ``mcap``'s own message iteration 23.6 s against
-16.3 s for rosbags' raw iteration in that run. So the message index
-payloads (an array of ``MESSAGE_INDEX_ENTRY``) are read here, with the
-record framing and field offsets below named after the MCAP specification
-(https://mcap.dev/spec).
+(792 000 messages, 11 topics; ``bench/bench_review.py --hours 2`` and an
+ad-hoc run, this shared 2-core machine under load): the rig values through
+this module 0.54-0.9 s, as with the former hand-written record parser
+(0.54 s); with ``mcap``'s message index records 7.7-8.3 s (9-14x);
+``mcap``'s own message iteration 23.6 s and 36.9 s against rosbags' raw
+iteration 16.3 s and 57.0 s in the same runs. So the message index
+payloads are read here as numpy arrays of ``MESSAGE_INDEX_ENTRY``, with
+the record framing and field offsets below named after the MCAP
+specification (https://mcap.dev/spec).
 
 A damaged (e.g. truncated) file has no summary: :func:`scan_chunks` walks
 its records from the start, as far as they are complete.
