@@ -37,6 +37,8 @@ from typing import Mapping
 
 import numpy as np
 from packoff_monitor.errors import ScenarioError
+from packoff_monitor.sim.rheology import (friction_factor_times_flow_rheology, LaminarLaw,
+                                          parse_rheology)
 from packoff_monitor.well import GRAVITY_M_S2, Well
 from scipy.linalg.lapack import dgbsv as _dgbsv
 from scipy.optimize import brentq
@@ -127,6 +129,11 @@ class Grid:
         Node volumes, m³.
     sensor_nodes : ndarray of int, shape (N_a,)
         Node index of each annulus sensor.
+    wall_compliance_m3_pa : ndarray, shape (N + 1,) or None
+        Pipe-wall compliance per node, dV_bore/d(p_d - p_a), m³/Pa (thin
+        wall); None = rigid pipe.
+    casing_compliance_m3_pa : ndarray, shape (N + 1,) or None
+        Casing compliance per annulus node, dV/dp_a, m³/Pa; None = rigid.
     """
 
     z_m: np.ndarray
@@ -140,6 +147,8 @@ class Grid:
     volume_d_m3: np.ndarray
     volume_a_m3: np.ndarray
     sensor_nodes: np.ndarray
+    wall_compliance_m3_pa: np.ndarray = None
+    casing_compliance_m3_pa: np.ndarray = None
 
     @property
     def n_faces(self) -> int:
@@ -172,6 +181,7 @@ class Params:
     gas_molar_mass_kg_mol: float
     gas_slip_m_s: float
     temperature_k: float
+    rheology: object = None
 
 
 def build_grid(well: Well, max_cell_m: float = 50.0) -> tuple:
@@ -242,17 +252,44 @@ def build_grid(well: Well, max_cell_m: float = 50.0) -> tuple:
     vol_a[1:] += 0.5 * area_a * length
     surface = _extra(well, 'simulator', 'surface_volume_m3', DEFAULTS['surface_volume_m3'],
                      src)
-    vol_d[0] += surface
-    vol_a[0] += surface
+    vol_d[0] += _extra(well, 'simulator', 'standpipe_volume_m3', surface, src)
+    vol_a[0] += _extra(well, 'simulator', 'choke_manifold_volume_m3', surface, src)
     sensor_nodes = np.array([int(np.argmin(np.abs(z - d)))
                              for d in well.annulus_sensor_depths_m])
+    cw = cc = None
+    e_pipe = _extra(well, 'pipe_wall', 'youngs_modulus_pa', 0.0, src)
+    if e_pipe > 0.0:
+        # thin wall (Wylie & Streeter 1993, eq. 1.8.4 with c1 = 1): a bore of
+        # diameter D and wall e strains by dA/A = D dp / (E e); the outer
+        # surface moves with it (thin wall), so the annulus gains what the bore loses
+        th = _extra(well, 'pipe_wall', 'thickness_m', 0.5 * (d_out - d_in), src)
+        th_bha = 0.5 * (bha_od - bha_id)
+        if th <= 0.0:
+            raise ScenarioError(f'{src}: well key pipe_wall.thickness_m must be > 0')
+        face_c = area_d * length * diam_d / (e_pipe * np.where(in_bha, th_bha, th))
+        cw = np.zeros(len(z))
+        cw[:-1] += 0.5 * face_c
+        cw[1:] += 0.5 * face_c
+    e_cas = _extra(well, 'casing', 'youngs_modulus_pa', 0.0, src)
+    if e_cas > 0.0:
+        th_c = _extra(well, 'casing', 'wall_thickness_m', 0.012, src)
+        shoe = _extra(well, 'casing', 'shoe_depth_m', h, src)
+        if th_c <= 0.0:
+            raise ScenarioError(f'{src}: well key casing.wall_thickness_m must be > 0')
+        cased = np.clip((np.minimum(z[1:], shoe) - z[:-1]) / length, 0.0, 1.0)
+        face_c = cased * quarter_pi * d_hole ** 2 * length * d_hole / (e_cas * th_c)
+        cc = np.zeros(len(z))
+        cc[:-1] += 0.5 * face_c
+        cc[1:] += 0.5 * face_c
     grid = Grid(z_m=z, length_m=length, area_d_m2=area_d, diameter_d_m=diam_d,
                 area_a_m2=area_a, diameter_a_m=diam_a, k_d=k_d, k_a=k_a,
-                volume_d_m3=vol_d, volume_a_m3=vol_a, sensor_nodes=sensor_nodes)
+                volume_d_m3=vol_d, volume_a_m3=vol_a, sensor_nodes=sensor_nodes,
+                wall_compliance_m3_pa=cw, casing_compliance_m3_pa=cc)
+    viscosity = _extra(well, 'simulator', 'fluid_viscosity_pa_s',
+                       DEFAULTS['fluid_viscosity_pa_s'], src)
     params = Params(
         density_kg_m3=well.density_kg_m3, bulk_modulus_pa=well.bulk_modulus_pa,
-        viscosity_pa_s=_extra(well, 'simulator', 'fluid_viscosity_pa_s',
-                              DEFAULTS['fluid_viscosity_pa_s'], src),
+        viscosity_pa_s=viscosity,
         roughness_d_m=_extra(well, 'simulator', 'roughness_drillstring_m',
                              DEFAULTS['roughness_drillstring_m'], src),
         roughness_a_m=_extra(well, 'simulator', 'roughness_annulus_m',
@@ -269,7 +306,8 @@ def build_grid(well: Well, max_cell_m: float = 50.0) -> tuple:
         gas_slip_m_s=_extra(well, 'simulator', 'gas_slip_velocity_m_s',
                             DEFAULTS['gas_slip_velocity_m_s'], src),
         temperature_k=_extra(well, 'simulator', 'temperature_k', DEFAULTS['temperature_k'],
-                             src))
+                             src),
+        rheology=parse_rheology(well.extra.get('rheology'), viscosity, src))
     if params.nozzle_area_m2 <= 0.0 or params.choke_cv_max_m2 <= 0.0:
         raise ScenarioError(f'{src}: well keys bit.nozzle_area_m2 and mpd_choke.cv_max_m2 '
                             'must be > 0')
@@ -391,6 +429,11 @@ class WellModel:
         self._q = np.zeros(2 * n)
         self.nozzle_length_m = 0.05
         self.flows = Flows()
+        self._law = LaminarLaw(p.rheology) if p.rheology is not None else None
+        self._slot = np.concatenate([np.zeros(n, bool), np.ones(n, bool)])
+        cw, cc = g.wall_compliance_m3_pa, g.casing_compliance_m3_pa
+        self._cw = cw
+        self._cc = cc
 
     # ----------------------------------------------------------------- helpers
     def choke_cv_m2(self, opening_pct: float) -> float:
@@ -458,8 +501,12 @@ class WellModel:
         q[n:] = st.q_a
         aq = np.abs(q)
         # secant friction coefficients (Darcy-Weisbach + local losses), Pa s/m³
-        fq = friction_factor_times_flow(q, rf, self._area, self._diam, self._rough,
-                                        p.viscosity_pa_s)
+        if self._law is None:
+            fq = friction_factor_times_flow(q, rf, self._area, self._diam, self._rough,
+                                            p.viscosity_pa_s)
+        else:
+            fq = friction_factor_times_flow_rheology(q, rf, self._area, self._diam,
+                                                     self._rough, self._law, self._slot)
         k_loc = self._k_loc.copy()
         k_loc[n:] += fc.k_pack
         c = rf * self._half_inv_a2 * (fq * self._l_over_d + k_loc * (aq + 1e-7))
@@ -495,6 +542,20 @@ class WellModel:
         rhs[1::2] = comp_a * st.p_a
         ab[2, 0::2] = comp_d
         ab[2, 1::2] = comp_a
+        if self._cw is not None:
+            # pipe wall: (C_w/dt) d(p_d - p_a) leaves the bore and enters the annulus
+            cwt = self._cw / dt_s
+            dpw = cwt * (st.p_d - st.p_a)
+            ab[2, 0::2] += cwt
+            ab[2, 1::2] += cwt
+            ab[1, 1::2] -= cwt
+            ab[3, 0::2] -= cwt
+            rhs[0::2] += dpw
+            rhs[1::2] -= dpw
+        if self._cc is not None:
+            cct = self._cc / dt_s
+            ab[2, 1::2] += cct
+            rhs[1::2] += cct * st.p_a
         # drillstring faces k: node 2k -> 2k+2
         ab[2, 0:2 * n:2] += b_d
         ab[2, 2:2 * n + 2:2] += b_d

@@ -11,6 +11,7 @@ from packoff_monitor.sim.physics import (Forcing, open_fraction_for_loss,
                                          restriction_loss_coefficient, WellModel)
 from packoff_monitor.sim.scenario import Scenario
 from packoff_monitor.sim.sensors import add_noise, reference_mask
+from packoff_monitor.well import GRAVITY_M_S2
 from packoff_monitor.sim.truth import MAGNITUDE_UNITS, Truth, TruthIncident
 
 #: Default margin of the formation (fracture) pressure below the nominal
@@ -47,7 +48,15 @@ class SimResult:
 
 
 class _Choke:
-    """Choke opening: a schedule, or a PI controller on the choke pressure."""
+    """Choke opening: a schedule, or a PI controller on the choke or a bottom-hole pressure.
+
+    The controller (an MPD system's automatic choke) is a PI law on the
+    error e = p_meas - setpoint with anti-windup; p_meas is the choke
+    pressure (surface back-pressure control) or the annulus pressure at
+    ``control_depth_m`` (bottom-hole pressure control, as from a PWD sensor
+    or the MPD system's real-time hydraulics model). An optional actuator
+    limit ``max_rate_pct_s`` bounds how fast the choke moves.
+    """
 
     def __init__(self, sc: Scenario, model: WellModel, steps_t_s: np.ndarray):
         self.sc = sc
@@ -55,13 +64,45 @@ class _Choke:
         self.fixed = sc.choke_opening(steps_t_s) if sc.choke_opening is not None else None
         self.integral = 0.0
         self.opening = None
+        ctrl = sc.choke_controller
+        self.node = None
+        if self.fixed is None and ctrl.get('controlled_pressure', 'choke') == 'bottom_hole':
+            depth = ctrl.get('control_depth_m') or sc.well.vertical_depth_m
+            self.node = model.grid.node_of_depth(depth)
+        self.rate = ctrl.get('max_rate_pct_s')
+        self.steady_fn = None    # (j, opening) -> steady State, set by simulate()
 
-    def initial(self, q_out_m3_s: float) -> float:
-        """Return the opening at t = 0 (controller: the one that holds the setpoint)."""
+    def measured(self, state) -> float:
+        """The controlled pressure in ``state``, Pa."""
+        return float(state.p_a[0] if self.node is None else state.p_a[self.node])
+
+    def _opening_for_choke_pressure(self, q_out_m3_s: float, p_c: float) -> float:
+        p = self.model.params
+        dp = p_c - p.choke_downstream_pa
+        if dp <= 0.0:
+            return 100.0
+        cv = q_out_m3_s / math.sqrt(dp / p.density_kg_m3)
+        return min(max(100.0 * cv / p.choke_cv_max_m2, 1.0), 100.0)
+
+    def initial(self, q_out_m3_s: float, j: int = 0) -> float:
+        """Return the opening at step ``j`` (controller: the one that holds the setpoint)."""
         if self.fixed is not None:
-            return float(self.fixed[0])
+            return float(self.fixed[j])
         ctrl = self.sc.choke_controller
         p = self.model.params
+        if self.node is not None:
+            sp = float(self.sc.choke_pressure_setpoint(0.0 if j == 0 else
+                                                       self._t_steps[j]))
+            p_c = sp - p.density_kg_m3 * GRAVITY_M_S2 * float(self.model.grid.z_m[self.node])
+            u = self._opening_for_choke_pressure(q_out_m3_s, p_c)
+            for _ in range(6):    # friction and compressibility: correct p_c on the steady state
+                st = self.steady_fn(j, u)
+                p_c += sp - float(st.p_a[self.node])
+                u = self._opening_for_choke_pressure(q_out_m3_s, p_c)
+            if ctrl['ki_pct_pa_s'] > 0.0:
+                self.integral = (u - ctrl['initial_opening_pct']) / ctrl['ki_pct_pa_s']
+            self.opening = u
+            return u
         dp = float(self.sc.choke_pressure_setpoint(0.0)) - p.choke_downstream_pa
         if dp <= 0.0:
             raise ScenarioError(f"{self.sc.source}: key 'choke.pressure_setpoint_pa' must "
@@ -81,6 +122,12 @@ class _Choke:
         err = choke_pressure_pa - float(self.sc.choke_pressure_setpoint(t_s))
         u = ctrl['initial_opening_pct'] + ctrl['kp_pct_pa'] * err \
             + ctrl['ki_pct_pa_s'] * (self.integral + err * dt_s)
+        if self.rate is not None:
+            lo, hi = self.opening - self.rate * dt_s, self.opening + self.rate * dt_s
+            if lo < u < hi and 1.0 < u < 100.0:
+                self.integral += err * dt_s
+            self.opening = min(max(u, lo, 1.0), hi, 100.0)
+            return self.opening
         if 1.0 < u < 100.0:
             self.integral += err * dt_s
         self.opening = min(max(u, 1.0), 100.0)
@@ -118,11 +165,14 @@ def simulate(scenario: Scenario) -> SimResult:
     pump = sc.pump_flow(t_all)
     bpp = sc.backpressure_pump_flow(t_all)
     choke = _Choke(sc, model, t_all)
+    choke._t_steps = t_all
     zero_k = np.zeros(grid.n_faces)
 
     def base(j, u_pct):
         return Forcing(float(pump[j]), float(bpp[j]), u_pct, par.nozzle_area_m2,
                        zero_k.copy(), [], [])
+
+    choke.steady_fn = lambda j, u_pct: model.steady(base(j, u_pct))
 
     # fault-free steady state at t = 0
     u0 = choke.initial(float(pump[0] + bpp[0]))
@@ -140,9 +190,13 @@ def simulate(scenario: Scenario) -> SimResult:
         eff = {'inc': inc, 'env': env}
         nominal = None
         if inc.type != 'bit_nozzle_plugging':
-            nominal = model.steady(base(j0, choke.initial(float(pump[j0] + bpp[j0]))
-                                        if choke.fixed is None else float(choke.fixed[j0])),
-                                   state)
+            if choke.fixed is not None:
+                u_nom = float(choke.fixed[j0])
+            elif choke.node is None:
+                u_nom = choke.initial(float(pump[j0] + bpp[j0]))
+            else:
+                u_nom = choke.initial(float(pump[j0] + bpp[j0]), j0)
+            nominal = model.steady(base(j0, u_nom), state)
         if inc.type == 'pack_off':
             face = grid.face_of_depth(inc.depth_m)
             if 'pressure_drop_pa' in mag:
@@ -236,7 +290,8 @@ def simulate(scenario: Scenario) -> SimResult:
                 fc.gas = (eff['j'] * eff['env'][j], eff['p_res'])
         return fc
 
-    u = choke.at(0, 0.0, float(state.p_a[0]), dt_s) if choke.fixed is None else choke.fixed[0]
+    u = choke.at(0, 0.0, choke.measured(state), dt_s) if choke.fixed is None \
+        else choke.fixed[0]
     fc = forcing(0, float(u))
     model.step(state, fc, 1e-3)   # fills the side flows; state stays steady
     record(0, float(u), fc, model.flows.choke_m3_s)
@@ -244,7 +299,7 @@ def simulate(scenario: Scenario) -> SimResult:
     for k in range(1, n_samples):
         for _ in range(sc.substeps):
             j += 1
-            u = choke.at(j, t_all[j], float(state.p_a[0]), dt_s)
+            u = choke.at(j, t_all[j], choke.measured(state), dt_s)
             fc = forcing(j, u)
             model.step(state, fc, dt_s)
         record(k, u, fc, model.flows.choke_m3_s)

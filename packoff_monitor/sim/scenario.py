@@ -384,7 +384,8 @@ def scenario_from_dict(raw: Any, source: str = '<memory>', base_dir: Any = '.',
     if not isinstance(choke, Mapping):
         raise ScenarioError(f"{source}: key 'choke' must be a mapping")
     bad = set(choke) - {'opening_pct', 'pressure_setpoint_pa', 'kp_pct_pa', 'ki_pct_pa_s',
-                        'initial_opening_pct'}
+                        'initial_opening_pct', 'controlled_pressure', 'control_depth_m',
+                        'max_rate_pct_s'}
     if bad:
         raise ScenarioError(f"{source}: key 'choke' has unknown key(s) {sorted(bad)}")
     has_open = 'opening_pct' in choke
@@ -409,6 +410,18 @@ def scenario_from_dict(raw: Any, source: str = '<memory>', base_dir: Any = '.',
             'initial_opening_pct': _num(choke, 'initial_opening_pct', source, default=50.0,
                                         low=0.0, high=100.0, low_open=True,
                                         where='choke.')}
+    if 'controlled_pressure' in choke:
+        if has_open or choke['controlled_pressure'] not in ('choke', 'bottom_hole'):
+            raise ScenarioError(f"{source}: key 'choke.controlled_pressure' must be 'choke' "
+                                "or 'bottom_hole', with 'pressure_setpoint_pa'")
+        ctrl['controlled_pressure'] = choke['controlled_pressure']
+    if 'control_depth_m' in choke:
+        ctrl['control_depth_m'] = _num(choke, 'control_depth_m', source, low=0.0,
+                                       high=well.vertical_depth_m, low_open=True,
+                                       where='choke.')
+    if 'max_rate_pct_s' in choke:
+        ctrl['max_rate_pct_s'] = _num(choke, 'max_rate_pct_s', source, low=0.0,
+                                      low_open=True, where='choke.')
     numerics = raw.get('numerics', {}) or {}
     if not isinstance(numerics, Mapping) or set(numerics) - {'max_cell_m', 'substeps'}:
         raise ScenarioError(f"{source}: key 'numerics' may hold only 'max_cell_m', "
