@@ -56,6 +56,19 @@ class _Choke:
     ``control_depth_m`` (bottom-hole pressure control, as from a PWD sensor
     or the MPD system's real-time hydraulics model). An optional actuator
     limit ``max_rate_pct_s`` bounds how fast the choke moves.
+
+    ``law: opening_pi`` (default) is the PI law on the opening,
+    u = u_0 + k_p e + k_i int(e). ``law: model_based`` is the feedback
+    linearisation MPD systems use (Godhavn et al., SPE 2011; Kaasa et al.,
+    SPE Drill. & Compl. 2012): a PI law sets a choke pressure reference,
+    p_ref = b - k_p e - k_i int(e) (b = the set point for choke control,
+    the measured choke pressure for bottom-hole control; gains
+    dimensionless and 1/s), and the choke equation is inverted with the
+    flow into the well (pump + back-pressure pump, the feed-forward MPD
+    systems use), u = 100 q_in / (Cv_max sqrt((p_ref - p_c,0) / rho)), so the
+    loop gain does not change with the flow and the opening. (Inverting with
+    the measured choke flow instead closes a second, positive loop through
+    the choke and limit-cycles.)
     """
 
     def __init__(self, sc: Scenario, model: WellModel, steps_t_s: np.ndarray):
@@ -70,6 +83,8 @@ class _Choke:
             depth = ctrl.get('control_depth_m') or sc.well.vertical_depth_m
             self.node = model.grid.node_of_depth(depth)
         self.rate = ctrl.get('max_rate_pct_s')
+        self.law = ctrl.get('law', 'opening_pi')
+        self.state = None        # the model state (model_based law), set by simulate()
         self.steady_fn = None    # (j, opening) -> steady State, set by simulate()
 
     def measured(self, state) -> float:
@@ -88,6 +103,8 @@ class _Choke:
         """Return the opening at step ``j`` (controller: the one that holds the setpoint)."""
         if self.fixed is not None:
             return float(self.fixed[j])
+        if self.law == 'model_based':
+            return self._initial_model_based(q_out_m3_s, j)
         ctrl = self.sc.choke_controller
         p = self.model.params
         if self.node is not None:
@@ -114,10 +131,56 @@ class _Choke:
         self.opening = u
         return u
 
+    def _initial_model_based(self, q_out_m3_s: float, j: int) -> float:
+        p = self.model.params
+        ctrl = self.sc.choke_controller
+        sp = float(self.sc.choke_pressure_setpoint(0.0 if j == 0 else self._t_steps[j]))
+        if self.node is None:
+            p_c = sp
+        else:
+            p_c = sp - p.density_kg_m3 * GRAVITY_M_S2 * float(
+                self.model.grid.z_m[self.node])
+        u = self._opening_for_choke_pressure(q_out_m3_s, p_c)
+        for _ in range(6 if self.node is not None else 3):
+            st = self.steady_fn(j, u)
+            if self.node is None:
+                p_c += sp - float(st.p_a[0])
+            else:
+                p_c += sp - float(st.p_a[self.node])
+            u = self._opening_for_choke_pressure(q_out_m3_s, p_c)
+        # the integral that makes the reference equal the holding choke pressure
+        base = sp if self.node is None else p_c
+        self.integral = (base - p_c) / ctrl['ki_1_s'] if ctrl['ki_1_s'] > 0.0 else 0.0
+        self.opening = u
+        return u
+
+    def _at_model_based(self, j: int, t_s: float, measured_pa: float, dt_s: float) -> float:
+        ctrl = self.sc.choke_controller
+        p = self.model.params
+        sp = float(self.sc.choke_pressure_setpoint(t_s))
+        err = measured_pa - sp
+        p_c = float(self.state.p_a[0])
+        base = sp if self.node is None else p_c
+        integral = self.integral + err * dt_s
+        p_ref = base - ctrl['kp'] * err - ctrl['ki_1_s'] * integral
+        q_c = max(float(self.q_in[j]), 0.0)
+        dp = max(p_ref - p.choke_downstream_pa, 1.0e4)
+        u = 100.0 * q_c / (p.choke_cv_max_m2 * math.sqrt(dp / p.density_kg_m3))
+        lo, hi = 1.0, 100.0
+        if self.rate is not None:
+            lo = max(lo, self.opening - self.rate * dt_s)
+            hi = min(hi, self.opening + self.rate * dt_s)
+        if lo < u < hi:
+            self.integral = integral
+        self.opening = min(max(u, lo), hi)
+        return self.opening
+
     def at(self, j: int, t_s: float, choke_pressure_pa: float, dt_s: float) -> float:
-        """Return the opening for step ``j`` at ``t_s`` given the latest choke pressure."""
+        """Return the opening for step ``j`` at ``t_s`` given the latest controlled pressure."""
         if self.fixed is not None:
             return float(self.fixed[j])
+        if self.law == 'model_based':
+            return self._at_model_based(j, t_s, choke_pressure_pa, dt_s)
         ctrl = self.sc.choke_controller
         err = choke_pressure_pa - float(self.sc.choke_pressure_setpoint(t_s))
         u = ctrl['initial_opening_pct'] + ctrl['kp_pct_pa'] * err \
@@ -290,6 +353,8 @@ def simulate(scenario: Scenario) -> SimResult:
                 fc.gas = (eff['j'] * eff['env'][j], eff['p_res'])
         return fc
 
+    choke.state = state
+    choke.q_in = pump + bpp
     u = choke.at(0, 0.0, choke.measured(state), dt_s) if choke.fixed is None \
         else choke.fixed[0]
     fc = forcing(0, float(u))

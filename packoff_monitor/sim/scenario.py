@@ -385,7 +385,7 @@ def scenario_from_dict(raw: Any, source: str = '<memory>', base_dir: Any = '.',
         raise ScenarioError(f"{source}: key 'choke' must be a mapping")
     bad = set(choke) - {'opening_pct', 'pressure_setpoint_pa', 'kp_pct_pa', 'ki_pct_pa_s',
                         'initial_opening_pct', 'controlled_pressure', 'control_depth_m',
-                        'max_rate_pct_s'}
+                        'max_rate_pct_s', 'law', 'kp', 'ki_1_s'}
     if bad:
         raise ScenarioError(f"{source}: key 'choke' has unknown key(s) {sorted(bad)}")
     has_open = 'opening_pct' in choke
@@ -419,6 +419,13 @@ def scenario_from_dict(raw: Any, source: str = '<memory>', base_dir: Any = '.',
         ctrl['control_depth_m'] = _num(choke, 'control_depth_m', source, low=0.0,
                                        high=well.vertical_depth_m, low_open=True,
                                        where='choke.')
+    if 'law' in choke:
+        if has_open or choke['law'] not in ('opening_pi', 'model_based'):
+            raise ScenarioError(f"{source}: key 'choke.law' must be 'opening_pi' or "
+                                "'model_based', with 'pressure_setpoint_pa'")
+        ctrl['law'] = choke['law']
+    ctrl['kp'] = _num(choke, 'kp', source, default=0.4, low=0.0, where='choke.')
+    ctrl['ki_1_s'] = _num(choke, 'ki_1_s', source, default=0.05, low=0.0, where='choke.')
     if 'max_rate_pct_s' in choke:
         ctrl['max_rate_pct_s'] = _num(choke, 'max_rate_pct_s', source, low=0.0,
                                       low_open=True, where='choke.')
