@@ -2,6 +2,13 @@
 
 Run: ``python bench/evaluate.py [--quick] [--out docs/] [--jobs N]``.
 
+``--suite random --seeds dev|test`` runs the random suite of
+:mod:`packoff_testbed.random_suite` instead (drawn wells, operations with
+MPD choke control, incidents; ``--wells``, ``--nominal-hours``,
+``--incident-runs`` and ``--incidents-per-run`` make it smaller) through the
+same runner and scoring, prints the headline per method and writes
+``OUT/evaluation_random_<seeds>.md``. The test seeds are for reporting only.
+
 Simulates the suite of :mod:`packoff_monitor.evaluation` in memory (no bags),
 diagnoses every run with the product (observer + GLRT, Weibull thresholds)
 and with three baselines on the same data, and writes ``OUT/evaluation.md``
@@ -467,6 +474,83 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
     path.write_text('\n'.join(L) + '\n', encoding='utf-8')
 
 
+def run_random(args) -> int:
+    """Run the random suite (``--suite random``); print and write its headline."""
+    from packoff_testbed import random_suite as rs
+    t0 = time.perf_counter()
+
+    def say(line):
+        print(f'[{time.perf_counter() - t0:7.1f} s] {line}', flush=True)
+
+    seeds = rs.SEED_SETS[args.seeds][:args.wells]
+    kw = {}
+    if args.nominal_hours is not None:
+        kw['nominal_hours'] = args.nominal_hours
+    if args.incident_runs is not None:
+        kw['incident_runs'] = args.incident_runs
+    if args.incidents_per_run is not None:
+        kw['incidents_per_run'] = args.incidents_per_run
+    drawn = rs.build_random_suite(seeds, **kw)
+    for rw in drawn.wells.values():
+        say(rs.describe_well(rw))
+    suite = rs.evaluate_random_suite(drawn, jobs=args.jobs, progress=say)
+    wall_s = time.perf_counter() - t0
+    if args.save:
+        with open(args.save, 'wb') as f:
+            pickle.dump((suite, drawn), f)
+    summary = ev.summarize(suite)
+    cmd = ' '.join(['python bench/evaluate.py --suite random', f'--seeds {args.seeds}'] + [
+        f'--{k.replace("_", "-")} {v}' for k, v in (
+            ('wells', args.wells), ('nominal_hours', args.nominal_hours),
+            ('incident_runs', args.incident_runs),
+            ('incidents_per_run', args.incidents_per_run), ('jobs', args.jobs))
+        if v is not None and not (k == 'jobs' and v == 1)])
+    lines = [f'# Random suite, {args.seeds} seeds {", ".join(map(str, seeds))}', '',
+             f'`{cmd}`: {wall_s / 60.0:.1f} min wall, commit '
+             f'`{_git("rev-parse", "--short", "HEAD")}`.',
+             '', '## Wells', ''] + [f'- {rs.describe_well(rw)}' for rw in drawn.wells.values()]
+    lines += ['', '## Headline', '', '| method | detected | pack-offs detected | isolation | '
+              'segment | median pack-off delay | nominal h | false alarms (nominal) | '
+              'false alarms in incident runs |', '|---|---|---|---|---|---|---|---|---|']
+    for m in ev.METHODS:
+        s = summary[m]
+        lines.append(f'| {ev.METHOD_NAMES[m]} | {s["detected"]}/{s["n_incidents"]} | '
+                     f'{s["packoffs_detected"]}/{s["packoffs"]} | {_pct(s["isolation_accuracy"])} '
+                     f'| {_pct(s["segment_accuracy"])} | {_sec(s["median_delay_s"])} | '
+                     f'{s["nominal_h"]:.1f} | {s["nominal_alarms"]} | '
+                     f'{s["incident_run_false_alarms"]} |')
+    lines += ['', '## By incident type (the product)', '', '| incident | detected | masked | '
+              'isolated as its type | median delay |', '|---|---|---|---|---|']
+    oc = [o for o in suite.outcomes if o.method == 'glrt']
+    for kind in ('pack_off', 'lost_circulation', 'drillstring_washout', 'gas_influx',
+                 'bit_nozzle_plugging'):
+        k = [o for o in oc if o.incident == kind]
+        d = [o for o in k if o.detected]
+        iso = [o for o in d if o.isolated]
+        med = float(np.median([o.delay_s for o in d])) if d else math.nan
+        lines.append(f'| {kind} | {len(d)}/{len(k)} | {sum(o.masked for o in k)} | '
+                     f'{len(iso)}/{len(d)} | {_sec(med)} |')
+    lines += ['', '## Runs (the product)', '', '| run | hours | incidents | detected | '
+              'false alarms |', '|---|---|---|---|---|']
+    for r in suite.runs:
+        k = [o for o in oc if o.run == r.spec.name]
+        fa = (len(r.alarms['glrt']) if r.spec.kind == 'nominal'
+              else ev.false_alarms_in_incident_run(r, 'glrt'))
+        lines.append(f'| {r.spec.name} | {r.duration_s / 3600.0:.2f} | {len(k)} | '
+                     f'{sum(o.detected for o in k)} | {fa} |')
+    args.out.mkdir(parents=True, exist_ok=True)
+    out = args.out / f'evaluation_random_{args.seeds}.md'
+    out.write_text('\n'.join(lines) + '\n')
+    for m in ev.METHODS:
+        s = summary[m]
+        say(f'{m}: detected {s["detected"]}/{s["n_incidents"]}, isolation '
+            f'{s["isolation_accuracy"]}, nominal alarms {s["nominal_alarms"]} in '
+            f'{s["nominal_h"]:.1f} h, incident-run false alarms '
+            f'{s["incident_run_false_alarms"]}')
+    say(f'wrote {out}')
+    return 0
+
+
 def main(argv=None) -> int:
     """Run the suite and write the report and the figure."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -478,7 +562,17 @@ def main(argv=None) -> int:
     parser.add_argument('--save', type=Path, help='also pickle the results here')
     parser.add_argument('--load', type=Path,
                         help='rewrite the report from results pickled by --save')
+    parser.add_argument('--suite', choices=('hand', 'random'), default='hand',
+                        help='hand-placed suite (default) or the random suite')
+    parser.add_argument('--seeds', choices=('dev', 'test'), default='dev',
+                        help='random suite: seed set (test: report only)')
+    parser.add_argument('--wells', type=int, help='random suite: first N wells of the set')
+    parser.add_argument('--nominal-hours', type=float, help='random suite: hours per well')
+    parser.add_argument('--incident-runs', type=int, help='random suite: runs per well')
+    parser.add_argument('--incidents-per-run', type=int, help='random suite: per run')
     args = parser.parse_args(argv)
+    if args.suite == 'random':
+        return run_random(args)
     t0 = time.perf_counter()
 
     def say(line):

@@ -576,3 +576,60 @@ def describe_well(rw: RandomWell) -> str:
             f"{1e3 * r['simulator']['fluid_viscosity_pa_s']:.1f} mPa·s, "
             f"τ_y {tau:.1f} Pa, {rw.nominal_flow_l_min:.0f} L/min, choke {rw.control}, "
             f"noise {rw.noise:g}, p_p {rw.nominal['p_p'] / 1e5:.0f} bar")
+
+
+def _calibrate_job(rw):
+    return rw.key, calibrate(rw)
+
+
+def _run_job(args):
+    from packoff_testbed.evaluation import evaluate_run
+    spec, well, model = args
+    return evaluate_run(spec, well, model)
+
+
+def evaluate_random_suite(suite: RandomSuite, *, jobs: int = 1, progress=None):
+    """Calibrate each drawn well on its sweep, then run every run through the product.
+
+    Uses :func:`packoff_testbed.evaluation.evaluate_run` and ``score_suite``
+    unchanged (the same scoring as the hand-placed suite). Returns the
+    :class:`packoff_testbed.evaluation.SuiteResult`.
+    """
+    import time
+    from packoff_testbed.evaluation import score_suite
+    say = progress or (lambda s: None)
+    rws = list(suite.wells.values())
+    tc = time.perf_counter()
+    models = {}
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for key, model in pool.map(_calibrate_job, rws):
+                models[key] = model
+                say(f'calibrated {key}')
+    else:
+        for rw in rws:
+            models[rw.key] = calibrate(rw)
+            say(f'calibrated {rw.key}')
+    cal_s = time.perf_counter() - tc
+    wells = suite.well_objects()
+    work = [(s, wells[s.well_key], models[s.well_key]) for s in suite.specs]
+    order = {s.name: i for i, s in enumerate(suite.specs)}
+    results = []
+
+    def done(r):
+        results.append(r)
+        say(f'{r.spec.name}: {r.duration_s / 3600.0:.2f} h, glrt alarms '
+            f'{len(r.alarms["glrt"])}, CPU sim {r.timing_s["simulate"]:.0f} s')
+
+    if jobs > 1:
+        from concurrent.futures import as_completed, ProcessPoolExecutor
+        work.sort(key=lambda w: -w[0].raw['duration_s'])
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for f in as_completed([pool.submit(_run_job, w) for w in work]):
+                done(f.result())
+    else:
+        for w in work:
+            done(_run_job(w))
+    results.sort(key=lambda r: order[r.spec.name])
+    return score_suite(results, cal_s)
