@@ -287,8 +287,8 @@ def calibration_raw(rw: RandomWell) -> dict:
             'noise': {'relative_std': rw.noise}, 'numerics': {'max_cell_m': max_cell_m(rw)},
             'pump_flow_l_min': {'steps': steps, 'ramp_s': 10.0},
             'backpressure_pump_flow_l_min': 0.0,
-            'choke': {'steps': [[0, 50], [t_c, 40], [t_c + 120, 60], [t_c + 240, 50]],
-                      'ramp_s': 5.0}}
+            'choke': {'opening_pct': {'steps': [[0, 50], [t_c, 40], [t_c + 120, 60],
+                                                [t_c + 240, 50]], 'ramp_s': 5.0}}}
 
 
 def calibrate(rw: RandomWell) -> HydraulicsModel:
