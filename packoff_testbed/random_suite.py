@@ -143,7 +143,7 @@ class RandomWell:
 
     @property
     def well(self) -> Well:
-        """The :class:`Well`."""
+        """Return the :class:`Well`."""
         return well_from_dict(self.raw, source=f'random well {self.key}')
 
     @property
@@ -271,7 +271,7 @@ def draw_well(rng: np.random.Generator, key: str = 'random', seed: int = 0) -> R
 
 
 def calibration_raw(rw: RandomWell) -> dict:
-    """The fault-free flow sweep of a drawn well: nine levels over :data:`SWEEP_RANGE`.
+    """Return the fault-free flow sweep of a drawn well: nine levels over :data:`SWEEP_RANGE`.
 
     Levels of 300 s (360 s below 3500 m, where the mud column settles more
     slowly) with 10 s ramps, then the choke at 40, 60 and 50 % at the
@@ -347,7 +347,7 @@ class _Plan:
         return t + dur
 
     def change(self, rng, t):
-        """One operational change (rate, choke or set point) starting at ``t``."""
+        """Make an operational change (rate, choke or set point) starting at ``t``."""
         if rng.uniform() < 0.5:
             return self.rate_change(rng, t)
         if self.rw.control == 'fixed':
@@ -574,7 +574,7 @@ def describe_well(rw: RandomWell) -> str:
             f"N_a = {len(r['annulus_sensor_depths_m'])}, "
             f"{r['fluid']['density_kg_m3']:.0f} kg/m³ {mud} "
             f"{1e3 * r['simulator']['fluid_viscosity_pa_s']:.1f} mPa·s, "
-            f"τ_y {tau:.1f} Pa, {rw.nominal_flow_l_min:.0f} L/min, choke {rw.control}, "
+            f'τ_y {tau:.1f} Pa, {rw.nominal_flow_l_min:.0f} L/min, choke {rw.control}, '
             f"noise {rw.noise:g}, p_p {rw.nominal['p_p'] / 1e5:.0f} bar")
 
 

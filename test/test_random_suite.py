@@ -129,9 +129,9 @@ def test_operations_cover_the_ranges(dev_suite):
 
 def test_incidents_cover_the_ranges(dev_suite):
     inc = [(s, i) for s in dev_suite.specs for i in s.raw['incidents']]
-    assert {i['type'] for _, i in inc} == {'pack_off', 'lost_circulation',
-                                          'drillstring_washout', 'gas_influx',
-                                          'bit_nozzle_plugging'}
+    kinds = {'pack_off', 'lost_circulation', 'drillstring_washout', 'gas_influx',
+             'bit_nozzle_plugging'}
+    assert {i['type'] for _, i in inc} == kinds
     ramps = [i['ramp_s'] for _, i in inc]
     assert min(ramps) < 5.0 and 600.0 < max(ramps) <= 900.0
     drops = [i['pressure_drop_pa'] for _, i in inc if i['type'] == 'pack_off']

@@ -11,8 +11,8 @@ from packoff_monitor.sim.physics import (Forcing, open_fraction_for_loss,
                                          restriction_loss_coefficient, WellModel)
 from packoff_monitor.sim.scenario import Scenario
 from packoff_monitor.sim.sensors import add_noise, reference_mask
-from packoff_monitor.well import GRAVITY_M_S2
 from packoff_monitor.sim.truth import MAGNITUDE_UNITS, Truth, TruthIncident
+from packoff_monitor.well import GRAVITY_M_S2
 
 #: Default margin of the formation (fracture) pressure below the nominal
 #: annulus pressure at a lost-circulation depth, Pa.
@@ -88,7 +88,7 @@ class _Choke:
         self.steady_fn = None    # (j, opening) -> steady State, set by simulate()
 
     def measured(self, state) -> float:
-        """The controlled pressure in ``state``, Pa."""
+        """Return the controlled pressure in ``state``, Pa."""
         return float(state.p_a[0] if self.node is None else state.p_a[self.node])
 
     def _opening_for_choke_pressure(self, q_out_m3_s: float, p_c: float) -> float:
