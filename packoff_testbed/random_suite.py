@@ -347,7 +347,7 @@ class _Plan:
         return t + dur
 
     def change(self, rng, t):
-        """Make an operational change (rate, choke or set point) starting at ``t``."""
+        """Make one operational move starting at ``t``: the rate, the choke or the set point."""
         if rng.uniform() < 0.5:
             return self.rate_change(rng, t)
         if self.rw.control == 'fixed':
