@@ -33,7 +33,8 @@ def m3_s(flow_l_min: float) -> float:
 
 
 def incident_message(incident: str, *, confirmed: bool, segment=None, top_m=None,
-                     bottom_m=None, magnitude_pa=None, last_segment=None) -> str:
+                     bottom_m=None, magnitude_pa=None, last_segment=None,
+                     detected: bool = False) -> str:
     """One line for the driller, e.g. ``PACK-OFF in annulus segment 2 (1980-1230 m), +2.9 bar``.
 
     Parameters
@@ -51,9 +52,12 @@ def incident_message(incident: str, *, confirmed: bool, segment=None, top_m=None
     last_segment : int or None
         With an annulus sensor out of use, the shallowest segment merged
         with ``segment`` (``segments 2-3``).
+    detected : bool
+        A change is detected (a warning); with ``incident`` ``'none'`` it is
+        not yet plausible as any one incident, and the line names none.
     """
     if incident == 'none':
-        return 'No incident'
+        return 'Change detected, type not yet clear' if detected else 'No incident'
     name = INCIDENT_NAMES.get(incident, incident.upper())
     text = name if confirmed else f'Change detected, looks like {name}'
     if segment is not None:

@@ -195,13 +195,13 @@ def test_observer_run_then_update(model, bag):
 def _detector_state(det):
     """Return the detector's memory as comparable plain values."""
     g_d, g_i = det._glrt_d, det._glrt_i
-    return {'run': det._run, 'onset': det._onset, 'counts': dict(det._counts),
-            'seg_counts': dict(det._seg_counts), 'active': det._active, 'quiet': det._quiet,
-            'holding': det._holding, 'hold_until': det._hold_until, 'raw_i': det._raw_i,
-            'raw_n': det._raw_n, 'mean_i': det._mean_i, 'dev_i': det._dev_i,
-            'dev_n': det._dev_n, 'glrt': (g_d._i, g_d._n, g_i._i, g_i._n),
-            'corr_q': det._corr_q, 'q_level': det._q_level, 'mag': det._mag,
-            'plausible': det._last_plausible,
+    c, h, r = det._confirm, det._holds, det._ref_state
+    return {'run': c.run, 'onset': c.onset_s, 'counts': dict(c.counts),
+            'seg_counts': dict(c.seg_counts), 'active': c.active, 'quiet': c.quiet,
+            'restore': c.restore_pending, 'holding': h.holding, 'hold_until': h.hold_until_s,
+            'raw_n': h.n_raw, 'mean_n': h.n_means, 'dev_n': det._dev.count,
+            'glrt': (g_d._i, g_d._n, g_i._i, g_i._n),
+            'corr_q': r.corr_q_m3_s, 'q_level': r.q_level_m3_s, 'mag': det._mag,
             'last': (det._last.level, det._last.incident, det._last.segment,
                      det._last.onset_s, det._last.holding) if det._last else None}
 
@@ -213,14 +213,15 @@ def _same_state(a, b):
     assert sa == sb
     np.testing.assert_allclose(a._glrt_d._sum, b._glrt_d._sum, rtol=RTOL)
     np.testing.assert_allclose(a._glrt_i._buf, b._glrt_i._buf, rtol=RTOL)
-    np.testing.assert_allclose(a._dev_ring, b._dev_ring, rtol=RTOL, atol=1e-12)
-    np.testing.assert_array_equal(np.array(a._raw_ring), np.array(b._raw_ring))
-    ma = [m for m in a._mean_ring if m is not None]
-    mb = [m for m in b._mean_ring if m is not None]
-    np.testing.assert_array_equal(np.array(ma), np.array(mb))
-    assert (a._pre_dev is None) == (b._pre_dev is None)
-    if a._pre_dev is not None:
-        np.testing.assert_allclose(a._pre_dev, b._pre_dev, rtol=RTOL, atol=1e-12)
+    np.testing.assert_allclose(a._dev.rows, b._dev.rows, rtol=RTOL, atol=1e-12)
+    np.testing.assert_array_equal(a._holds.raw, b._holds.raw)
+    np.testing.assert_array_equal(a._holds.means, b._holds.means)
+    np.testing.assert_array_equal(a._holds.raw_sum, b._holds.raw_sum)
+    pa, pb = a._dev.pre_change, b._dev.pre_change
+    assert (pa is None) == (pb is None)
+    if pa is not None:
+        np.testing.assert_allclose(pa, pb, rtol=RTOL, atol=1e-12)
+    np.testing.assert_array_equal(a._ref_state.offset_d, b._ref_state.offset_d)
 
 
 def test_detector_run_equals_update_on_simulated_bag(model, bag):

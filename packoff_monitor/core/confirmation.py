@@ -1,0 +1,208 @@
+"""The alarm state machine: run counting, raise, revision of type and segment, clear, restore.
+
+One step function, :meth:`Confirmation.step`, run by the detector's streaming
+path on every sample and by its batch path on every sample where something
+can happen (:attr:`Confirmation.at_rest` says when a sample can be skipped:
+no alarm, no run, no restore pending, and the sample neither above threshold
+nor outside a hold - then the step would change nothing and say ``ok``).
+
+Confirmation and clearing: ``confirm_samples`` consecutive samples above
+threshold outside a hold raise the alarm (the paper's 100 samples = 10 s);
+``clear_samples`` samples with both g below ``clear_fraction`` h clear it
+(hysteresis, not in the paper; samples between that level and h pause the
+count, samples above h restart it). The incident raised is the majority of
+the *plausible* isolations over the run (samples where no incident is
+plausible do not vote; if none voted, the current sample's best score is
+taken). While the alarm is active and the run continues, the type is revised
+to the run's majority once that has more than 2 × ``confirm_samples`` votes,
+and a pack-off's segment to the majority segment; the ``raised`` event keeps
+the type at confirmation. Before confirmation the warning names the
+majority of the run's plausible isolations, or no type at all while none is
+plausible yet (the onset of a change fits no incident's pattern reliably).
+"""
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class Alarm:
+    """An alarm raised (or restored): incident, 1-based segment (pack-off only), onset, s."""
+
+    incident: str
+    segment: object
+    onset_s: object
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """What the state machine says at one sample.
+
+    Attributes
+    ----------
+    level : str
+        ``'ok'``, ``'warn'`` (change detected, not confirmed) or ``'error'`` (confirmed).
+    incident : str
+        ``'none'`` or one of :data:`~packoff_monitor.core.detector_config.INCIDENTS`.
+    segment : int or None
+        1-based segment of a pack-off.
+    onset_s : float or None
+        First sample of the run behind the verdict, s.
+    event : str or None
+        ``'raised'`` or ``'cleared'`` on the sample where that happens.
+    restored : bool
+        A warning for an alarm restored from the event log, not yet re-checked.
+    """
+
+    level: str
+    incident: str
+    segment: object = None
+    onset_s: object = None
+    event: object = None
+    restored: bool = False
+
+
+#: The verdict of a sample where nothing happens.
+AT_REST = Verdict('ok', 'none')
+
+
+def _majority(counts: dict):
+    return max(counts, key=counts.get)
+
+
+class Confirmation:
+    """The alarm state machine (see the module docstring).
+
+    Parameters
+    ----------
+    confirm_samples, clear_samples : int
+        :class:`DetectorConfig` ``confirm_samples`` and ``clear_samples``.
+    """
+
+    __slots__ = ('confirm', 'clear', 'run', 'onset_s', 'counts', 'seg_counts', 'active',
+                 'quiet', 'restore_pending')
+
+    def __init__(self, confirm_samples: int, clear_samples: int):
+        self.confirm = int(confirm_samples)
+        self.clear = int(clear_samples)
+        self.run = 0                  # consecutive samples above outside a hold
+        self.onset_s = None           # first sample of the run
+        self.counts = {}              # incident -> plausible isolations in the run
+        self.seg_counts = {}          # segment -> plausible pack-off localizations
+        self.active = None            # Alarm or None
+        self.quiet = 0                # samples below the clearing level
+        self.restore_pending = None   # Alarm restored from the event log, not re-checked
+
+    @property
+    def at_rest(self) -> bool:
+        """Tell whether a sample not above threshold outside a hold can be skipped."""
+        return self.active is None and self.run == 0 and self.restore_pending is None
+
+    def restore(self, alarm: Alarm) -> None:
+        """Resume ``alarm``, active when a previous detector process stopped.
+
+        Until the first sample with a full window outside a hold the verdict
+        is ``warn`` for it (``restored``); on that sample the alarm is
+        re-raised at once if g is above h (no further confirmation: it was
+        confirmed before the restart), or cleared if not. Either way an event
+        is emitted, so that the durable log stays consistent.
+        """
+        self.restore_pending = alarm
+
+    def relocate(self, deepest) -> None:
+        """Sensors in use changed: drop the location votes, move the alarm to its group.
+
+        ``deepest`` maps a segment to the deepest of its merged group
+        (:attr:`packoff_monitor.core.segments.SegmentTopology.deepest`).
+        """
+        self.seg_counts = {}
+        act = self.active
+        if act is not None and act.segment is not None:
+            self.active = Alarm(act.incident, int(deepest[act.segment]), act.onset_s)
+
+    def step(self, t_s: float, above: bool, low: bool, holding: bool, changing: bool,
+             hold_end: bool, full: bool, incident: str, plausible: bool,
+             segment) -> Verdict:
+        """Advance by one sample.
+
+        Parameters
+        ----------
+        t_s : float
+            Time of the sample, s.
+        above, low : bool
+            g above its threshold / both g below the clearing level.
+        holding, changing, hold_end : bool
+            :class:`packoff_monitor.core.holds.Holds` of the sample.
+        full : bool
+            The GLRT window of Θ_D is full.
+        incident, plausible : str, bool
+            The sample's isolation (meaningful when above outside a hold).
+        segment : int or None
+            The sample's localization (meaningful for a pack-off).
+        """
+        if changing:
+            self.run = 0            # a run that began with the move does not count
+        if hold_end:
+            self.run = 0
+            self.counts, self.seg_counts = {}, {}
+        res = self.restore_pending
+        if res is not None and self.active is None:
+            if not full or holding:
+                return Verdict('warn', res.incident, res.segment, res.onset_s, restored=True)
+            self.restore_pending = None
+            if above:
+                self.active = res
+                self.quiet = 0
+                self.run = self.confirm
+                return Verdict('error', res.incident, res.segment, res.onset_s, 'raised')
+            return Verdict('ok', res.incident, res.segment, res.onset_s, 'cleared')
+        now_inc, now_seg = 'none', None
+        if above and not holding:
+            if self.run == 0:
+                self.onset_s = t_s
+                self.counts, self.seg_counts = {}, {}
+            self.run += 1
+            now_inc = incident
+            if plausible:
+                self.counts[incident] = self.counts.get(incident, 0) + 1
+            if incident == 'pack_off':
+                now_seg = segment
+                if plausible:
+                    self.seg_counts[segment] = self.seg_counts.get(segment, 0) + 1
+        elif not above:
+            self.run = 0
+        act = self.active
+        if act is None:
+            if self.run >= self.confirm:
+                inc = _majority(self.counts) if self.counts else now_inc
+                seg = None
+                if inc == 'pack_off':
+                    seg = _majority(self.seg_counts) if self.seg_counts else now_seg
+                self.active = Alarm(inc, seg, self.onset_s)
+                self.quiet = 0
+                return Verdict('error', inc, seg, self.onset_s, 'raised')
+            if self.run > 0:
+                if not self.counts:
+                    return Verdict('warn', 'none', None, self.onset_s)
+                inc = _majority(self.counts)
+                seg = None
+                if inc == 'pack_off':
+                    seg = _majority(self.seg_counts) if self.seg_counts else now_seg
+                return Verdict('warn', inc, seg, self.onset_s)
+            return AT_REST
+        if above and not holding and self.counts:
+            # Revise the type (and segment) while active: the run's plausible majority.
+            inc = _majority(self.counts)
+            if inc != act.incident and self.counts[inc] > 2 * self.confirm:
+                act = Alarm(inc, None, act.onset_s)
+            if act.incident == 'pack_off' and self.seg_counts:
+                act = Alarm(act.incident, _majority(self.seg_counts), act.onset_s)
+            self.active = act
+        if low:
+            self.quiet += 1
+        elif above:
+            self.quiet = 0
+        if self.quiet >= self.clear:
+            self.active = None
+            self.run = 0
+            return Verdict('ok', act.incident, act.segment, act.onset_s, 'cleared')
+        return Verdict('error', act.incident, act.segment, act.onset_s)

@@ -1,0 +1,163 @@
+"""What the detector is tuned with and what it reads: config, incidents, estimate columns.
+
+Shared by every part of the detector (:mod:`~packoff_monitor.core.baseline`,
+:mod:`~packoff_monitor.core.isolation`, :mod:`~packoff_monitor.core.holds`,
+:mod:`~packoff_monitor.core.confirmation`, :mod:`~packoff_monitor.core.detector`).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from packoff_monitor.core.observer import estimate_labels
+
+#: Incidents the type test (eq. 11) chooses among, in the column order of Υ_D.
+INCIDENTS = ('lost_circulation', 'drillstring_washout', 'gas_influx', 'bit_nozzle_plugging',
+             'pack_off')
+
+#: Rows of Υ_D: the components of Θ_D (eq. 10).
+THETA_D_LABELS = ('theta_d', 'theta_b', 'theta_a', 'delta_q_m3_s')
+
+#: Change directions of Θ_D = [θ̂_d, θ̂_b, θ̂_a, Δq̂ / q_nom] per incident (columns of
+#: Υ_D, eq. 9), in relative units: θ [-], flow difference as a fraction of the
+#: nominal flow. See :class:`DetectorConfig` for where each column comes from.
+#:
+#: Paper Table 1 / eq. (9) gives sign patterns; these are what each incident
+#: does to the estimates on the simulated vertical paper well (docs/method.md,
+#: "Isolation directions"), scaled so the defining component is ±1 (±2 for θ_b
+#: of a washout, whose bit flow drop ε gives Δθ_b ≈ -2ε):
+#:
+#: * lost circulation: Δq̂ = -ε (defining); the annulus above the loss zone
+#:   carries less flow, θ̂_a ≈ -ε (secondary, depends on the loss depth);
+#: * washout: θ̂_b ≈ -2ε (defining, the leak short-circuits the bit), θ̂_d and
+#:   θ̂_a drop over the parts below the leak (secondary), Δq̂ = 0;
+#: * gas influx: Δq̂ > 0 (defining); θ̂_a *drops* - the gas lightens the
+#:   annulus and the hydrostatic correction of y_a assumes liquid, which
+#:   outweighs the friction of the faster flow (the paper's Table 1 has +);
+#: * bit nozzle plugging: θ̂_b up only; pack-off: θ̂_a up only, Δq̂ = 0.
+DEFAULT_DIRECTIONS = {
+    'lost_circulation': (0.0, 0.0, -0.45, -1.0),
+    'drillstring_washout': (-0.8, -2.0, -0.5, 0.0),
+    'gas_influx': (0.0, 0.0, -0.45, 1.0),
+    'bit_nozzle_plugging': (0.0, 1.0, 0.0, 0.0),
+    'pack_off': (0.0, 0.0, 1.0, 0.0),
+}
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Tuning of the detector.
+
+    Attributes
+    ----------
+    window_samples : int
+        M, the GLRT moving window (eq. 7-8), samples.
+    p_fa : float
+        P_FA of the thresholds (eq. 14) [-].
+    confirm_samples : int
+        Consecutive samples of g above h before an alarm is raised.
+    clear_samples : int
+        Samples of g below ``clear_fraction`` h before an alarm is cleared;
+        samples between that level and h pause the count, a sample above h
+        restarts it. At 600 (60 s at 10 Hz) a raise/clear/raise within 60 s
+        is one alarm by construction.
+    clear_fraction : float
+        Hysteresis: the clearing level as a fraction of h [-].
+    sample_rate_hz : float
+        Rate of the estimates, Hz.
+    nominal_flow_m3_s : float
+        Scale of Δq̂ in the directions of Υ_D, m³/s.
+    detect_on_location : bool
+        Also raise on g_I > h_I (pack-offs in the upper segments show more
+        clearly in Θ_I than in θ̂_a).
+    change_lookback_s : float
+        Inputs are compared with their value this long ago, s.
+    flow_change_m3_s : float
+        A known operational change: the 1 s mean pump flow moved by more
+        than this within ``change_lookback_s``, m³/s (5 L/min; the 1 s mean
+        of q_p has ~0.3 L/min of noise at 0.1 %).
+    choke_change_pct : float
+        ... or the choke opening moved by more than this, %.
+    settle_s : float
+        Confirmation stays held this long after the inputs stop changing, s.
+    flow_correction : bool
+        Move μ0 of the friction parameters with the pump flow by the
+        calibration's predicted drift (:meth:`HydraulicsModel.expected_theta`).
+    rereference_after_change : bool
+        At the end of a hold, re-reference μ0 (not S, not h) so that the
+        deviation from μ0 is what it was before the change.
+    significance_sigma : float
+        A component of the mean shift counts as changed when it exceeds this
+        many fault-free standard deviations (plausibility of an incident).
+    magnitude_time_constant_s : float
+        Low-pass of F̂_po (eq. 15), s.
+    covariance : str
+        S of eq. (7): ``'sample'`` (the paper: covariance of the estimates)
+        or ``'window'`` (M × covariance of the M-sample moving means, i.e.
+        the long-run covariance of the autocorrelated estimates).
+    directions : dict of str to tuple of 4 float
+        Columns of Υ_D per incident (see :data:`DEFAULT_DIRECTIONS`).
+    """
+
+    window_samples: int = 100
+    p_fa: float = 1.0e-6
+    confirm_samples: int = 100
+    clear_samples: int = 600
+    clear_fraction: float = 0.8
+    sample_rate_hz: float = 10.0
+    nominal_flow_m3_s: float = 1.0e-3 * 1000.0 / 60.0
+    detect_on_location: bool = True
+    change_lookback_s: float = 10.0
+    flow_change_m3_s: float = 1.0e-3 * 5.0 / 60.0
+    choke_change_pct: float = 2.0
+    settle_s: float = 90.0
+    flow_correction: bool = True
+    rereference_after_change: bool = False
+    significance_sigma: float = 3.0
+    magnitude_time_constant_s: float = 10.0
+    covariance: str = 'sample'
+    directions: dict = field(default_factory=lambda: dict(DEFAULT_DIRECTIONS))
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateColumns:
+    """Where the detector's inputs are in an estimate row, found by label.
+
+    Attributes
+    ----------
+    labels : tuple of str
+        :func:`packoff_monitor.core.observer.estimate_labels` of the well.
+    theta_d : ndarray of int, shape (4,)
+        Columns of Θ_D (:data:`THETA_D_LABELS`).
+    theta_i : ndarray of int, shape (N_a,)
+        Columns of Θ_I (``theta_a1..theta_aN``).
+    q_p, u_c, sensors_out : int
+        Columns of the pump flow (m³/s), the choke opening (%) and the mask
+        of annulus sensors out of use.
+    """
+
+    labels: tuple
+    theta_d: np.ndarray
+    theta_i: np.ndarray
+    q_p: int
+    u_c: int
+    sensors_out: int
+
+    @classmethod
+    def of(cls, n_annulus: int) -> 'EstimateColumns':
+        """Columns of the estimates of a well with ``n_annulus`` annulus sensors."""
+        labels = estimate_labels(n_annulus)
+        return cls(labels=labels,
+                   theta_d=np.array([labels.index(x) for x in THETA_D_LABELS]),
+                   theta_i=np.array([labels.index(f'theta_a{i + 1}')
+                                     for i in range(n_annulus)]),
+                   q_p=labels.index('q_p_m3_s'), u_c=labels.index('u_c_pct'),
+                   sensors_out=labels.index('sensors_out'))
+
+    @classmethod
+    def from_labels(cls, labels) -> 'EstimateColumns':
+        """Columns of estimates carrying ``labels``; ValueError if they are not the observer's."""
+        n_annulus = sum(1 for x in labels if x.startswith('theta_a') and x != 'theta_a')
+        cols = cls.of(n_annulus)
+        if tuple(labels) != cols.labels:
+            raise ValueError('estimates do not carry the observer labels')
+        return cols

@@ -1,0 +1,160 @@
+"""Known operational changes: the rule that holds confirmation after a pump or choke move.
+
+θ̂ moves with the flow even without an incident: eq. (2) is only a fit of a
+Reynolds-dependent friction, and the q_b = q_p assumption and the observer
+lag make every pump or choke move a transient. When the 1 s mean of q_p or
+u_c moved by more than ``flow_change_m3_s`` / ``choke_change_pct`` within
+``change_lookback_s``, confirmation is held until ``settle_s`` after the
+inputs stop moving (departure from the paper, which has no such rule).
+
+:class:`HoldRule` is the one implementation: :meth:`HoldRule.apply` takes n
+samples and the carried :class:`HoldState` (like ``scipy.signal.lfilter``
+with ``zi``), so that the detector's streaming path is its n = 1 case, the
+batch path its n > 1 case, and :func:`known_change_hold` (the evaluation's
+baselines) a fresh run of it.
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+
+@dataclass(slots=True)
+class HoldState:
+    """What :meth:`HoldRule.apply` carries from one call to the next.
+
+    Attributes
+    ----------
+    raw : ndarray, shape (k, 2)
+        The last k = 1 s of (q_p m³/s, u_c %), oldest first.
+    raw_sum : ndarray, shape (2,)
+        Their running sum.
+    n_raw : int
+        Samples in ``raw`` so far (≤ k).
+    means : ndarray, shape (L, 2)
+        The last L = ``change_lookback_s`` of 1 s means, oldest first.
+    n_means : int
+        Means in ``means`` so far (≤ L).
+    hold_until_s : float
+        Confirmation is held before this time, s.
+    holding : bool
+        Whether the last sample was held.
+    """
+
+    raw: np.ndarray
+    raw_sum: np.ndarray
+    n_raw: int
+    means: np.ndarray
+    n_means: int
+    hold_until_s: float = -math.inf
+    holding: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Holds:
+    """The hold rule's verdict per sample.
+
+    Attributes
+    ----------
+    changing : ndarray of bool, shape (n,)
+        The inputs moved more than the rule's limits (a hold (re)starts).
+    holding : ndarray of bool, shape (n,)
+        Confirmation is held.
+    hold_end : ndarray of bool, shape (n,)
+        First sample after a hold.
+    prev_holding : ndarray of bool, shape (n,)
+        Whether the sample before was held.
+    """
+
+    changing: np.ndarray
+    holding: np.ndarray
+    hold_end: np.ndarray
+    prev_holding: np.ndarray
+
+
+class HoldRule:
+    """The known-change hold of :mod:`packoff_monitor.core.holds` at a sample rate.
+
+    Parameters
+    ----------
+    config : DetectorConfig
+        ``flow_change_m3_s``, ``choke_change_pct``, ``change_lookback_s``,
+        ``settle_s`` and ``sample_rate_hz``.
+    """
+
+    def __init__(self, config):
+        dt = 1.0 / config.sample_rate_hz
+        self.mean_samples = max(1, int(round(1.0 / dt)))
+        self.lookback_samples = max(1, int(round(config.change_lookback_s / dt)))
+        self.limits = (float(config.flow_change_m3_s), float(config.choke_change_pct))
+        self.settle_s = float(config.settle_s)
+
+    def new_state(self) -> HoldState:
+        """State before the first sample."""
+        return HoldState(np.zeros((self.mean_samples, 2)), np.zeros(2), 0,
+                         np.zeros((self.lookback_samples, 2)), 0)
+
+    def apply(self, t_s, q_p_m3_s, u_c_pct, state: HoldState) -> Holds:
+        """Holds of n samples; advances ``state`` as n calls with one sample each would.
+
+        Parameters
+        ----------
+        t_s, q_p_m3_s, u_c_pct : ndarray, shape (n,)
+            Times (s), pump flow (m³/s) and choke opening (%, finite).
+        state : HoldState
+            Carried state, updated in place.
+        """
+        x = np.column_stack([q_p_m3_s, u_c_pct])
+        n = len(x)
+        k, lb = self.mean_samples, self.lookback_samples
+        steps = np.arange(n)
+        # 1 s running means: the same additions, in the same order, for any n.
+        ext = np.concatenate([state.raw, x])
+        filled = (state.n_raw + steps >= k)[:, None]
+        inc = np.where(filled, x - ext[:n], x)
+        sums = np.cumsum(np.concatenate([state.raw_sum[None], inc]), axis=0)[1:]
+        count = np.minimum(state.n_raw + steps + 1, k)
+        now = sums / count[:, None]
+        # Compared with the mean change_lookback_s before.
+        mext = np.concatenate([state.means, now])
+        has = state.n_means + steps >= lb
+        moved = np.where(has[:, None], np.abs(now - mext[:n]), 0.0)
+        state.raw = ext[-k:]
+        state.raw_sum = sums[-1]
+        state.n_raw = int(count[-1])
+        state.means = mext[-lb:]
+        state.n_means = min(state.n_means + n, lb)
+        changing = (moved[:, 0] > self.limits[0]) | (moved[:, 1] > self.limits[1])
+        t = np.asarray(t_s, dtype=float)
+        last = np.maximum.accumulate(np.where(changing, steps, -1))
+        until = np.where(last >= 0, t[np.maximum(last, 0)] + self.settle_s, state.hold_until_s)
+        holding = t < until
+        prev = np.concatenate([[state.holding], holding[:-1]])
+        state.hold_until_s = float(until[-1])
+        state.holding = bool(holding[-1])
+        return Holds(changing, holding, prev & ~holding, prev)
+
+
+def known_change_hold(t_s, q_p_m3_s, u_c_pct, config) -> np.ndarray:
+    """Return where the detector's hold rule holds confirmation on a whole series.
+
+    Parameters
+    ----------
+    t_s, q_p_m3_s, u_c_pct : ndarray, shape (n,)
+        Times (s) at ``config.sample_rate_hz``, pump flow (m³/s) and choke
+        opening (%); NaN counts as 0, as in the detector.
+    config : DetectorConfig
+        The detector's tuning (its sample rate may be that of the series,
+        e.g. 1 Hz for 1 s means).
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+    """
+    rule = HoldRule(config)
+    q = np.nan_to_num(np.asarray(q_p_m3_s, dtype=float))
+    u = np.nan_to_num(np.asarray(u_c_pct, dtype=float))
+    if len(q) == 0:
+        return np.zeros(0, dtype=bool)
+    return rule.apply(t_s, q, u, rule.new_state()).holding
