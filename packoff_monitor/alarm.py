@@ -16,7 +16,9 @@ LEVELS = {'ok': LEVEL_OK, 'warn': LEVEL_WARN, 'error': LEVEL_ERROR, 'stale': LEV
 
 INCIDENT_STATUS = 'packoff_monitor/incident'
 LOCATION_STATUS = 'packoff_monitor/location'
-HARDWARE_ID = 'packoff_monitor'
+#: hardware_id of the statuses the review writes: the detector node's default
+#: (its ``hardware_id`` parameter), so that both say the same.
+HARDWARE_ID = 'rig'
 
 
 @dataclass(frozen=True)
@@ -42,7 +44,8 @@ def _fmt(value) -> str:
     return str(value)
 
 
-def incident_status(out, *, acknowledged: bool = False) -> Status:
+def incident_status(out, *, acknowledged: bool = False,
+                    hardware_id: str = HARDWARE_ID) -> Status:
     """Build the ``packoff/alarm`` status from a detector output.
 
     Parameters
@@ -51,6 +54,8 @@ def incident_status(out, *, acknowledged: bool = False) -> Status:
         The latest detector output.
     acknowledged : bool
         Whether the operator acknowledged the active alarm.
+    hardware_id : str
+        The node's ``hardware_id`` parameter (the review uses the default).
     """
     values = (
         ('incident', out.incident),
@@ -69,10 +74,10 @@ def incident_status(out, *, acknowledged: bool = False) -> Status:
         ('annulus_sensors_out', sensors_text(getattr(out, 'sensors_out', 0), sep=',')),
     )
     return Status(level=LEVELS[out.level], name=INCIDENT_STATUS, message=out.message,
-                  hardware_id=HARDWARE_ID, values=values)
+                  hardware_id=hardware_id, values=values)
 
 
-def location_status(out) -> Status:
+def location_status(out, *, hardware_id: str = HARDWARE_ID) -> Status:
     """Build the ``packoff/location`` status: segment, its depths, g of the location test."""
     if out.segment is None:
         message = 'No pack-off located'
@@ -90,7 +95,7 @@ def location_status(out) -> Status:
         ('time', _fmt(float(out.t_s))),
     )
     return Status(level=level, name=LOCATION_STATUS, message=message,
-                  hardware_id=HARDWARE_ID, values=values)
+                  hardware_id=hardware_id, values=values)
 
 
 def alarm_key(out) -> tuple:

@@ -310,7 +310,7 @@ class Detector:
         return self._confirm.restore_pending is not None
 
     def restored_output(self, t_s: float = math.nan) -> DetectorOutput:
-        """The warning of the restored alarm, before any estimate (None if none is pending)."""
+        """Return the warning of the restored alarm, before any estimate (None if none)."""
         res = self._confirm.restore_pending
         if res is None:
             return None
@@ -465,7 +465,7 @@ class Detector:
             g_i = np.where(counts_i >= m, g_many(sums_i, m, gl_i.ref, mu_i, gl_i.s_inv), 0.0)
             mu_a = mu_d[..., 2]
             parts.append((g_d, g_i, full, delta_d, delta_i,
-                          np.broadcast_to(mu_a, (z - a,)) if np.ndim(mu_a) == 0 else mu_a))
+                          np.full(z - a, mu_a) if np.ndim(mu_a) == 0 else mu_a))
         if len(parts) == 1:
             g_d, g_i, full, delta_d, delta_i, mu_a = parts[0]
         else:
@@ -497,7 +497,7 @@ class Detector:
         return Features(g_d, g_i, full, above, low, holds, iso, plaus, loc, mags)
 
     def _step(self, t_s: float, f: Features, j: int) -> Verdict:
-        """The state machine on sample ``j`` of ``f``."""
+        """Step the state machine on sample ``j`` of ``f``."""
         holds = f.holds
         return self._confirm.step(t_s, bool(f.above[j]), bool(f.low[j]),
                                   bool(holds.holding[j]), bool(holds.changing[j]),
@@ -506,7 +506,7 @@ class Detector:
                                   int(f.segment[j]))
 
     def _output(self, t_s, verdict: Verdict, f, j: int) -> DetectorOutput:
-        """The DetectorOutput of ``verdict`` at sample ``j`` of ``f`` (None: before any)."""
+        """Build the DetectorOutput of ``verdict`` at sample ``j`` of ``f`` (None: before any)."""
         b = self.baseline
         incident, segment = verdict.incident, verdict.segment
         top = bottom = last = None
@@ -537,7 +537,7 @@ class Detector:
             holding=holding, sensors_out=self._topology.sensors_out)
 
     def _good(self, valid, values):
-        """Samples the detector takes: valid, finite up to q_p (others repeat the last verdict)."""
+        """Return the samples taken: valid, finite up to q_p (others repeat the last verdict)."""
         with np.errstate(invalid='ignore'):
             return valid & np.all(np.isfinite(values[:, :self.columns.q_p + 1]), axis=1)
 

@@ -113,6 +113,10 @@ class MovingGlrt:
         counts : ndarray of int, shape (n,)
             Samples in the window after each sample.
         """
+        if len(x) == 1:
+            # The definition itself (one push), without the set-up of the blocks below.
+            self.push(x[0])
+            return self._sum[None].copy(), np.array([self._n])
         v = np.asarray(x, dtype=float) - self.ref
         n, r = v.shape
         w = self.window
@@ -206,6 +210,10 @@ def g_many(sums, window: int, ref, mu0, s_inv) -> np.ndarray:
     samples whose window is not full).
     """
     d = np.asarray(sums) / window + ref - mu0
+    if len(d) == 1:
+        # One row: MovingGlrt.g's 1-D products (what the stacked ones equal row by row).
+        d0 = d[0]
+        return np.array([0.5 * window * d0 @ s_inv @ d0])
     # Stacked (1, r) @ (r, r) and (1, r) @ (r, 1) products take, row by row, the
     # same path as the 1-D products of MovingGlrt.g: bit for bit its result.
     wd = np.matmul((0.5 * window * d)[:, None, :], np.asarray(s_inv, dtype=float))

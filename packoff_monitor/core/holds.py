@@ -87,7 +87,7 @@ class HoldRule:
         dt = 1.0 / config.sample_rate_hz
         self.mean_samples = max(1, int(round(1.0 / dt)))
         self.lookback_samples = max(1, int(round(config.change_lookback_s / dt)))
-        self.limits = (float(config.flow_change_m3_s), float(config.choke_change_pct))
+        self.limits = np.array([config.flow_change_m3_s, config.choke_change_pct], dtype=float)
         self.settle_s = float(config.settle_s)
 
     def new_state(self) -> HoldState:
@@ -96,7 +96,7 @@ class HoldRule:
                          np.zeros((self.lookback_samples, 2)), 0)
 
     def apply(self, t_s, q_p_m3_s, u_c_pct, state: HoldState) -> Holds:
-        """Holds of n samples; advances ``state`` as n calls with one sample each would.
+        """Return the holds of n samples; advance ``state`` as n calls with one sample each would.
 
         Parameters
         ----------
@@ -105,33 +105,44 @@ class HoldRule:
         state : HoldState
             Carried state, updated in place.
         """
-        x = np.column_stack([q_p_m3_s, u_c_pct])
+        x = np.stack((q_p_m3_s, u_c_pct), axis=1)
         n = len(x)
         k, lb = self.mean_samples, self.lookback_samples
-        steps = np.arange(n)
-        # 1 s running means: the same additions, in the same order, for any n.
-        ext = np.concatenate([state.raw, x])
-        filled = (state.n_raw + steps >= k)[:, None]
-        inc = np.where(filled, x - ext[:n], x)
-        sums = np.cumsum(np.concatenate([state.raw_sum[None], inc]), axis=0)[1:]
-        count = np.minimum(state.n_raw + steps + 1, k)
-        now = sums / count[:, None]
+        # 1 s running means: the same additions, in the same order, for any n (the
+        # branches depend on the carried state only, never on n).
+        ext = np.concatenate((state.raw, x))
+        if state.n_raw >= k:
+            inc = x - ext[:n]
+            count = k
+        else:
+            steps = np.arange(n)
+            inc = np.where((state.n_raw + steps >= k)[:, None], x - ext[:n], x)
+            count = np.minimum(state.n_raw + steps + 1, k)[:, None]
+        sums = np.cumsum(np.concatenate((state.raw_sum[None], inc)), axis=0)[1:]
+        now = sums / count
         # Compared with the mean change_lookback_s before.
-        mext = np.concatenate([state.means, now])
-        has = state.n_means + steps >= lb
-        moved = np.where(has[:, None], np.abs(now - mext[:n]), 0.0)
+        mext = np.concatenate((state.means, now))
+        moved = np.abs(now - mext[:n])
+        if state.n_means + n <= lb:
+            moved[:] = 0.0
+        elif state.n_means < lb:
+            moved[:lb - state.n_means] = 0.0
         state.raw = ext[-k:]
         state.raw_sum = sums[-1]
-        state.n_raw = int(count[-1])
+        state.n_raw = min(state.n_raw + n, k)
         state.means = mext[-lb:]
         state.n_means = min(state.n_means + n, lb)
-        changing = (moved[:, 0] > self.limits[0]) | (moved[:, 1] > self.limits[1])
+        changing = (moved > self.limits).any(axis=1)
         t = np.asarray(t_s, dtype=float)
-        last = np.maximum.accumulate(np.where(changing, steps, -1))
-        until = np.where(last >= 0, t[np.maximum(last, 0)] + self.settle_s, state.hold_until_s)
-        holding = t < until
-        prev = np.concatenate([[state.holding], holding[:-1]])
-        state.hold_until_s = float(until[-1])
+        if changing.any():
+            last = np.maximum.accumulate(np.where(changing, np.arange(n), -1))
+            until = np.where(last >= 0, t[np.maximum(last, 0)] + self.settle_s,
+                             state.hold_until_s)
+            holding = t < until
+            state.hold_until_s = float(until[-1])
+        else:
+            holding = t < state.hold_until_s
+        prev = np.concatenate(((state.holding,), holding[:-1]))
         state.holding = bool(holding[-1])
         return Holds(changing, holding, prev & ~holding, prev)
 

@@ -76,7 +76,7 @@ class SegmentTopology:
 
     @classmethod
     def of(cls, segments, sensors_out: int = 0) -> 'SegmentTopology':
-        """Topology of ``segments`` with the sensors in ``sensors_out`` out (sensor 1 never merges)."""
+        """Topology of ``segments``, sensors in ``sensors_out`` out (sensor 1 never merges)."""
         n_a = len(segments)
         groups = tuple(tuple(g) for g in merged_groups(n_a, int(sensors_out) & ~1))
         deepest = np.arange(n_a + 1)

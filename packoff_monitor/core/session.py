@@ -1,0 +1,376 @@
+"""A long-running detector: what the detector node does beyond converting messages.
+
+:class:`DetectorSession` owns a :class:`~packoff_monitor.core.detector.Detector`
+and what a detector process on a rig needs around it, without ROS:
+
+* the baseline: loaded from ``baseline_file``; or learned on start over an
+  interval after the first estimate (then the kept estimates are run through
+  the detector, so that its state is the offline review's); or learned on
+  request (:meth:`DetectorSession.request_learning`, the
+  ``packoff/learn_baseline`` service) for ``learn_duration_s``, detection going
+  on with the baseline in use, an alarm meanwhile voiding the new one; every
+  learned baseline is written to ``baseline_file``;
+* the durable event log (``event_log_file``): every raised/cleared event, every
+  acknowledge and learn_baseline request; on start the alarm the log shows
+  raised and not cleared is restored (the first output already says so);
+* a new run of the observer (its start time changed): the detection state is reset;
+* the operator's acknowledgement of the alarm in force.
+
+The node (:mod:`packoff_monitor.ros.detector_node`) converts messages, calls
+:meth:`DetectorSession.on_estimate`, :meth:`~DetectorSession.acknowledge`
+and :meth:`~DetectorSession.request_learning`, and publishes.
+"""
+
+from dataclasses import dataclass
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from packoff_monitor.alarm import alarm_key, append_event_log, event_record
+from packoff_monitor.core.baseline import Baseline, learn_baseline
+from packoff_monitor.core.detector import Detector, DetectorOutput, idle_output
+from packoff_monitor.core.observer import Estimate, EstimateSeries
+from packoff_monitor.errors import DataError, PackoffError
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    """How a session gets its baseline and where it keeps its records.
+
+    Attributes
+    ----------
+    learn_on_start : bool
+        Without a baseline file, learn over ``learn_interval_s`` after the first estimate.
+    learn_interval_s : tuple of float
+        (start, end) after the first estimate, s.
+    learn_duration_s : float
+        Learning on request lasts this long, s.
+    baseline_file : Path or None
+        Loaded at start if it exists; every learned baseline is written to it.
+    event_log_file : Path or None
+        The durable event log (JSON lines).
+    """
+
+    learn_on_start: bool = True
+    learn_interval_s: tuple = (300.0, 2400.0)
+    learn_duration_s: float = 2100.0
+    baseline_file: object = None
+    event_log_file: object = None
+
+
+@dataclass(frozen=True)
+class Reply:
+    """Answer to an operator's request: accepted or not, and one line saying why."""
+
+    success: bool
+    message: str
+
+
+@dataclass(frozen=True)
+class Emitted:
+    """An output to publish; ``live`` is False for the catch-up after learning on start."""
+
+    output: DetectorOutput
+    live: bool = True
+
+
+def _quiet(level: str, text: str) -> None:
+    """Discard a log line (the default logger)."""
+
+
+class DetectorSession:
+    """The detector of one process, its baseline, event log and operator requests.
+
+    Parameters
+    ----------
+    model : HydraulicsModel
+        Well and calibration.
+    config : DetectorConfig
+        Tuning.
+    settings : SessionSettings
+        Baseline and event log.
+    log : callable or None
+        ``log(level, text)`` with level ``'info'``, ``'warning'`` or ``'error'``.
+    clock : callable or None
+        Wall or ROS time, s since the epoch, written with each logged record.
+
+    Raises
+    ------
+    DataError
+        If ``baseline_file`` exists and is unreadable or for another well.
+    """
+
+    def __init__(self, model, config, settings: SessionSettings = SessionSettings(),
+                 log=None, clock=None):
+        self.model = model
+        self.config = config
+        self.settings = settings
+        self._log = log or _quiet
+        self._clock = clock
+        a, b = settings.learn_interval_s
+        if not 0.0 <= a < b:
+            raise ValueError(f'learn_interval_s must be (start, end) with 0 <= start < end, '
+                             f'got {settings.learn_interval_s}')
+        self._baseline_path = (Path(settings.baseline_file) if settings.baseline_file
+                               else None)
+        self._event_log = (Path(settings.event_log_file) if settings.event_log_file
+                           else None)
+        baseline = None
+        self.baseline_source = 'none'
+        if self._baseline_path is not None and self._baseline_path.exists():
+            baseline = Baseline.load(self._baseline_path)
+            if len(baseline.mu0_i) != model.n_annulus:
+                raise DataError(f'{self._baseline_path}: baseline has {len(baseline.mu0_i)} '
+                                f'annulus segments, the well {model.n_annulus}')
+            self.baseline_source = f'loaded from {self._baseline_path}'
+        self.detector = Detector(model, config, baseline)
+        self._restore_start = None
+        self._restore_noted = False
+        if baseline is not None and self._event_log is not None:
+            self._restore_from_log()
+        self._auto = baseline is None and settings.learn_on_start
+        self._kept = []
+        self._learn_start = math.nan
+        self.learn_until_s = None      # learning on request: end time, s
+        self._learn_pending = False    # requested before any estimate
+        self.baseline_error = ''
+        self.start_time_s = None
+        self.first_t_s = None
+        self.last_t_s = None
+        self.acknowledged = False
+        self.last_event = ('', None)
+        self.output = self.detector.restored_output() or idle_output('No estimates received yet')
+
+    # ------------------------------------------------------------------ restart
+    def _restore_from_log(self) -> None:
+        """Resume the alarm the event log shows raised and not cleared (a restart)."""
+        last = None
+        try:
+            with open(self._event_log, encoding='utf-8') as fh:
+                for n, line in enumerate(fh, 1):
+                    try:
+                        rec = json.loads(line)
+                    except ValueError:
+                        # A line cut by a crash while it was written: skip it, say so.
+                        self._log('warning', f'{self._event_log}: line {n} unreadable, skipped')
+                        continue
+                    if isinstance(rec, dict) and rec.get('event') in ('raised', 'cleared'):
+                        last = rec
+        except FileNotFoundError:
+            return
+        except OSError as exc:
+            self._log('error', f'{self._event_log}: cannot read ({exc.strerror})')
+            return
+        if last is None or last['event'] != 'raised':
+            return
+        try:
+            self.detector.restore(last['incident'], last.get('segment'), last.get('onset_s'))
+        except ValueError as exc:
+            self._log('error', f'{self._event_log}: {exc}')
+            return
+        self._restore_start = last.get('start_time_s')
+        self._log('warning',
+                  f'{self._event_log}: {last.get("incident_message", last["incident"])} was '
+                  f'active at t = {last["t_s"]:.1f} s when this detector last stopped; '
+                  're-checking it on the first full window')
+
+    def _reset(self) -> None:
+        """Start a new run: fresh detection state with the baseline in use."""
+        self.detector = Detector(self.model, self.config, self.detector.baseline)
+        self.first_t_s = None
+        self._kept = []
+
+    # ------------------------------------------------------------------ estimates
+    def on_estimate(self, estimate: Estimate, start_time_s: float) -> list:
+        """Process one estimate of the observer run that started at ``start_time_s``.
+
+        Returns
+        -------
+        list of Emitted
+            The outputs to publish in order (more than one after learning on
+            start); :attr:`output` is the last.
+        """
+        if self.start_time_s is not None and start_time_s != self.start_time_s:
+            self._log('warning', 'the observer started a new run: detector state reset')
+            self._reset()
+        if (self.start_time_s is None and self.detector.restoring
+                and self._restore_start is not None
+                and abs(start_time_s - self._restore_start) > 1e-3):
+            self._log('info', 'the observer runs a new run: the alarm of the event log is not '
+                      'resumed')
+            self._reset()
+        self.start_time_s = start_time_s
+        if self.detector.restoring and not self._restore_noted:
+            self._restore_noted = True
+            self._log('info', f'first estimate after the restart at t = {estimate.t_s:.1f} s: '
+                      're-checking the alarm of the event log')
+        if self.first_t_s is None:
+            self.first_t_s = estimate.t_s
+        self.last_t_s = estimate.t_s
+        if self._learn_pending:
+            self._learn_pending = False
+            self._start_learning(estimate.t_s)
+        if self.learn_until_s is not None and estimate.t_s > self.learn_until_s:
+            self._finish_learning()
+        if self._auto:
+            emitted = self._auto_step(estimate)
+        else:
+            emitted = [Emitted(self.detector.update(estimate))]
+        for e in emitted:
+            self._note(e.output)
+        return emitted
+
+    def _note(self, out: DetectorOutput) -> None:
+        if alarm_key(out) != alarm_key(self.output):
+            self.acknowledged = False
+        if out.event is not None:
+            self.last_event = (out.event, out.t_s)
+            self._log('info', f'{out.event} at t = {out.t_s:.1f} s: {out.message}')
+            record = event_record(out)
+            record['incident_message'] = out.message
+            self._append(record)
+        self.output = out
+
+    def _append(self, record: dict) -> None:
+        """Append ``record`` to the event log (durable: synced before returning)."""
+        if self._event_log is None:
+            return
+        record['start_time_s'] = self.start_time_s
+        record['logged_ros_time_s'] = None if self._clock is None else float(self._clock())
+        try:
+            self._event_log.parent.mkdir(parents=True, exist_ok=True)
+            append_event_log(self._event_log, record)
+        except OSError as exc:
+            self._log('error', f'{self._event_log}: cannot append event ({exc.strerror})')
+
+    # ------------------------------------------------------------------ baseline
+    def _auto_step(self, est: Estimate) -> list:
+        """Learning on start: keep estimates; at the end learn, catch up, continue."""
+        a, b = self.settings.learn_interval_s
+        end = self.first_t_s + b
+        if est.t_s <= end:
+            self._kept.append(est)
+            return [Emitted(idle_output(f'Learning the fault-free baseline until '
+                                        f't = {end:.0f} s', t_s=est.t_s, learning=True))]
+        self._auto = False
+        kept, self._kept = self._kept, []
+        series = EstimateSeries(np.array([e.t_s for e in kept]),
+                                np.array([e.values for e in kept]), self.detector.columns.labels,
+                                np.array([e.valid for e in kept], dtype=bool))
+        try:
+            baseline = learn_baseline(series, self.first_t_s + a, end, self.config,
+                                      model=self.model)
+        except PackoffError as exc:
+            self.baseline_error = str(exc)
+            self._log('error', f'baseline not learned: {exc}')
+            return [Emitted(self.detector.update(est))]
+        self._use_baseline(baseline, f'learned over {a:g}-{b:g} s after the first estimate')
+        # Catch up: the state the offline review has at this time.
+        emitted = []
+        for old in kept:
+            out = self.detector.update(old)
+            if out.event is not None:
+                emitted.append(Emitted(out, live=False))
+        return emitted + [Emitted(self.detector.update(est))]
+
+    def _use_baseline(self, baseline: Baseline, source: str) -> None:
+        self.detector = Detector(self.model, self.config, baseline)
+        self.baseline_source = source
+        self.baseline_error = ''
+        if self._baseline_path is not None:
+            try:
+                self._baseline_path.parent.mkdir(parents=True, exist_ok=True)
+                baseline.save(self._baseline_path)
+                self.baseline_source += f', saved to {self._baseline_path}'
+            except OSError as exc:
+                self.baseline_error = f'{self._baseline_path}: cannot write ({exc.strerror})'
+        self._log('info', f'baseline {self.baseline_source}: h_D = {baseline.h_d:.1f}, '
+                  f'h_I = {baseline.h_i:.1f}, {baseline.n_samples} samples')
+
+    def _start_learning(self, t_s: float) -> None:
+        self._auto = False
+        self.baseline_error = ''
+        self._kept = []
+        self.detector.start_learning(t_s)
+        self._learn_start = t_s
+        self.learn_until_s = t_s + self.settings.learn_duration_s
+
+    def _finish_learning(self) -> None:
+        self.learn_until_s = None
+        start = self._learn_start
+        try:
+            baseline = self.detector.stop_learning()
+        except PackoffError as exc:
+            self.baseline_error = str(exc)
+            self._log('error', f'baseline not learned: {exc}')
+            return
+        self._use_baseline(baseline, f'learned from t = {start:.0f} s (packoff/learn_baseline)')
+
+    @property
+    def learning(self) -> bool:
+        """Tell whether a baseline is being learned (on start, on request, or pending)."""
+        return self._auto or self.detector.learning or self._learn_pending
+
+    def baseline_text(self) -> str:
+        """One line on the baseline in use and any learning."""
+        det = self.detector
+        if det.baseline is not None:
+            if det.learning and self.learn_until_s is not None:
+                return (f'{self.baseline_source}; learning a new one until '
+                        f't = {self.learn_until_s:.0f} s (packoff/learn_baseline)')
+            return self.baseline_source
+        if self._auto:
+            a, b = self.settings.learn_interval_s
+            return f'learning over {a:g}-{b:g} s after the first estimate'
+        if det.learning or self._learn_pending:
+            return 'learning (packoff/learn_baseline)'
+        return 'none: call packoff/learn_baseline'
+
+    def baseline_status(self) -> tuple:
+        """(level, one line) of the baseline for the node's health report."""
+        b = self.detector.baseline
+        if b is not None:
+            level, text = 'ok', f'baseline {self.baseline_text()}'
+        elif self.learning:
+            level, text = 'warn', f'baseline: {self.baseline_text()}'
+        else:
+            level, text = 'error', f'no baseline: {self.baseline_text()}'
+        if self.baseline_error and b is not None:
+            # Detection goes on with the baseline in use: degraded, not failed.
+            level, text = 'warn', f'{text}; {self.baseline_error}'
+        elif self.baseline_error:
+            level, text = 'error', self.baseline_error
+        return level, text
+
+    # ------------------------------------------------------------------ requests
+    def request_learning(self) -> Reply:
+        """Learn a new baseline from the latest estimate on (``packoff/learn_baseline``)."""
+        duration = self.settings.learn_duration_s
+        if self.last_t_s is None:
+            self._learn_pending = True
+            self._auto = False
+            message = f'learning starts with the first estimate, for {duration:g} s'
+        else:
+            self._start_learning(self.last_t_s)
+            message = f'learning from t = {self.last_t_s:.1f} s for {duration:g} s'
+        if self.detector.baseline is not None:
+            message += ('; detection goes on with the baseline in use, and an alarm active '
+                        'meanwhile voids the new one')
+        self._log('info', message)
+        self._append({'event': 'learn_baseline', 't_s': self.last_t_s, 'accepted': True,
+                      'message': message})
+        return Reply(True, message)
+
+    def acknowledge(self) -> Reply:
+        """Acknowledge the warning or alarm in force (``packoff/acknowledge``)."""
+        out = self.output
+        if out.level in ('warn', 'error'):
+            self.acknowledged = True
+            reply = Reply(True, f'acknowledged: {out.message}')
+        else:
+            reply = Reply(False, 'no active alarm')
+        self._append({'event': 'acknowledged', 't_s': self.last_t_s, 'accepted': reply.success,
+                      'incident': out.incident, 'segment': out.segment,
+                      'incident_message': out.message})
+        return reply

@@ -1,0 +1,212 @@
+"""DetectorSession: what the detector node does beyond plumbing, tested without DDS.
+
+Data come from the core's own model (:mod:`packoff_monitor.core.synthetic`) at 0.1 %
+noise: a fault-free stretch and a +2 bar pack-off in segment 2 starting at 150 s.
+"""
+
+import json
+
+import numpy as np
+from packoff_monitor.core.baseline import Baseline, learn_baseline
+from packoff_monitor.core.detector import Detector, DetectorConfig
+from packoff_monitor.core.hydraulics import HydraulicsModel
+from packoff_monitor.core.observer import AdaptiveObserver
+from packoff_monitor.core.session import DetectorSession, SessionSettings
+from packoff_monitor.core.synthetic import example_calibration, paper_well, synthetic_series
+import pytest
+
+SEED = 4321
+L_MIN = 1.0e-3 / 60.0
+Q0 = 1000 * L_MIN
+START = 1.7e9            # the observer run's start time, s since the epoch
+
+
+@pytest.fixture(scope='module')
+def model():
+    """Return the paper well's model with the example calibration."""
+    well = paper_well()
+    return HydraulicsModel(well, example_calibration(well))
+
+
+@pytest.fixture(scope='module')
+def packoff(model):
+    """400 s: fault-free to 150 s, then a pack-off in segment 2 ramping to +2 bar in 30 s.
+
+    The observer's estimates are valid from 60 s on.
+    """
+    t = np.arange(0.0, 400.0, 0.1)
+    th = np.ones((len(t), len(model.terms)))
+    env = np.clip((t - 150.0) / 30.0, 0, 1)
+    f = model.friction_pa(Q0)
+    th[:, 4] += 2.0e5 * env / f[4]
+    th[:, 2] += 2.0e5 * env / f[2]
+    return AdaptiveObserver(model).run(synthetic_series(model, t, Q0, th, seed=SEED))
+
+
+@pytest.fixture(scope='module')
+def baseline(model, packoff):
+    """Learned over 20-140 s of the pack-off series (fault-free there)."""
+    return learn_baseline(packoff, 20.0, 140.0, model=model)
+
+
+def _feed(session, est, start_time_s=START, begin_s=0.0, end_s=np.inf):
+    """Feed the estimates with begin_s <= t < end_s; return every emitted output."""
+    outs = []
+    for k in np.flatnonzero((est.t_s >= begin_s) & (est.t_s < end_s)):
+        outs += [e.output for e in session.on_estimate(est.estimate(k), start_time_s)]
+    return outs
+
+
+def _log(path):
+    """Return the event log's readable records."""
+    out = []
+    for line in path.read_text().splitlines() if path.exists() else []:
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            pass
+    return out
+
+
+def _raised_record(incident='pack_off', segment=2, start_time_s=START):
+    return {'event': 'raised', 't_s': 165.0, 'onset_s': 155.0, 'incident': incident,
+            'segment': segment, 'segment_top_m': 1230.0, 'segment_bottom_m': 1980.0,
+            'magnitude_pa': 1.5e5, 'incident_message': 'PACK-OFF in annulus segment 2',
+            'start_time_s': start_time_s}
+
+
+def test_learns_on_start_saves_and_diagnoses_as_the_review(model, packoff, tmp_path):
+    """Learning on start: learned as learn_baseline does, saved, then the review's events."""
+    path = tmp_path / 'baseline.yaml'
+    s = DetectorSession(model, DetectorConfig(), SessionSettings(
+        learn_on_start=True, learn_interval_s=(20.0, 140.0), baseline_file=path))
+    assert s.learning and s.output.message == 'No estimates received yet'
+    outs = _feed(s, packoff, end_s=140.0)
+    assert all(o.learning and o.level == 'ok' for o in outs) and not path.exists()
+    outs = _feed(s, packoff, begin_s=140.0)
+    assert path.exists() and not s.learning
+    offline = learn_baseline(packoff, 20.0, 140.0, model=model)
+    assert Baseline.load(path).h_d == pytest.approx(offline.h_d, rel=1e-9)
+    run = Detector(model, DetectorConfig(), offline).run(packoff)
+    want = [(e.event, e.t_s, e.incident, e.segment) for e in run.events]
+    got = [(o.event, o.t_s, o.incident, o.segment) for o in outs if o.event]
+    assert got == want and want[0][:1] == ('raised',) and want[0][2:] == ('pack_off', 2)
+
+
+def test_restarted_session_says_the_open_alarm_at_once_and_re_raises(
+        model, packoff, baseline, tmp_path):
+    """An alarm raised and not cleared in the log: WARN before any estimate, then re-raised."""
+    bfile, log = tmp_path / 'baseline.yaml', tmp_path / 'events.jsonl'
+    baseline.save(bfile)
+    log.write_text(json.dumps(_raised_record()) + '\n{"event": "rai\n')    # a cut last line
+    lines = []
+    s = DetectorSession(model, DetectorConfig(), SessionSettings(
+        baseline_file=bfile, event_log_file=log), log=lambda lv, text: lines.append(text),
+        clock=lambda: 42.0)
+    out = s.output
+    assert (out.level, out.incident, out.segment) == ('warn', 'pack_off', 2)
+    assert 'restarted' in out.message and out.onset_s == 155.0
+    assert any('line 2 unreadable' in x for x in lines)
+    assert any('was active' in x for x in lines)
+    outs = _feed(s, packoff, begin_s=250.0, end_s=262.0)
+    raised = [o for o in outs if o.event == 'raised']
+    assert len(raised) == 1 and raised[0].t_s <= 250.0 + 10.0 + 0.05
+    assert (raised[0].incident, raised[0].segment, raised[0].onset_s) == ('pack_off', 2, 155.0)
+    assert [r['event'] for r in _log(log)] == ['raised', 'raised']
+    assert _log(log)[-1]['logged_ros_time_s'] == 42.0
+    assert any('first estimate after the restart at t = 250.0 s' in x for x in lines)
+
+
+def test_restored_alarm_clears_on_fault_free_data(model, packoff, baseline, tmp_path):
+    """The restored alarm is cleared (and logged so) when the first full window is quiet."""
+    bfile, log = tmp_path / 'baseline.yaml', tmp_path / 'events.jsonl'
+    baseline.save(bfile)
+    log.write_text(json.dumps(_raised_record()) + '\n')
+    s = DetectorSession(model, DetectorConfig(), SessionSettings(
+        baseline_file=bfile, event_log_file=log))
+    outs = _feed(s, packoff, begin_s=80.0, end_s=100.0)     # valid from 60 s on
+    assert [o.event for o in outs if o.event] == ['cleared']
+    assert [r['event'] for r in _log(log)] == ['raised', 'cleared']
+    assert s.output.level == 'ok'
+
+
+@pytest.mark.parametrize('records', [
+    [_raised_record(start_time_s=START - 3600.0)],                           # another run
+    [_raised_record(), {**_raised_record(), 'event': 'cleared'}],            # closed
+])
+def test_no_restore_of_another_run_or_a_closed_alarm(model, packoff, baseline, tmp_path,
+                                                     records):
+    bfile, log = tmp_path / 'baseline.yaml', tmp_path / 'events.jsonl'
+    baseline.save(bfile)
+    log.write_text(''.join(json.dumps(r) + '\n' for r in records))
+    s = DetectorSession(model, DetectorConfig(), SessionSettings(
+        baseline_file=bfile, event_log_file=log))
+    outs = _feed(s, packoff, begin_s=20.0, end_s=40.0)
+    assert not s.detector.restoring
+    assert all(o.level == 'ok' and o.event is None for o in outs)
+
+
+def test_new_run_resets_the_detection_state(model, packoff, baseline, tmp_path):
+    """The observer's start time changes (a new run): the alarm in force is dropped."""
+    bfile = tmp_path / 'baseline.yaml'
+    baseline.save(bfile)
+    lines = []
+    s = DetectorSession(model, DetectorConfig(), SessionSettings(baseline_file=bfile),
+                        log=lambda lv, text: lines.append(text))
+    _feed(s, packoff, end_s=250.0)
+    assert s.output.level == 'error' and s.detector.alarm_active
+    out = _feed(s, packoff, start_time_s=START + 1000.0, begin_s=0.0, end_s=1.0)[-1]
+    assert out.level == 'ok' and not s.detector.alarm_active
+    assert s.detector.baseline is not None
+    assert any('new run' in x for x in lines)
+
+
+def test_learning_on_request_goes_on_detecting_and_an_alarm_voids_it(
+        model, packoff, baseline, tmp_path):
+    bfile, log = tmp_path / 'baseline.yaml', tmp_path / 'events.jsonl'
+    baseline.save(bfile)
+    saved = bfile.read_text()
+    s = DetectorSession(model, DetectorConfig(), SessionSettings(
+        learn_duration_s=250.0, baseline_file=bfile, event_log_file=log))
+    reply = s.request_learning()
+    assert reply.success and 'first estimate' in reply.message
+    assert 'detection goes on' in reply.message
+    outs = _feed(s, packoff)
+    assert [(o.event, o.incident, o.segment) for o in outs if o.event] == [
+        ('raised', 'pack_off', 2)]
+    assert 'not fault-free' in s.baseline_error and bfile.read_text() == saved
+    assert s.baseline_status()[0] == 'warn'
+    rec = [r for r in _log(log) if r['event'] == 'learn_baseline']
+    assert len(rec) == 1 and rec[0]['accepted'] and rec[0]['t_s'] is None
+
+
+def test_learning_on_request_fault_free_replaces_the_baseline(model, packoff, baseline,
+                                                              tmp_path):
+    bfile = tmp_path / 'baseline.yaml'
+    baseline.save(bfile)
+    s = DetectorSession(model, DetectorConfig(), SessionSettings(
+        learn_duration_s=60.0, baseline_file=bfile))
+    _feed(s, packoff, end_s=80.0)
+    reply = s.request_learning()
+    assert reply.success and 'learning from t = 79.9 s' in reply.message
+    assert s.learning and 'learning a new one' in s.baseline_text()
+    _feed(s, packoff, begin_s=80.0, end_s=145.0)
+    assert not s.learning and s.baseline_error == ''
+    assert 'learned from t = 80 s' in s.baseline_source
+    assert Baseline.load(bfile).start_s == pytest.approx(80.0)
+
+
+def test_acknowledge_requests_are_logged_with_their_time(model, packoff, baseline, tmp_path):
+    bfile, log = tmp_path / 'baseline.yaml', tmp_path / 'events.jsonl'
+    baseline.save(bfile)
+    s = DetectorSession(model, DetectorConfig(), SessionSettings(
+        baseline_file=bfile, event_log_file=log), clock=lambda: 7.0)
+    _feed(s, packoff, end_s=100.0)
+    reply = s.acknowledge()
+    assert not reply.success and reply.message == 'no active alarm' and not s.acknowledged
+    _feed(s, packoff, begin_s=100.0, end_s=250.0)
+    reply = s.acknowledge()
+    assert reply.success and 'PACK-OFF' in reply.message and s.acknowledged
+    acks = [r for r in _log(log) if r['event'] == 'acknowledged']
+    assert [(r['accepted'], r['t_s']) for r in acks] == [(False, 99.9), (True, 249.9)]
+    assert acks[1]['incident'] == 'pack_off' and acks[1]['logged_ros_time_s'] == 7.0
