@@ -12,7 +12,8 @@ import argparse
 import time
 
 import numpy as np
-from packoff_monitor.core.detector import Detector, learn_baseline
+from packoff_monitor.core.baseline import learn_baseline
+from packoff_monitor.core.detector import Detector
 from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver
 from packoff_monitor.core.screen import InputScreen

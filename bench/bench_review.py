@@ -71,7 +71,8 @@ def time_review(path, cal, out) -> float:
 
 def time_core(path, cal) -> tuple:
     """Core seconds per sample: observer + detector batch runs, and the parts."""
-    from packoff_monitor.core.detector import Detector, DetectorConfig, learn_baseline
+    from packoff_monitor.core.baseline import learn_baseline
+    from packoff_monitor.core.detector import Detector, DetectorConfig
     from packoff_monitor.core.observer import AdaptiveObserver, ObserverConfig
 
     well = load_well(WELL)

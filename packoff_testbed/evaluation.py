@@ -25,7 +25,9 @@ import math
 import time
 
 import numpy as np
-from packoff_monitor.core.detector import Detector, DetectorConfig, learn_baseline
+from packoff_monitor.core import holds
+from packoff_monitor.core.baseline import learn_baseline
+from packoff_monitor.core.detector import Detector, DetectorConfig
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, EstimateSeries, ObserverConfig
 from packoff_monitor.core.pipeline import screen_and_estimate
@@ -86,11 +88,9 @@ OTHER_INCIDENTS = (
 GAS_INFLUX_KG_S = (0.01, 0.03)
 GAS_TAIL_S = 1200.0
 
-#: The known-change rule of the baselines (the detector's defaults).
-CHANGE_LOOKBACK_S = 10.0
-FLOW_CHANGE_L_MIN = 10.0
-CHOKE_CHANGE_PCT = 2.0
-SETTLE_S = 90.0
+#: The baselines hold, besides the detector's known-change rule, while the pump
+#: runs below this (friction not observable; connections), L/min.
+LOW_FLOW_L_MIN = 100.0
 
 #: Confirmation / clearing of the baselines at 1 Hz: as the detector's
 #: 100 / 600 samples at 10 Hz, and its clearing hysteresis.
@@ -528,27 +528,17 @@ def _one_hz(t_s, x, valid=None):
     return np.arange(n, dtype=float) + 1.0, m
 
 
-def known_change_hold(q_1hz_m3_s, u_1hz_pct) -> np.ndarray:
+def known_change_hold(t_1hz_s, q_1hz_m3_s, u_1hz_pct,
+                      config: DetectorConfig = DetectorConfig()) -> np.ndarray:
     """Return the hold mask of the detector's known-change rule on 1 s means.
 
-    Held while the pump flow moved by more than 10 L/min or the choke by
-    more than 2 % within 10 s, and for 90 s after; also held while the pump
-    runs below 100 L/min (friction not observable; connections).
+    The detector's rule itself (:func:`packoff_monitor.core.holds.known_change_hold`,
+    its thresholds and settling time) applied to the 1 s means, i.e. at 1 Hz;
+    also held while the pump runs below ``LOW_FLOW_L_MIN``.
     """
     q = np.nan_to_num(np.asarray(q_1hz_m3_s, dtype=float))
-    u = np.nan_to_num(np.asarray(u_1hz_pct, dtype=float))
-    lb = int(CHANGE_LOOKBACK_S)
-    dq = np.zeros_like(q)
-    du = np.zeros_like(u)
-    dq[lb:] = np.abs(q[lb:] - q[:-lb])
-    du[lb:] = np.abs(u[lb:] - u[:-lb])
-    changing = (dq > m3_s(FLOW_CHANGE_L_MIN)) | (du > CHOKE_CHANGE_PCT) | (q < m3_s(100.0))
-    hold = np.zeros(len(q), dtype=bool)
-    idx = np.flatnonzero(changing)
-    settle = int(SETTLE_S)
-    for i in idx:
-        hold[i:i + settle + 1] = True
-    return hold
+    hold = holds.known_change_hold(t_1hz_s, q, u_1hz_pct, replace(config, sample_rate_hz=1.0))
+    return hold | (q < m3_s(LOW_FLOW_L_MIN))
 
 
 def pump_pressure_deviation(t_1hz, p_1hz, hold, baseline_s=BASELINE_S) -> np.ndarray:
@@ -721,7 +711,7 @@ def evaluate_run(spec: RunSpec, well: Well, model: HydraulicsModel,
     t1hz, q1 = _one_hz(t_s, series.column('pump_flow_m3_s'))
     _, u1 = _one_hz(t_s, series.column('choke_opening_pct'))
     _, p1 = _one_hz(t_s, series.column('pump_pressure_pa'))
-    hold = known_change_hold(q1, u1) | (t1hz < MONITOR_FROM_S)
+    hold = known_change_hold(t1hz, q1, u1, detector_config) | (t1hz < MONITOR_FROM_S)
     dev = pump_pressure_deviation(t1hz, p1, hold)
     _, th_a = _one_hz(est.t_s, est.column('theta_a'), est.valid)
     _, q_est = _one_hz(est.t_s, est.column('q_p_m3_s'), est.valid)

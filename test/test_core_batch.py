@@ -13,7 +13,8 @@ own scale; labels, segments, holding flags and events are compared exactly.
 from pathlib import Path
 
 import numpy as np
-from packoff_monitor.core.detector import Detector, DetectorConfig, learn_baseline
+from packoff_monitor.core.baseline import learn_baseline
+from packoff_monitor.core.detector import Detector, DetectorConfig
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, Estimate, ObserverConfig
 from packoff_monitor.errors import DataError

@@ -6,8 +6,9 @@ and Δq, so every expected number follows from the injected change.
 """
 
 import numpy as np
-from packoff_monitor.core.detector import (Baseline, DEFAULT_DIRECTIONS, Detector,
-                                           DetectorConfig, INCIDENTS, learn_baseline)
+from packoff_monitor.core.baseline import Baseline, learn_baseline
+from packoff_monitor.core.detector import Detector
+from packoff_monitor.core.detector_config import DEFAULT_DIRECTIONS, DetectorConfig, INCIDENTS
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import (AdaptiveObserver, Estimate, estimate_labels,
                                            EstimateSeries)

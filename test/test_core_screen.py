@@ -4,7 +4,8 @@ from pathlib import Path
 
 import numpy as np
 from packoff_monitor import bagio
-from packoff_monitor.core.detector import Baseline, Detector, learn_baseline
+from packoff_monitor.core.baseline import Baseline, learn_baseline
+from packoff_monitor.core.detector import Detector
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, Estimate
 from packoff_monitor.core.pipeline import diagnose

@@ -2,8 +2,8 @@
 
 from dataclasses import dataclass
 
-from packoff_monitor.core.detector import (Baseline, Detector, DetectorConfig, DetectorRun,
-                                           learn_baseline)
+from packoff_monitor.core.baseline import Baseline, learn_baseline
+from packoff_monitor.core.detector import Detector, DetectorConfig, DetectorRun
 from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, EstimateSeries, ObserverConfig
 from packoff_monitor.core.screen import InputScreen, ScreenConfig
