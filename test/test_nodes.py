@@ -434,6 +434,42 @@ def test_detector_killed_mid_incident_re_raises_within_confirmation(
     assert 'was active' in rig.logs()
 
 
+def test_restarted_detector_says_the_open_alarm_at_once_and_logs_requests(
+        rig_factory, short_offline, tmp_path):
+    """An open alarm in the event log is WARN in the detector's first alarm message.
+
+    No estimate is needed for it (the operator sees the alarm from the first
+    heartbeat on); acknowledge and learn_baseline requests are appended to the
+    log with their time; the statuses carry the ``hardware_id`` parameter.
+    """
+    path = tmp_path / 'baseline.yaml'
+    short_offline[0].baseline.save(path)
+    log = tmp_path / 'events.jsonl'
+    log.write_text(json.dumps({
+        'event': 'raised', 't_s': 820.0, 'onset_s': 810.0, 'incident': 'pack_off',
+        'segment': 2, 'segment_top_m': 1230.0, 'segment_bottom_m': 1980.0,
+        'magnitude_pa': 1.0e5, 'incident_message': 'PACK-OFF in annulus segment 2',
+        'start_time_s': 1.0}) + '\n')
+    rig = rig_factory(baseline_file=str(path), event_log_file=str(log), hardware_id='rig-7')
+    rig.start('detector')
+    rig.wait_ready(('detector',), timeout_s=120.0)
+    w = rig.watcher
+    assert w.spin_until(lambda: w.alarms, 10.0), rig.logs()
+    first = w.alarms[0][1]
+    values = harness.status_values(first)
+    assert first.level == b'\x01', first.message
+    assert (values['incident'], values['segment']) == ('pack_off', '2')
+    assert 'restarted' in first.message and first.hardware_id == 'rig-7'
+    resp = w.call(Trigger, 'packoff/acknowledge')
+    assert resp is not None and resp.success, resp
+    resp = w.call(Trigger, 'packoff/learn_baseline')
+    assert resp is not None and resp.success, resp
+    records = [json.loads(x) for x in log.read_text().splitlines()]
+    assert [r['event'] for r in records] == ['raised', 'acknowledged', 'learn_baseline']
+    assert records[1]['accepted'] and records[1]['incident'] == 'pack_off'
+    assert all('t_s' in r and r['logged_ros_time_s'] is not None for r in records[1:])
+
+
 def _faulty_bag(short_bag, out):
     """Write ``short_bag`` with faults on several topics before the pack-off (800 s)."""
     s = bagio.read_rig_series(short_bag, 4)

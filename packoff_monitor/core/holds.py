@@ -105,8 +105,10 @@ class HoldRule:
         state : HoldState
             Carried state, updated in place.
         """
-        x = np.stack((q_p_m3_s, u_c_pct), axis=1)
-        n = len(x)
+        n = len(q_p_m3_s)
+        x = np.empty((n, 2))
+        x[:, 0] = q_p_m3_s
+        x[:, 1] = u_c_pct
         k, lb = self.mean_samples, self.lookback_samples
         # 1 s running means: the same additions, in the same order, for any n (the
         # branches depend on the carried state only, never on n).
