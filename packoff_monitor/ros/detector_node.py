@@ -138,8 +138,14 @@ class DetectorNode(Node):
                                f'{self._session.baseline_text()}')
 
     def _log(self, level: str, text: str) -> None:
+        # One call site per severity: rclpy refuses a severity change at one call site.
         logger = self.get_logger()
-        {'info': logger.info, 'warning': logger.warning, 'error': logger.error}[level](text)
+        if level == 'error':
+            logger.error(text)
+        elif level == 'warning':
+            logger.warning(text)
+        else:
+            logger.info(text)
 
     # ------------------------------------------------------------------ estimates
     def _on_estimates(self, msg) -> None:
