@@ -15,7 +15,7 @@ import copy
 from pathlib import Path
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.series import read_rig_series
 from packoff_monitor.sim import scenario_from_dict, simulate
 from packoff_monitor.well import load_yaml
 import pytest
@@ -62,6 +62,6 @@ def test_defaults_reproduce_the_reference_series_exactly(name):
 def test_bundled_calibration_sweep_simulates_to_the_committed_bag():
     from packoff_monitor.sim import load_scenario
     result = simulate(load_scenario(BAGS / 'calibration_sweep.scenario.yaml'))
-    bag = bagio.read_rig_series(BAGS / 'calibration_sweep', 4, sample_rate_hz=10.0)
+    bag = read_rig_series(BAGS / 'calibration_sweep', 4, sample_rate_hz=10.0)
     assert len(bag) == len(result.series)
     np.testing.assert_array_equal(bag.matrix, result.series.matrix)

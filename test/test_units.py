@@ -14,7 +14,7 @@ import subprocess
 import sys
 
 import numpy as np
-from packoff_monitor import bagio
+from packoff_monitor.bag.write import write_rig_bag
 from packoff_monitor.errors import DataError, WellFileError
 from packoff_monitor.rig import RigSeries
 from packoff_monitor.well import well_from_dict
@@ -75,7 +75,7 @@ def sweep(tmp_path_factory):
         'duration_s': 360.0, 'seed': 13, 'noise': {'relative_std': 0.001},
         'pump_flow_l_min': {'steps': [[0, 600], [120, 900], [240, 1200]], 'ramp_s': 10.0},
         'choke': {'opening_pct': 50.0}}, well=well))
-    bag = bagio.write_rig_bag(root / 'sweep', result.series)
+    bag = write_rig_bag(root / 'sweep', result.series)
     return bag, write_well(root / 'units-well.yaml', WELL), result.series
 
 
@@ -210,7 +210,7 @@ def test_hole_smaller_than_pipe(sweep, tmp_path, hole, words):
 def _fraction_bag(series, path):
     m = series.matrix.copy()
     m[:, UC] /= 100.0                               # 0.5 for 50 %
-    return bagio.write_rig_bag(path, RigSeries(series.t_s, m, series.start_ns))
+    return write_rig_bag(path, RigSeries(series.t_s, m, series.start_ns))
 
 
 def test_fraction_choke_opening_refused_by_calibrate_and_review(sweep, calibration, tmp_path):
