@@ -138,7 +138,7 @@ def test_observer_run_equals_update_on_simulated_bag(model, bag):
     assert np.any(qp < ObserverConfig().min_flow_m3_s)        # the pump stop is in
     out = AdaptiveObserver(model).run(series)
     np.testing.assert_array_equal(out.valid, est.valid)
-    _close(out.values, est.values)
+    np.testing.assert_array_equal(out.values, est.values)      # one step: bit for bit
     assert not np.all(est.valid[7700:8000])
 
 
@@ -149,7 +149,7 @@ def test_observer_run_equals_update_with_nans(model, bag):
     ref = _stream_observer(AdaptiveObserver(model), s)
     out = AdaptiveObserver(model).run(s)
     np.testing.assert_array_equal(out.valid, ref.valid)
-    _close(out.values, ref.values)
+    np.testing.assert_array_equal(out.values, ref.values)
 
 
 def test_observer_missing_choke_flow_falls_back(model, bag):
@@ -161,7 +161,7 @@ def test_observer_missing_choke_flow_falls_back(model, bag):
     ref = _stream_observer(AdaptiveObserver(model), s)
     out = AdaptiveObserver(model).run(s)
     np.testing.assert_array_equal(out.valid, ref.valid)
-    _close(out.values, ref.values)
+    np.testing.assert_array_equal(out.values, ref.values)
 
 
 @pytest.mark.parametrize('cuts', [(1, 2, 600, 601, 4000), (7650, 7700, 7800, 8100)])
@@ -174,11 +174,11 @@ def test_observer_chunks_equal_one_pass(model, bag, cuts):
     edges = [0, *cuts, len(s)]
     parts = [obs.run(s.between(a, b)) for a, b in zip(edges[:-1], edges[1:])]
     np.testing.assert_array_equal(np.concatenate([p.valid for p in parts]), one.valid)
-    _close(np.vstack([p.values for p in parts]), one.values)
+    np.testing.assert_array_equal(np.vstack([p.values for p in parts]), one.values)
     ref = AdaptiveObserver(model)
     ref.run(s)
     st_a, st_b = obs.state(), ref.state()
-    np.testing.assert_allclose(st_a.theta, st_b.theta, rtol=RTOL)
+    np.testing.assert_array_equal(st_a.theta, st_b.theta)
     assert st_a.n_good == st_b.n_good
 
 
@@ -188,7 +188,7 @@ def test_observer_run_then_update(model, bag):
     obs = AdaptiveObserver(model)
     obs.run(series.between(0, 5000))
     tail = [obs.update(s).values for s in series.between(5000, 5200)]
-    _close(np.array(tail), est.values[5000:5200])
+    np.testing.assert_array_equal(np.array(tail), est.values[5000:5200])
 
 
 # ----------------------------------------------------------------- detector

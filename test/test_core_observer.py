@@ -2,10 +2,11 @@
 
 import numpy as np
 from packoff_monitor.core.hydraulics import HydraulicsModel
-from packoff_monitor.core.observer import (AdaptiveObserver, estimate_labels, ObserverConfig)
+from packoff_monitor.core.observer import (AdaptiveObserver, estimate_labels, first_order,
+                                           ObserverConfig)
 from packoff_monitor.core.synthetic import (example_calibration, paper_well,
                                             synthetic_series)
-from packoff_monitor.rig import RigSample
+from packoff_monitor.rig import RigSample, RigSeries
 import pytest
 
 SEED = 7
@@ -67,7 +68,47 @@ def test_stream_equals_batch_and_chunks(model):
     np.testing.assert_array_equal(np.vstack([c.values for c in chunks]), one.values)
     obs = AdaptiveObserver(model)
     stream = np.array([obs.update(x).values for x in s])
-    np.testing.assert_allclose(stream, one.values, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(stream, one.values)
+
+
+def test_first_order_loop_orders_agree():
+    """Over samples (n ≤ k) and over columns (n > k): the same floats, any cut."""
+    rng = np.random.default_rng(SEED)
+    c, d, y0 = rng.uniform(0, 1, (50, 7)), rng.normal(0, 1e5, (50, 7)), rng.normal(0, 1, 7)
+    one = first_order(c, d, y0)
+    rows = [first_order(c[i:i + 1], d[i:i + 1], one[i - 1] if i else y0)[0]
+            for i in range(50)]
+    np.testing.assert_array_equal(np.array(rows), one)
+    two = first_order(c[:20], d[:20], y0)
+    np.testing.assert_array_equal(np.vstack([two, first_order(c[20:], d[20:], two[-1])]),
+                                  one)
+
+
+@pytest.mark.parametrize('config', [ObserverConfig(), ObserverConfig(momentum_gain_1_s=0.5),
+                                    ObserverConfig(storage='choke')],
+                         ids=['default', 'momentum', 'choke storage'])
+def test_one_step_streaming_batch_and_merged_segments_bit_for_bit(model, config):
+    """update() per sample = run() = run() in chunks, exactly, with sensors out and NaN."""
+    t = np.arange(0.0, 120.0, 0.1)
+    s = synthetic_series(model, t, 900 * L_MIN, np.ones(7), seed=SEED)
+    m = s.matrix.copy()
+    m[[30, 31, 500], 0] = np.nan                    # bad samples: held
+    m[200:210, 3] = 0.0                             # pumps off
+    m[300:320, 5] = np.nan                          # choke flow missing: g_c stands in
+    s = RigSeries(t, m)
+    mask = np.zeros(len(t), dtype=int)
+    mask[400:700] = 0b100                           # sensor 3 out: segments 2-3 merged
+    mask[700:800] = 0b110                           # sensors 2, 3 out: segments 1-3
+    one = AdaptiveObserver(model, config).run(s, mask)
+    obs = AdaptiveObserver(model, config)
+    stream = np.array([obs.update(x, int(k)).values for x, k in zip(s, mask)])
+    np.testing.assert_array_equal(stream, one.values)
+    obs = AdaptiveObserver(model, config)
+    parts = [obs.run(s.between(a, b), mask[a:b])
+             for a, b in ((0, 1), (1, 450), (450, 451), (451, 750), (750, len(t)))]
+    np.testing.assert_array_equal(np.vstack([p.values for p in parts]), one.values)
+    np.testing.assert_array_equal(np.concatenate([p.valid for p in parts]), one.valid)
+    assert one.column('theta_a2')[600] == one.column('theta_a3')[600]   # merged
 
 
 def test_state_roundtrip(model):
@@ -77,6 +118,11 @@ def test_state_roundtrip(model):
     a = AdaptiveObserver(model)
     a.run(s.between(0, 100))
     b = AdaptiveObserver.from_state(model, a.config, a.state())
+    np.testing.assert_array_equal(a.run(s.between(100, 200)).values,
+                                  b.run(s.between(100, 200)).values)
+    a.set_sensors_out(0b100)                        # the merged state carries over too
+    b = AdaptiveObserver.from_state(model, a.config, a.state())
+    assert b.sensors_out == 0b100
     np.testing.assert_array_equal(a.run(s.between(100, 200)).values,
                                   b.run(s.between(100, 200)).values)
 

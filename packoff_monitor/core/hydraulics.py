@@ -306,6 +306,11 @@ class HydraulicsModel:
         return a_mat, c
 
     @property
+    def regressand_map(self) -> tuple:
+        """``(A, c)``: y = A @ row + c (eq. 1e-1h), the map :meth:`measured_friction_pa` applies."""
+        return self._y_matrix, self._y_offset_pa
+
+    @property
     def drillstring_compliance_m3_pa(self) -> float:
         """V_d / β_d, m³/Pa."""
         return self.well.drillstring_volume_m3 / self.well.bulk_modulus_pa
