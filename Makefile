@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export MPLBACKEND := Agg
 
-.PHONY: demo test lint bench bags constraints clean
+.PHONY: demo test test-fast lint bench bags constraints clean
 
 $(STAMP): requirements.txt constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q test
+
+# Everything that needs no DDS, no colcon and no other process (under 2 min here).
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not dds and not subprocess and not colcon" test
 
 lint: $(STAMP)
 	$(PY) -m pytest -q test/test_flake8.py test/test_pep257.py

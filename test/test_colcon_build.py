@@ -9,6 +9,7 @@ import sys
 from packoff_monitor.__main__ import EXECUTABLES
 import pytest
 
+pytestmark = [pytest.mark.colcon, pytest.mark.subprocess]
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE_FILES = ['package.xml', 'setup.py', 'setup.cfg', 'resource', 'packoff_monitor',
                  'config']

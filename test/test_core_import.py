@@ -3,6 +3,10 @@
 import subprocess
 import sys
 
+import pytest
+
+pytestmark = pytest.mark.subprocess
+
 CODE = ('import sys\n'
         'import packoff_monitor.core\n'
         'import packoff_monitor.core.hydraulics, packoff_monitor.core.observer\n'

@@ -25,6 +25,7 @@ from packoff_testbed import node_harness as harness
 import pytest
 from std_srvs.srv import Trigger
 
+pytestmark = [pytest.mark.dds, pytest.mark.subprocess]   # node processes over DDS
 REPO = harness.REPO
 WELL = REPO / 'bags' / 'paper_well.yaml'
 RATE = 40.0   # x real time: the nodes sustain about 60x here (bench/bench_nodes.py)

@@ -14,6 +14,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import Float64
 
+pytestmark = [pytest.mark.dds, pytest.mark.subprocess]   # `play` publishes over DDS
 REPO = harness.REPO
 START_NS = 1_700_000_000_000_000_000
 N = 60

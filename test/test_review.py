@@ -17,6 +17,7 @@ from packoff_monitor import bagio
 from packoff_monitor.sim import load_truth
 import pytest
 
+pytestmark = pytest.mark.subprocess     # runs the calibrate and review commands
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / 'bags'
 WELL = BAGS / 'paper_well.yaml'

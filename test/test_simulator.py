@@ -361,6 +361,7 @@ def test_bundled_scenarios_load():
     assert min(i.start_s for i in sc.incidents) >= 2400.0
 
 
+@pytest.mark.subprocess
 def test_sim_imports_no_ros():
     import subprocess
     import sys
