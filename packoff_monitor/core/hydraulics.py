@@ -307,7 +307,7 @@ class HydraulicsModel:
 
     @property
     def regressand_map(self) -> tuple:
-        """``(A, c)``: y = A @ row + c (eq. 1e-1h), the map :meth:`measured_friction_pa` applies."""
+        """Return ``(A, c)``: y = A @ row + c (eq. 1e-1h), as :meth:`measured_friction_pa`."""
         return self._y_matrix, self._y_offset_pa
 
     @property

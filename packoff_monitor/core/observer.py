@@ -290,7 +290,7 @@ class AdaptiveObserver:
         self._state = ObserverState(np.ones(self._n_terms), np.full(3, np.nan))
 
     def state(self) -> ObserverState:
-        """Return the state (immutable: the step never writes into its arrays)."""
+        """Return the current :class:`ObserverState` (immutable: never written into)."""
         return self._state
 
     @classmethod
@@ -367,7 +367,7 @@ class AdaptiveObserver:
 
     # ------------------------------------------------------------------- step
     def advance(self, state: ObserverState, m: np.ndarray):
-        """The observer step: process samples ``m`` (shape (n, 7 + N_a)) from ``state``.
+        """Process samples ``m`` (shape (n, 7 + N_a)) from ``state``: the observer step.
 
         A pure function of ``state`` (whose ``sensors_out`` says which annulus
         sensors are in use) and ``m``; returns ``(state_after, values, valid)``,
@@ -522,8 +522,8 @@ class AdaptiveObserver:
         isfinite = math.isfinite
         rows = []
         x_q = x2
-        for fr, (raw, stored, u_p, u_c, u_q, p_p, p_c, q_p) in zip(fric.tolist(),
-                                                                 lin.tolist()):
+        for fr, (raw, stored, u_p, u_c, u_q, p_p, p_c, q_p) in zip(
+                fric.tolist(), lin.tolist()):
             if not isfinite(x0 + x1 + x2):
                 x0, x1, x2 = p_p, p_c, q_p
             x_q = x2
@@ -536,7 +536,7 @@ class AdaptiveObserver:
         return np.array(rows), np.array([x0, x1, x2]), fl, sl, x_q
 
     def _linear_rows(self):
-        """(A, c): the linear part of a sample, A row + c (see _advance_good)."""
+        """Return (A, c): the linear part of a sample is A row + c (see _advance_good)."""
         col, cfg, k = self._col, self.config, self.config.state_gain_1_s
         y_matrix, y_offset = self.model.regressand_map
         rows = np.zeros((8, self._width))
