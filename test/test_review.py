@@ -21,6 +21,7 @@ from packoff_monitor.rig import FLOAT64
 from packoff_monitor.sim import load_truth
 import pytest
 
+pytestmark = pytest.mark.subprocess     # runs the calibrate and review commands
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / 'bags'
 WELL = BAGS / 'paper_well.yaml'
