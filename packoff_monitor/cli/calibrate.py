@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 import sys
 
-from packoff_monitor.cli.common import add_remap_argument, fail, parse_remaps
+from packoff_monitor.cli.common import add_remap_argument, fail, invocation, parse_remaps
 from packoff_monitor.errors import PackoffError
 from packoff_monitor.text import bar, l_min
 from packoff_monitor.validate import screen_series
@@ -33,7 +33,7 @@ def term_name(term: str) -> str:
 def build_parser() -> argparse.ArgumentParser:
     """Return the command-line parser."""
     p = argparse.ArgumentParser(
-        prog='python -m packoff_monitor calibrate',
+        prog=invocation('calibrate'),
         description='Fit friction coefficients (eq. 2) and the choke characteristic from a '
                     'fault-free flow-sweep bag.')
     p.add_argument('bag', help='the flow-sweep bag (rosbag2 directory)')

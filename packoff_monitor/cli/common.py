@@ -1,5 +1,6 @@
 """Helpers shared by the command-line tools: remapping, errors, progress."""
 
+import os
 import sys
 import time
 
@@ -22,6 +23,23 @@ def parse_remaps(items) -> dict:
             raise PackoffError(f'--remap {item!r}: expected FROM:=TO')
         out[src] = dst
     return out
+
+
+def invocation(name: str, argv0=None) -> str:
+    """How executable ``name`` was started, for its usage line.
+
+    ``ros2 run packoff_monitor NAME`` for the colcon-installed script
+    (``.../lib/packoff_monitor/NAME``), ``python -m packoff_monitor NAME`` in
+    the virtual environment (``__main__`` sets ``argv[0]`` to
+    ``packoff_monitor NAME``), otherwise the script's own name.
+    """
+    argv0 = (sys.argv[0] if sys.argv else '') if argv0 is None else argv0
+    if argv0.startswith('packoff_monitor ') or argv0.endswith('__main__.py'):
+        return f'python -m packoff_monitor {name}'
+    parent = os.path.basename(os.path.dirname(argv0))
+    if parent == 'packoff_monitor' and os.path.basename(argv0) == name:
+        return f'ros2 run packoff_monitor {name}'
+    return os.path.basename(argv0) or name
 
 
 def fail(exc: Exception, prog: str = '') -> int:

@@ -39,7 +39,7 @@ import math
 import sys
 import time
 
-from packoff_monitor.cli.common import fail, parse_remaps
+from packoff_monitor.cli.common import fail, invocation, parse_remaps
 from packoff_monitor.errors import BagError, PackoffError
 from packoff_monitor.rig import channels
 
@@ -49,7 +49,7 @@ CLOCK_TOPIC = '/clock'
 def build_parser() -> argparse.ArgumentParser:
     """Return the command-line parser."""
     p = argparse.ArgumentParser(
-        prog='python -m packoff_monitor play',
+        prog=invocation('play'),
         description="Publish a bag's topics (and /clock) at a chosen rate.")
     p.add_argument('bag', metavar='BAG', help='rosbag2 bag directory (or .mcap file)')
     p.add_argument('--rate', type=float, default=1.0,
@@ -283,7 +283,10 @@ def main(argv=None) -> int:
     except PackoffError as exc:
         return fail(exc, 'play')
     except (KeyboardInterrupt, ExternalShutdownException):
-        return 130
+        # Ctrl-C or SIGTERM (systemd, a launch file): a requested stop, not a failure.
+        if not args.quiet:
+            print('play: stopped by a signal', file=sys.stderr)
+        return 0
     finally:
         rclpy.try_shutdown()
     if not args.quiet:

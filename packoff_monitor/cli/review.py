@@ -23,7 +23,8 @@ import time
 import numpy as np
 from packoff_monitor.alarm import (alarm_key, event_record, HARDWARE_ID, incident_status,
                                    LEVEL_OK, LEVEL_WARN, location_status, Status)
-from packoff_monitor.cli.common import add_remap_argument, fail, parse_remaps, Progress
+from packoff_monitor.cli.common import (add_remap_argument, fail, invocation, parse_remaps,
+                                        Progress)
 from packoff_monitor.errors import PackoffError
 from packoff_monitor.text import bar, incident_message
 from packoff_monitor.validate import screen_series
@@ -45,7 +46,7 @@ def parse_interval(text: str) -> tuple:
 def build_parser() -> argparse.ArgumentParser:
     """Return the command-line parser."""
     p = argparse.ArgumentParser(
-        prog='python -m packoff_monitor review',
+        prog=invocation('review'),
         description='Post-incident review of rig bags: events, report figure, diagnosis bag.')
     p.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 bag directories')
     p.add_argument('--well', required=True, help='the well file (YAML, docs/interface.md)')

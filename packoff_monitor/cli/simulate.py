@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from packoff_monitor.cli.common import invocation
 from packoff_monitor.errors import PackoffError
 from packoff_monitor.text import bar, l_min
 
@@ -106,13 +107,15 @@ def summary(result, out: Path, sidecar: Path, elapsed_s: float) -> str:
 def main(argv=None) -> int:
     """Run the ``simulate`` command; return the exit code."""
     parser = argparse.ArgumentParser(
-        prog='simulate', description='Simulate a well from a scenario file and write a '
+        prog=invocation('simulate'),
+        description='Simulate a well from a scenario file and write a '
         'rosbag2 (MCAP) bag plus its ground truth BAG.truth.json.')
     parser.add_argument('scenario', help='scenario YAML file (docs/simulator.md)')
-    parser.add_argument('--out', required=True, help='output bag directory')
+    parser.add_argument('--out', required=True, help='output bag directory (rosbag2, MCAP)')
     parser.add_argument('--force', action='store_true',
                         help='replace an existing output bag and sidecar')
-    parser.add_argument('--no-compress', action='store_true', help='no zstd compression')
+    parser.add_argument('--no-compress', action='store_true',
+                        help='write the bag uncompressed (default: zstd chunks)')
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     try:
         from packoff_monitor import bagio

@@ -1,10 +1,10 @@
 """What both nodes share: the main() pattern, QoS profiles, diagnostics helpers."""
 
-import math
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from packoff_monitor.errors import PackoffError
+from packoff_monitor.health import fmt, status_prefix
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
@@ -50,47 +50,106 @@ def level_byte(level) -> bytes:
     return bytes([int(level)])
 
 
-def fmt(value) -> str:
-    """Format a value for a KeyValue: numbers plain, None and NaN empty."""
-    if value is None:
-        return ''
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, float):
-        return '' if math.isnan(value) else repr(value)
-    return str(value)
+def node_status_prefix(node) -> str:
+    """Prefix of a node's status names: its namespace (``well7/``), '' at the root."""
+    return status_prefix(node.get_namespace())
+
+
+# ---------------------------------------------------------------------- QoS of the inputs
+def _policy_name(policy) -> str:
+    return getattr(policy, 'name', str(policy)).lower().replace('_', ' ')
+
+
+def qos_problem(topic: str, publishers, subscription_qos, parameter: str) -> str:
+    """Why no publisher of ``topic`` can deliver to a subscription of ``subscription_qos``.
+
+    ``publishers`` is what ``Node.get_publishers_info_by_topic`` returns.
+    Returns '' when at least one publisher is compatible; else a text naming
+    the publishers' QoS and ``parameter``, the setting that fixes it. Checked
+    from the ROS graph (cheap, at the /diagnostics period) rather than with
+    QoS event handlers, which the executor polls on every wait.
+    """
+    if not publishers:
+        return 'no publisher (check the topic name, a remapping or the namespace)'
+    bad = []
+    for info in publishers:
+        q = info.qos_profile
+        why = []
+        if (subscription_qos.reliability == ReliabilityPolicy.RELIABLE
+                and q.reliability == ReliabilityPolicy.BEST_EFFORT):
+            why.append(f'best effort, this subscription reliable: set {parameter}: true')
+        if (subscription_qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                and q.durability == DurabilityPolicy.VOLATILE):
+            why.append('volatile, this subscription transient local')
+        if not why:
+            return ''
+        who = f'{info.node_namespace.rstrip("/")}/{info.node_name}'.lstrip('/') or '?'
+        bad.append(f'publisher /{who} ({_policy_name(q.reliability)}, '
+                   f'{_policy_name(q.durability)}) is incompatible: ' + '; '.join(why))
+    return f'{len(bad)} incompatible QoS publisher(s): ' + ' | '.join(bad)
+
+
+#: KeyValues that hold a time in s: shown rounded to the microsecond, so that a sample time
+#: formed as ``(t_ns - start_ns) * 1e-9`` reads ``2400.1``, not ``2400.1000000000004``.
+TIME_KEYS = frozenset({'time', 'onset_time', 'last_event_time', 'time_s', 'start_time',
+                       'start_time_s'})
+
+
+def _kv(key: str, text: str) -> KeyValue:
+    """One KeyValue; a time (:data:`TIME_KEYS`) rounded to the microsecond."""
+    if key in TIME_KEYS and text:
+        try:
+            text = repr(round(float(text), 6))
+        except ValueError:
+            pass
+    return KeyValue(key=key, value=text)
 
 
 def status(name: str, level, message: str, hardware_id: str, values=()) -> DiagnosticStatus:
     """One DiagnosticStatus; ``values`` are (key, value) pairs, formatted by :func:`fmt`."""
     return DiagnosticStatus(level=level_byte(level), name=name, message=message,
                             hardware_id=hardware_id,
-                            values=[KeyValue(key=k, value=fmt(v)) for k, v in values])
+                            values=[_kv(k, fmt(v)) for k, v in values])
 
 
 def status_from_record(rec, extra=()) -> DiagnosticStatus:
     """Build a DiagnosticStatus from a :class:`packoff_monitor.alarm.Status` (+ extra pairs)."""
-    values = [KeyValue(key=k, value=v) for k, v in rec.values]
-    values += [KeyValue(key=k, value=fmt(v)) for k, v in extra]
+    values = [_kv(k, v) for k, v in rec.values]
+    values += [_kv(k, fmt(v)) for k, v in extra]
     return DiagnosticStatus(level=level_byte(rec.level), name=rec.name, message=rec.message,
                             hardware_id=rec.hardware_id, values=values)
 
 
-def diagnostic_array(stamp, statuses) -> DiagnosticArray:
-    """Build a DiagnosticArray stamped ``stamp`` (builtin_interfaces/Time)."""
+def diagnostic_array(stamp, statuses, prefix: str = '') -> DiagnosticArray:
+    """Build a DiagnosticArray stamped ``stamp`` (builtin_interfaces/Time).
+
+    ``prefix`` (:func:`node_status_prefix`) is put before each status name.
+    """
     msg = DiagnosticArray()
     msg.header.stamp = stamp
     msg.status = list(statuses)
+    if prefix:
+        for st in msg.status:
+            st.name = prefix + st.name
     return msg
 
 
-def run_node(factory, args=None, prog: str = 'packoff_monitor') -> int:
+def run_node(factory, args=None, prog: str = 'packoff_monitor', specs=None,
+             description: str = '') -> int:
     """Run the node that ``factory()`` builds until SIGINT/SIGTERM; return the exit code.
 
     A node that refuses its configuration (:class:`PackoffError`) prints one
     line on stderr and the code is 2; a signal ends the node with 0 and no
-    traceback.
+    traceback. ``-h`` / ``--help`` (before ``--ros-args``) prints the
+    parameters of ``specs`` with defaults, units and ranges, and returns 0.
     """
+    from packoff_monitor.cli.common import invocation
+    from packoff_monitor.ros.params import help_text, wants_help
+
+    argv = sys.argv[1:] if args is None else list(args)
+    if specs is not None and wants_help(argv):
+        print(help_text(specs, invocation(prog), description))
+        return 0
     try:
         rclpy.init(args=args)
     except Exception as exc:  # noqa: B902 - rcl argument errors have several types

@@ -44,10 +44,11 @@ from packoff_monitor.core.observer import Estimate, estimate_labels, EstimateSer
 from packoff_monitor.core.screen import merged_groups, sensors_text
 from packoff_monitor.errors import PackoffError
 from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, LATCHED_QOS,
-                                        quiet_publisher, quiet_subscription, run_node, status,
+                                        node_status_prefix, quiet_publisher,
+                                        quiet_subscription, run_node, status,
                                         status_from_record, STREAM_QOS)
 from packoff_monitor.ros.observer_node import EXTRA_LABELS
-from packoff_monitor.ros.params import ConfigError, declare, DETECTOR, detector_config
+from packoff_monitor.ros.params import ConfigError, declare_checked, DETECTOR, detector_config
 from packoff_monitor.well import load_well
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -93,7 +94,7 @@ class DetectorNode(Node):
     def __init__(self, **kwargs):
         """Declare parameters, load the baseline, subscribe, publish, offer the services."""
         super().__init__(NODE_NAME, **kwargs)
-        p = declare(self, DETECTOR)
+        p = declare_checked(self, DETECTOR)
         self._p = p
         self._config = detector_config(p)
         well = load_well(p['well_file'])
@@ -484,9 +485,13 @@ class DetectorNode(Node):
             ('age_s', age), ('estimates', self._count), ('invalid', self._invalid),
             ('time_s', self._last_t)])
         stamp = self.get_clock().now().to_msg()
-        self._diag_pub.publish(diagnostic_array(stamp, [base, inputs, sensors]))
+        self._diag_pub.publish(diagnostic_array(stamp, [base, inputs, sensors],
+                                                node_status_prefix(self)))
 
 
 def main(args=None) -> int:
     """Run the detector node (``ros2 run packoff_monitor detector``)."""
-    return run_node(DetectorNode, args, 'detector')
+    return run_node(DetectorNode, args, 'detector', DETECTOR,
+                    'The detector node: GLRT detection, isolation, location and magnitude on '
+                    'packoff/estimates;\npublishes packoff/alarm, packoff/location, '
+                    'packoff/magnitude; services packoff/learn_baseline, packoff/acknowledge.')

@@ -32,11 +32,14 @@ from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver
 from packoff_monitor.core.screen import (FROZEN, IMPLAUSIBLE, InputScreen, merged_groups, OK,
                                          REASONS, sensors_text, SPIKE)
+from packoff_monitor.health import (input_status, InputHealth, observer_status, ObserverHealth,
+                                    round_time, Updater)
 from packoff_monitor.rig import channels, FLUID_PRESSURE, RigSample
 from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure, decode_stamp_ns
-from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, quiet_publisher,
-                                        quiet_subscription, run_node, status, STREAM_QOS)
-from packoff_monitor.ros.params import (ConfigError, declare, OBSERVER, observer_config,
+from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, node_status_prefix,
+                                        qos_problem, quiet_publisher, quiet_subscription,
+                                        run_node, status_from_record, STREAM_QOS)
+from packoff_monitor.ros.params import (ConfigError, declare_checked, OBSERVER, observer_config,
                                         screen_config)
 from packoff_monitor.ros.sampling import Sampler, StampCheck
 from packoff_monitor.well import load_well
@@ -92,7 +95,7 @@ class ObserverNode(Node):
     def __init__(self, **kwargs):
         """Declare parameters, build the observer, subscribe and publish."""
         super().__init__(NODE_NAME, **kwargs)
-        p = declare(self, OBSERVER)
+        p = declare_checked(self, OBSERVER)
         self._p = p
         try:
             well = load_well(p['well_file'])
@@ -104,6 +107,7 @@ class ObserverNode(Node):
         self._well = well
         self._sensor_events = []
         self._hardware_id = p['hardware_id']
+        self._rate_hz = p['sample_rate_hz']
         self._channels = channels(well.n_annulus)
         self._sim = bool(self.get_parameter('use_sim_time').value)
         period_ns = int(round(1e9 / p['sample_rate_hz']))
@@ -124,6 +128,14 @@ class ObserverNode(Node):
         qos = QoSProfile(depth=p['input_queue_depth'], history=HistoryPolicy.KEEP_LAST,
                          reliability=(ReliabilityPolicy.BEST_EFFORT if p['input_best_effort']
                                       else ReliabilityPolicy.RELIABLE))
+        self._input_qos = qos
+        self._qos_seen = [''] * len(self._channels)   # QoS problem last logged, per input
+        self._t0 = time.monotonic()
+        self._updater = Updater(self._hardware_id, node_status_prefix(self))
+        for j, ch in enumerate(self._channels):
+            self._updater.add(f'packoff_monitor/observer/input/{ch.topic}',
+                              self._input_task(j))
+        self._updater.add('packoff_monitor/observer', self._observer_task)
         self._subs = []
         for j, ch in enumerate(self._channels):
             msg_type = FluidPressure if ch.msgtype == FLUID_PRESSURE else Float64
@@ -252,9 +264,9 @@ class ObserverNode(Node):
         topic = self.resolve_topic_name(ev.topic)
         text = ev.text.replace(ev.topic, topic)
         if ev.kind in ('frozen', 'out'):
-            self.get_logger().warning(f'{text} (t = {ev.t_s:.1f} s)')
+            self.get_logger().warning(f'{text} (t = {round_time(ev.t_s, self._rate_hz):g} s)')
         else:
-            self.get_logger().info(f'{text} (t = {ev.t_s:.1f} s)')
+            self.get_logger().info(f'{text} (t = {round_time(ev.t_s, self._rate_hz):g} s)')
         self._sensor_events = (self._sensor_events + [(ev.t_s, text)])[-20:]
 
     def _note_error(self, text: str) -> None:
@@ -269,7 +281,7 @@ class ObserverNode(Node):
         screen = self._screen
         inputs = self._inputs
         for t_ns, values in sampler.ready(now_ns, time.monotonic_ns()):
-            t_s = (t_ns - sampler.start_ns) * 1e-9
+            t_s = (t_ns - sampler.start_ns) * 1e-9   # as the offline review forms it (bagio)
             clean, sensors_out, events = screen.update(t_s, values)
             for j, r in enumerate(screen.reasons):
                 if r != OK:
@@ -291,106 +303,94 @@ class ObserverNode(Node):
         """One status per input topic and one for the observer, on /diagnostics."""
         try:
             now = self.get_clock().now()
-            now_ns = now.nanoseconds
-            stale_ns = self._p['stale_timeout_s'] * 1e9
-            out = []
-            smp = self._sampler
-            for j, inp in enumerate(self._inputs):
-                name = f'packoff_monitor/observer/input/{inp.topic}'
-                topic = self.resolve_topic_name(inp.topic)
-                values = [('topic', topic), ('messages', inp.count), ('bad_values', inp.bad),
-                          ('last_value', inp.last_value), ('held_samples', smp.held[j]),
-                          ('late_messages', smp.late[j]), ('lost_messages', smp.lost[j]),
-                          ('duplicate_stamps', inp.stamps.duplicates),
-                          ('out_of_order_stamps', inp.stamps.backwards)]
-                values += [(f'{REASONS[r]}_samples', inp.masked[r])
-                           for r in (IMPLAUSIBLE, SPIKE, FROZEN)]
-                if inp.last_rx_ns is None:
-                    level, text = 'error', f'no message received on {topic}'
-                else:
-                    age_s = (now_ns - inp.last_rx_ns) * 1e-9
-                    values.append(('age_s', age_s))
-                    if not math.isfinite(inp.last_value):
-                        level, text = 'error', f'last value on {topic} is {inp.last_value}'
-                    elif age_s > stale_ns * 1e-9:
-                        level, text = 'stale', f'{topic} stale for {age_s:.1f} s'
-                    else:
-                        level, text = 'ok', 'receiving'
-                level, text = self._screen_status(j, topic, level, text)
-                inp.window = [0] * len(REASONS)
-                out.append(status(name, level, text, self._hardware_id, values))
-            rate = self._samples_window / self._p['diagnostics_period_s']
+            self._now_ns = now.nanoseconds
+            out = [status_from_record(rec) for rec in self._updater.run()]
             self._samples_window = 0
-            if self._n_samples == 0:
-                level, text = 'warn', 'no sample formed yet'
-            elif not self._valid_now:
-                level, text = 'warn', 'estimates invalid (warm-up, pumps off or bad input)'
-            else:
-                level, text = 'ok', 'estimating'
-            sensors_out = self._screen.sensors_out
-            if sensors_out & 1:
-                level, text = 'error', ('annulus sensor 1 out of use: the bit and annulus '
-                                        'segment 1 cannot be told apart, estimates invalid')
-            elif sensors_out:
-                merged = [g for g in merged_groups(self._well.n_annulus, sensors_out)
-                          if len(g) > 1]
-                level = 'warn'
-                text = (f'estimating with annulus sensor(s) {sensors_text(sensors_out)} out '
-                        'of use: segments ' + ', '.join(f'{g[0]}-{g[-1]}' for g in merged)
-                        + ' monitored as one')
-            late = sum(smp.late)
-            if smp.lost_total or late:
-                level, text = 'warn', (f'{smp.lost_total} input message(s) lost, {late} late: '
-                                       'estimates may differ from the offline review')
-            if self._n_errors:
-                level, text = 'error', f'{self._n_errors} callback error(s), last: ' \
-                    f'{self._last_error}'
-                self._n_errors = 0
-            out.append(status('packoff_monitor/observer', level, text, self._hardware_id, [
-                ('samples', self._n_samples), ('valid_samples', self._n_valid),
-                ('sample_rate_hz', rate), ('time_mode', 'sim' if self._sim else 'live'),
-                ('start_time_s', None if self._sampler.start_ns is None
-                 else self._sampler.start_ns * 1e-9),
-                ('annulus_sensors_out', sensors_text(sensors_out)),
-                ('held_samples', smp.held_samples), ('late_messages', late),
-                ('lost_messages', smp.lost_total),
-                ('last_sensor_event', self._sensor_events[-1][1] if self._sensor_events
-                 else '')]))
             self._diag_pub.publish(diagnostic_array(now.to_msg(), out))
         except Exception as exc:  # noqa: B902
             self._note_error(f'diagnostics: {exc}')
 
-    def _screen_status(self, j: int, topic: str, level: str, text: str) -> tuple:
-        """Level and text of input ``j`` after screening (worst first)."""
-        screen = self._screen
-        inp = self._inputs[j]
-        n_a = self._well.n_annulus
-        i = j - (screen.n_channels - n_a)          # annulus sensor index (0-based) or < 0
-        if i >= 0 and screen.sensors_out >> i & 1:
-            why = REASONS[screen.reasons[j]] if screen.reasons[j] != OK else 'recovering'
-            what = ('diagnosis suspended' if i == 0 else
-                    f'annulus segments {i} and {i + 1} monitored as one')
-            return 'error', f'{topic} out of use ({why}): {what}'
-        if screen.reasons[j] == FROZEN:
-            return 'error', f'{topic} frozen at {inp.last_value:.6g} (no change for ' \
-                f'{screen.config.frozen_s:g} s)'
-        if level != 'ok':
-            return level, text
-        if screen.reasons[j] == IMPLAUSIBLE or inp.window[IMPLAUSIBLE]:
-            return 'error', (f'{topic}: {inp.window[IMPLAUSIBLE]} implausible value(s) held '
-                             f'out, last {inp.last_value:.6g} (wrong unit?)')
-        n_spikes = inp.window[SPIKE]
-        if n_spikes:
-            return 'warn', f'{topic}: {n_spikes} spike(s) held out'
-        dup = inp.stamps.duplicates - inp.stamps_seen[0]
-        back = inp.stamps.backwards - inp.stamps_seen[1]
-        inp.stamps_seen = (inp.stamps.duplicates, inp.stamps.backwards)
-        if dup or back:
-            return 'warn', (f'{topic}: {dup} duplicate and {back} out-of-order header '
-                            'stamp(s); samples use receipt times')
-        return level, text
+    def _check_qos(self, j: int, topic: str) -> str:
+        """Return the QoS problem of input ``j`` (ROS graph); log it when it appears or ends."""
+        problem = qos_problem(topic, self.get_publishers_info_by_topic(topic), self._input_qos,
+                              'input_best_effort')
+        if problem.startswith('no publisher') and time.monotonic() - self._t0 < 5.0:
+            return problem   # discovery takes up to ~3 s: logged only once that has passed
+        if problem != self._qos_seen[j]:
+            if problem:
+                self.get_logger().warning(f'{topic}: {problem}')
+            elif self._qos_seen[j]:
+                self.get_logger().info(f'{topic}: a compatible publisher is there now')
+            self._qos_seen[j] = problem
+        return problem
+
+    def _input_task(self, j: int):
+        """Return the status task of input ``j`` (:func:`packoff_monitor.health.input_status`)."""
+        def task(name):
+            inp = self._inputs[j]
+            screen = self._screen
+            smp = self._sampler
+            topic = self.resolve_topic_name(inp.topic)
+            n_a = self._well.n_annulus
+            i = j - (screen.n_channels - n_a)          # annulus sensor index (0-based) or < 0
+            out_of_use = i >= 0 and bool(screen.sensors_out >> i & 1)
+            dup = inp.stamps.duplicates - inp.stamps_seen[0]
+            back = inp.stamps.backwards - inp.stamps_seen[1]
+            h = InputHealth(
+                topic=topic, messages=inp.count, bad_values=inp.bad,
+                last_value=inp.last_value,
+                age_s=(None if inp.last_rx_ns is None
+                       else (self._now_ns - inp.last_rx_ns) * 1e-9),
+                stale_timeout_s=self._p['stale_timeout_s'],
+                masked={REASONS[r]: inp.masked[r] for r in (IMPLAUSIBLE, SPIKE, FROZEN)},
+                window={REASONS[r]: inp.window[r] for r in (IMPLAUSIBLE, SPIKE, FROZEN)},
+                reason=REASONS[screen.reasons[j]] if screen.reasons[j] != OK else 'ok',
+                out_of_use=out_of_use,
+                out_what=('diagnosis suspended' if i == 0 else
+                          f'annulus segments {i} and {i + 1} monitored as one'),
+                frozen_s=screen.config.frozen_s, new_duplicates=dup, new_backwards=back,
+                counters=(('held_samples', smp.held[j]), ('late_messages', smp.late[j]),
+                          ('lost_messages', smp.lost[j]),
+                          ('duplicate_stamps', inp.stamps.duplicates),
+                          ('backwards_stamps', inp.stamps.backwards)),
+                qos_problem=self._check_qos(j, topic))
+            inp.window = [0] * len(REASONS)
+            rec = input_status(name, self._hardware_id, h)
+            if 'header stamp' in rec.message:   # reported: count anew from here
+                inp.stamps_seen = (inp.stamps.duplicates, inp.stamps.backwards)
+            return rec
+        return task
+
+    def _observer_task(self, name):
+        """Return the observer's status (:func:`packoff_monitor.health.observer_status`)."""
+        smp = self._sampler
+        sensors_out = self._screen.sensors_out
+        merged = [g for g in merged_groups(self._well.n_annulus, sensors_out) if len(g) > 1]
+        late = sum(smp.late)
+        errors, self._n_errors = self._n_errors, 0
+        h = ObserverHealth(
+            samples=self._n_samples, valid_samples=self._n_valid,
+            sample_rate_hz=self._samples_window / self._p['diagnostics_period_s'],
+            valid_now=self._valid_now, sensors_out_text=sensors_text(sensors_out),
+            sensor_1_out=bool(sensors_out & 1),
+            merged_text=', '.join(f'{g[0]}-{g[-1]}' for g in merged),
+            lost_messages=smp.lost_total, late_messages=late, errors=errors,
+            last_error=self._last_error,
+            values=(('samples', self._n_samples), ('valid_samples', self._n_valid),
+                    ('sample_rate_hz', self._samples_window / self._p['diagnostics_period_s']),
+                    ('time_mode', 'sim' if self._sim else 'live'),
+                    ('start_time_s', None if smp.start_ns is None else smp.start_ns * 1e-9),
+                    ('annulus_sensors_out', sensors_text(sensors_out)),
+                    ('held_samples', smp.held_samples), ('late_messages', late),
+                    ('lost_messages', smp.lost_total),
+                    ('last_sensor_event', self._sensor_events[-1][1] if self._sensor_events
+                     else '')))
+        return observer_status(name, self._hardware_id, h)
 
 
 def main(args=None) -> int:
     """Run the observer node (``ros2 run packoff_monitor observer``)."""
-    return run_node(ObserverNode, args, 'observer')
+    return run_node(ObserverNode, args, 'observer', OBSERVER,
+                    'The observer node: subscribes to the rig topics (docs/interface.md), runs '
+                    'the adaptive observer\nand publishes packoff/estimates; input health on '
+                    '/diagnostics.')

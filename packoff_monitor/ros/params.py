@@ -8,7 +8,9 @@ that an out-of-range or mistyped value is refused with one line naming it.
 """
 
 from dataclasses import dataclass, fields
+import difflib
 import math
+import re
 
 from packoff_monitor.core.detector import DetectorConfig
 from packoff_monitor.core.observer import ObserverConfig
@@ -32,6 +34,17 @@ class ParamSpec:
     low: object = None
     high: object = None
     required: bool = False
+    #: Applied by ``ros2 param set`` at run time; otherwise a set is refused with
+    #: :data:`READ_AT_START`.
+    runtime: bool = False
+
+
+#: Why ``ros2 param set`` refuses a parameter that is not ``runtime``.
+READ_AT_START = ("read at start only (it shapes the node's subscriptions, timers or "
+                 'models): set it in the params file and restart the node')
+
+#: Parameters every rclpy node has; ``use_sim_time`` is read at start like ours.
+ROS_PARAMS = ('use_sim_time', 'start_type_description_service')
 
 
 _OBS = ObserverConfig()
@@ -72,7 +85,8 @@ OBSERVER = COMMON + (
     ParamSpec('momentum_gain_1_s', _OBS.momentum_gain_1_s,
               'weight of the lumped momentum balance in the adaptation, 1/s', 0.0, 100.0),
     ParamSpec('stale_timeout_s', 1.0,
-              'an input older than this is reported stale on /diagnostics, s', 0.01, 3600.0),
+              'an input older than this is reported stale on /diagnostics, s', 0.01, 3600.0,
+              runtime=True),
     ParamSpec('input_best_effort', False,
               'subscribe to the rig topics best effort (matches any publisher) instead of '
               'reliable'),
@@ -157,11 +171,14 @@ DETECTOR = COMMON + (
               'estimate'),
     ParamSpec('baseline_learn_duration_s', 2100.0,
               'how long packoff/learn_baseline learns from the call on, s of estimate time',
-              1.0, 864000.0),
+              1.0, 864000.0, runtime=True),
     ParamSpec('estimate_timeout_s', 2.0,
               'estimates older than this are reported stale on /diagnostics, s (wall)',
-              0.01, 3600.0),
+              0.01, 3600.0, runtime=True),
 )
+
+#: Every parameter name a node of this package knows (one params file serves both).
+KNOWN = tuple(dict.fromkeys([s.name for s in OBSERVER + DETECTOR] + list(ROS_PARAMS)))
 
 
 def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
@@ -193,7 +210,7 @@ def _type_name(default) -> str:
 
 
 def _check_override(spec: ParamSpec, param: Parameter) -> None:
-    """Raise ConfigError if an override of ``spec`` has the wrong type or is out of range."""
+    """Raise ConfigError if a value of ``spec`` (override or set) is mistyped or out of range."""
     value = param.value
     d = spec.default
     if isinstance(d, bool):
@@ -253,3 +270,186 @@ def detector_config(values: dict) -> DetectorConfig:
     """Build the DetectorConfig of a node's parameter values (Υ_D stays the default)."""
     names = {f.name for f in fields(DetectorConfig)} - {'directions'}
     return DetectorConfig(**{k: v for k, v in values.items() if k in names})
+
+
+# ---------------------------------------------------------------------- what the file says
+def params_files(argv) -> list:
+    """Return the ``--params-file`` paths of the ``--ros-args`` sections of ``argv``."""
+    out = []
+    inside = False
+    argv = list(argv or ())
+    for k, arg in enumerate(argv):
+        if arg == '--ros-args':
+            inside = True
+        elif arg == '--':
+            inside = False
+        elif inside and arg == '--params-file' and k + 1 < len(argv):
+            out.append(argv[k + 1])
+    return out
+
+
+def node_key_matches(key: str, fqn: str) -> bool:
+    """Whether a params file's node key (``/**``, ``packoff_observer``, ``/*/x``) names ``fqn``."""
+    key = key if key.startswith('/') else '/' + key
+    rx = ''
+    for tok in key.split('/')[1:]:
+        rx += '(?:/[^/]+)*' if tok == '**' else '/' + re.escape(tok).replace(r'\*', '[^/]*')
+    return re.fullmatch(rx, fqn) is not None
+
+
+def file_node_keys(path) -> list:
+    """Return the node keys of a ``ros__parameters`` file (empty if it cannot be read)."""
+    import yaml
+
+    try:
+        with open(path, encoding='utf-8') as fh:
+            doc = yaml.safe_load(fh)
+    except (OSError, ValueError, yaml.YAMLError):
+        return []
+    return [str(k) for k in doc] if isinstance(doc, dict) else []
+
+
+def missing_section_hint(fqn: str, argv) -> str:
+    """Say which node names the params files hold when none of them names ``fqn`` ('' if one does).
+
+    A file keyed ``observer:`` while the node is ``/packoff_observer`` gives the
+    node none of its values; this names what the file holds and what to write.
+    """
+    files = params_files(argv)
+    held = {}
+    for path in files:
+        keys = file_node_keys(path)
+        if any(node_key_matches(k, fqn) for k in keys):
+            return ''
+        held[path] = keys
+    if not files:
+        return ''
+    name = fqn.rsplit('/', 1)[-1]
+    listing = '; '.join(f'{path} holds {", ".join(repr(k) for k in keys) or "no node"}'
+                        for path, keys in held.items())
+    return (f'no parameters for node {fqn} in the params file ({listing}): key them '
+            f"'/**:' (every node) or '{name}:'")
+
+
+def unknown_parameters(names, known=KNOWN) -> list:
+    """Return one warning per name that no node of the package knows, naming the nearest known."""
+    out = []
+    for name in names:
+        if name in known or name.startswith('qos_overrides.'):
+            continue
+        near = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+        hint = f"; did you mean '{near[0]}'?" if near else ''
+        out.append(f"unknown parameter '{name}' ignored{hint}")
+    return out
+
+
+def declare_checked(node, specs, argv=None) -> dict:
+    """:func:`declare`, and warn of unknown parameters and of a file keyed for other nodes.
+
+    ``argv`` (default ``sys.argv``) is searched for ``--params-file`` to say
+    which node names a file holds when none is this node's. A missing
+    required parameter then names that cause in its one line.
+    """
+    import sys
+
+    argv = sys.argv if argv is None else argv
+    fqn = node.get_fully_qualified_name()
+    hint = missing_section_hint(fqn, argv)
+    if hint:
+        node.get_logger().warning(hint)
+    overrides = getattr(node, '_parameter_overrides', {}) or {}
+    for text in unknown_parameters(sorted(overrides)):
+        node.get_logger().warning(text)
+    try:
+        values = declare(node, specs)
+    except ConfigError as exc:
+        raise ConfigError(f'{exc}; {hint}' if hint else str(exc)) from None
+    watch(node, specs, values)
+    return values
+
+
+# ---------------------------------------------------------------------- at run time
+def check_set(specs, params) -> str:
+    """Return why ``ros2 param set`` of ``params`` is refused, '' if every one may be applied."""
+    by_name = {s.name: s for s in specs}
+    for prm in params:
+        spec = by_name.get(prm.name)
+        if spec is None:
+            if prm.name in ROS_PARAMS:
+                return f'{prm.name}: {READ_AT_START}'
+            continue
+        if not spec.runtime:
+            return f'{prm.name}: {READ_AT_START}'
+        try:
+            _check_override(spec, prm)
+        except ConfigError as exc:
+            return str(exc)
+    return ''
+
+
+def watch(node, specs, values: dict) -> None:
+    """Apply ``ros2 param set`` of a run-time parameter to ``values``; refuse the others.
+
+    ``values`` is the dict :func:`declare` returned; a node reads its
+    run-time parameters from it when it uses them, so a set takes effect at
+    once. A parameter read only at start is refused with the reason
+    (:data:`READ_AT_START`), so that no set reports success and does nothing.
+    """
+    from rcl_interfaces.msg import SetParametersResult
+
+    names = {s.name for s in specs}
+
+    def on_set(params):
+        reason = check_set(specs, params)
+        if reason:
+            node.get_logger().warning(f'parameter set refused: {reason}')
+            return SetParametersResult(successful=False, reason=reason)
+        for prm in params:
+            if prm.name in names:
+                values[prm.name] = prm.value
+                node.get_logger().info(f'parameter {prm.name} = {prm.value!r} applied')
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+
+
+def runtime_names(specs) -> tuple:
+    """Names of the parameters ``ros2 param set`` applies at run time."""
+    return tuple(s.name for s in specs if s.runtime)
+
+
+def help_text(specs, usage: str, description: str) -> str:
+    """``--help`` of a node: usage, what it does, every parameter with default, unit, range."""
+    lines = [f'usage: {usage} [--ros-args [--params-file FILE] [-p NAME:=VALUE ...] '
+             '[-r FROM:=TO ...]]', '', description, '',
+             'parameters (SI units; the description ends with the unit; '
+             '* = applied by ros2 param set at run time, the others are read at start):']
+    width = max(len(s.name) for s in specs)
+    for s in specs:
+        if s.required:
+            default = '(required)'
+        elif isinstance(s.default, bool):
+            default = 'true' if s.default else 'false'
+        elif isinstance(s.default, str):
+            default = repr(s.default)
+        else:
+            default = f'{s.default!r}'
+        rng = '' if s.low is None or isinstance(s.default, bool) else \
+            f' [{s.low:g}, {s.high:g}]'
+        mark = '*' if s.runtime else ' '
+        lines.append(f' {mark}{s.name:<{width}}  {default}{rng}')
+        lines.append(f'   {"":<{width}}  {s.description}')
+    lines.append('')
+    lines.append('use_sim_time (default false): run on /clock, e.g. for a bag replayed with '
+                 '--clock.')
+    return '\n'.join(lines)
+
+
+def wants_help(argv) -> bool:
+    """Whether ``-h`` / ``--help`` comes before any ``--ros-args`` in ``argv`` (no argv[0])."""
+    for arg in argv:
+        if arg == '--ros-args':
+            return False
+        if arg in ('-h', '--help'):
+            return True
+    return False

@@ -1,0 +1,248 @@
+"""The observer's ``/diagnostics`` statuses, ROS-free: one small function per status.
+
+In the manner of diagnostic_updater's ``Updater.add(name, task)``: each
+status is a function of a snapshot record (what the node counted, or what
+an offline review counts on a bag) that returns the product's ROS-free
+:class:`packoff_monitor.alarm.Status`. The observer node fills the
+snapshots and sends the statuses; the offline review can build the very same
+statuses from a bag. Levels, words and keys are those of docs/deployment.md
+("Watch it").
+"""
+
+from dataclasses import dataclass, field
+import math
+from typing import Callable, List, Optional, Tuple
+
+from packoff_monitor.alarm import LEVELS, Status
+
+#: Screening reasons counted per input (packoff_monitor.core.screen.REASONS names).
+COUNTED_REASONS = ('implausible', 'spike', 'frozen')
+
+
+def fmt(value) -> str:
+    """Format a value for a KeyValue: numbers plain, None and NaN empty, booleans lowercase."""
+    if value is None:
+        return ''
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float):
+        return '' if math.isnan(value) else repr(value)
+    return str(value)
+
+
+def make_status(name: str, level: str, message: str, hardware_id: str, values=()) -> Status:
+    """Build a :class:`Status` from a level name and (key, value) pairs (:func:`fmt`)."""
+    return Status(level=LEVELS[level], name=name, message=message, hardware_id=hardware_id,
+                  values=tuple((str(k), fmt(v)) for k, v in values))
+
+
+def status_prefix(namespace: str) -> str:
+    """Prefix status names with ``namespace``: '' at the root, ``well7/`` in /well7.
+
+    Two monitors on one computer, in two namespaces, then publish statuses
+    that differ by name on the one ``/diagnostics`` topic.
+    """
+    ns = (namespace or '/').strip('/')
+    return f'{ns}/' if ns else ''
+
+
+def round_time(t_s, sample_rate_hz: float):
+    """Round a sample time to the sample period (``2400.1000000000004`` -> ``2400.1``)."""
+    if t_s is None or not math.isfinite(t_s) or sample_rate_hz <= 0:
+        return t_s
+    return round(t_s * sample_rate_hz) / sample_rate_hz
+
+
+@dataclass(frozen=True)
+class InputHealth:
+    """What is known of one input topic when its status is built.
+
+    Attributes
+    ----------
+    topic : str
+        The resolved topic name (after namespace and remapping).
+    messages, bad_values : int
+        Messages received and non-finite values among them, since the start.
+    last_value : float
+        The last value received (SI unit of the channel); NaN before any.
+    age_s : float or None
+        Time since the last message, s; None if none was received.
+    stale_timeout_s : float
+        Older than this is stale, s.
+    masked : dict
+        Samples held out since the start, by reason (``implausible``, ``spike``, ``frozen``).
+    window : dict
+        The same since the last status.
+    reason : str
+        The screen's verdict on the latest sample: ``ok`` or a reason name.
+    out_of_use : bool
+        An annulus sensor taken out of use (its two segments merged).
+    out_what : str
+        What being out of use means (``annulus segments 2 and 3 monitored as one``).
+    frozen_s : float
+        The screen's frozen time, s (for the text).
+    new_duplicates, new_backwards : int
+        Header-stamp anomalies since the last status.
+    counters : tuple
+        Further (key, value) pairs, in order (held, late, lost messages...).
+    qos_problem : str
+        Why no publisher can deliver here ('' if none): no publisher, or a
+        publisher whose QoS is incompatible, with the parameter that fixes it.
+    """
+
+    topic: str
+    messages: int = 0
+    bad_values: int = 0
+    last_value: float = math.nan
+    age_s: Optional[float] = None
+    stale_timeout_s: float = 1.0
+    masked: dict = field(default_factory=dict)
+    window: dict = field(default_factory=dict)
+    reason: str = 'ok'
+    out_of_use: bool = False
+    out_what: str = ''
+    frozen_s: float = 10.0
+    new_duplicates: int = 0
+    new_backwards: int = 0
+    counters: tuple = ()
+    qos_problem: str = ''
+
+
+def _receiving(h: InputHealth) -> Tuple[str, str]:
+    """Level and text from reception alone: no message, non-finite, stale, receiving."""
+    topic = h.topic
+    if h.age_s is None:
+        if h.qos_problem:
+            return 'error', f'no message received on {topic}: {h.qos_problem}'
+        return 'error', f'no message received on {topic}'
+    if not math.isfinite(h.last_value):
+        return 'error', f'last value on {topic} is {h.last_value}'
+    if h.age_s > h.stale_timeout_s:
+        if h.qos_problem:
+            return 'stale', f'{topic} stale for {h.age_s:.1f} s: {h.qos_problem}'
+        return 'stale', f'{topic} stale for {h.age_s:.1f} s'
+    return 'ok', 'receiving'
+
+
+def input_status(name: str, hardware_id: str, h: InputHealth) -> Status:
+    """Return the status of one input topic (worst first: out of use, frozen, reception...)."""
+    level, text = _receiving(h)
+    topic = h.topic
+    if h.out_of_use:
+        why = h.reason if h.reason != 'ok' else 'recovering'
+        level, text = 'error', f'{topic} out of use ({why}): {h.out_what}'
+    elif h.reason == 'frozen':
+        level, text = 'error', (f'{topic} frozen at {h.last_value:.6g} (no change for '
+                                f'{h.frozen_s:g} s)')
+    elif level != 'ok':
+        pass
+    elif h.reason == 'implausible' or h.window.get('implausible', 0):
+        level, text = 'error', (f'{topic}: {h.window.get("implausible", 0)} implausible '
+                                f'value(s) held out, last {h.last_value:.6g} (wrong unit?)')
+    elif h.window.get('spike', 0):
+        level, text = 'warn', f'{topic}: {h.window["spike"]} spike(s) held out'
+    elif h.new_duplicates or h.new_backwards:
+        level, text = 'warn', (f'{topic}: {h.new_duplicates} duplicate and {h.new_backwards} '
+                               'out-of-order header stamp(s); samples use receipt times')
+    elif h.qos_problem:
+        level, text = 'warn', f'receiving; {h.qos_problem}'
+    values = [('topic', topic), ('messages', h.messages), ('bad_values', h.bad_values),
+              ('last_value', h.last_value)]
+    values += list(h.counters)
+    values += [(f'{r}_samples', h.masked.get(r, 0)) for r in COUNTED_REASONS]
+    if h.age_s is not None:
+        values.append(('age_s', h.age_s))
+    values.append(('qos', h.qos_problem or 'ok'))
+    return make_status(name, level, text, hardware_id, values)
+
+
+@dataclass(frozen=True)
+class ObserverHealth:
+    """What is known of the observer when its status is built.
+
+    Attributes
+    ----------
+    samples, valid_samples : int
+        Samples formed and valid estimates, since the start.
+    sample_rate_hz : float
+        Samples formed per second since the last status (wall time).
+    valid_now : bool
+        Whether the latest estimate is valid.
+    sensors_out_text : str
+        Annulus sensors out of use (``3`` or ``2,3``), '' if none.
+    sensor_1_out : bool
+        Annulus sensor 1 (at the bit) out of use.
+    merged_text : str
+        The merged segments (``2-3, 4-5``) when sensors other than 1 are out.
+    lost_messages, late_messages : int
+        Input messages lost or late (replay), since the start.
+    errors : int
+        Callback errors since the last status; ``last_error`` the last one.
+    values : tuple
+        The status's (key, value) pairs, in order.
+    """
+
+    samples: int = 0
+    valid_samples: int = 0
+    sample_rate_hz: float = 0.0
+    valid_now: bool = False
+    sensors_out_text: str = ''
+    sensor_1_out: bool = False
+    merged_text: str = ''
+    lost_messages: int = 0
+    late_messages: int = 0
+    errors: int = 0
+    last_error: str = ''
+    values: tuple = ()
+
+
+def observer_status(name: str, hardware_id: str, h: ObserverHealth) -> Status:
+    """Return the observer's status: estimating, warm-up, sensors out of use, losses, errors."""
+    if h.samples == 0:
+        level, text = 'warn', 'no sample formed yet'
+    elif not h.valid_now:
+        level, text = 'warn', 'estimates invalid (warm-up, pumps off or bad input)'
+    else:
+        level, text = 'ok', 'estimating'
+    if h.sensor_1_out:
+        level, text = 'error', ('annulus sensor 1 out of use: the bit and annulus segment 1 '
+                                'cannot be told apart, estimates invalid')
+    elif h.sensors_out_text:
+        level, text = 'warn', (f'estimating with annulus sensor(s) {h.sensors_out_text} out '
+                               f'of use: segments {h.merged_text} monitored as one')
+    if h.lost_messages or h.late_messages:
+        level, text = 'warn', (f'{h.lost_messages} input message(s) lost, {h.late_messages} '
+                               'late: estimates may differ from the offline review')
+    if h.errors:
+        level, text = 'error', f'{h.errors} callback error(s), last: {h.last_error}'
+    return make_status(name, level, text, hardware_id, h.values)
+
+
+class Updater:
+    """Status tasks by name, as diagnostic_updater's ``Updater.add(name, task)``.
+
+    A task is a function of the status name returning a :class:`Status`;
+    :meth:`run` calls each in the order added. A task that raises gives an
+    ERROR status naming the exception, so one broken task never hides the others.
+    """
+
+    def __init__(self, hardware_id: str, prefix: str = ''):
+        """Start with no task; names are ``prefix + name``."""
+        self.hardware_id = hardware_id
+        self.prefix = prefix
+        self._tasks: List[Tuple[str, Callable[[str], Status]]] = []
+
+    def add(self, name: str, task: Callable[[str], Status]) -> None:
+        """Add ``task``, called with the full status name."""
+        self._tasks.append((self.prefix + name, task))
+
+    def run(self) -> List[Status]:
+        """Return every task's status, in order."""
+        out = []
+        for name, task in self._tasks:
+            try:
+                out.append(task(name))
+            except Exception as exc:  # noqa: B902 - a broken task is reported, not fatal
+                out.append(make_status(name, 'error', f'status failed: {exc}',
+                                       self.hardware_id))
+        return out
