@@ -25,7 +25,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.json')
+         + glob('config/*.txt')),
+        ('share/' + PACKAGE + '/config/security', glob('config/security/*.xml')),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.*')),
         ('share/' + PACKAGE + '/wells', glob('bags/*well*.yaml')),
     ],
     install_requires=['setuptools'],

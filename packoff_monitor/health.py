@@ -18,6 +18,14 @@ from packoff_monitor.alarm import LEVELS, Status
 #: Screening reasons counted per input (packoff_monitor.core.screen.REASONS names).
 COUNTED_REASONS = ('implausible', 'spike', 'frozen')
 
+#: The observer's own status; the input statuses are :func:`input_status_name`.
+OBSERVER_STATUS = 'packoff_monitor/observer'
+
+
+def input_status_name(topic: str) -> str:
+    """Name of the status of input ``topic`` (its default, relative name)."""
+    return f'{OBSERVER_STATUS}/input/{topic}'
+
 
 def fmt(value) -> str:
     """Format a value for a KeyValue: numbers plain, None and NaN empty, booleans lowercase."""

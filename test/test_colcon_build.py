@@ -11,7 +11,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE_FILES = ['package.xml', 'setup.py', 'setup.cfg', 'resource', 'packoff_monitor',
-                 'config']
+                 'config', 'launch']
 
 
 @pytest.fixture(scope='module')
@@ -61,3 +61,12 @@ def test_ament_index_finds_the_package(installed):
     assert Path(prefix) == installed / 'packoff_monitor'
     assert (Path(share) / 'package.xml').is_file()
     assert list(Path(share).glob('wells/*.yaml')), 'well files not installed'
+
+
+def test_launch_files_and_operator_config_are_installed(installed):
+    share = installed / 'packoff_monitor' / 'share' / 'packoff_monitor'
+    for rel in ('launch/packoff_monitor.launch.py', 'launch/packoff_monitor.launch.xml',
+                'config/packoff_monitor.params.yaml', 'config/packoff_monitor.analyzers.yaml',
+                'config/packoff_monitor.foxglove.json', 'config/record_topics.txt',
+                'config/security/packoff_monitor.policy.xml'):
+        assert (share / rel).is_file(), f'{rel} not installed'

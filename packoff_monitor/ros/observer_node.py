@@ -32,8 +32,9 @@ from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver
 from packoff_monitor.core.screen import (FROZEN, IMPLAUSIBLE, InputScreen, merged_groups, OK,
                                          REASONS, sensors_text, SPIKE)
-from packoff_monitor.health import (input_status, InputHealth, observer_status, ObserverHealth,
-                                    round_time, Updater)
+from packoff_monitor.health import (input_status, input_status_name, InputHealth,
+                                    OBSERVER_STATUS, observer_status, ObserverHealth, round_time,
+                                    Updater)
 from packoff_monitor.rig import channels, FLUID_PRESSURE, RigSample
 from packoff_monitor.ros.cdr import decode_float64, decode_fluid_pressure, decode_stamp_ns
 from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, node_status_prefix,
@@ -133,9 +134,8 @@ class ObserverNode(Node):
         self._t0 = time.monotonic()
         self._updater = Updater(self._hardware_id, node_status_prefix(self))
         for j, ch in enumerate(self._channels):
-            self._updater.add(f'packoff_monitor/observer/input/{ch.topic}',
-                              self._input_task(j))
-        self._updater.add('packoff_monitor/observer', self._observer_task)
+            self._updater.add(input_status_name(ch.topic), self._input_task(j))
+        self._updater.add(OBSERVER_STATUS, self._observer_task)
         self._subs = []
         for j, ch in enumerate(self._channels):
             msg_type = FluidPressure if ch.msgtype == FLUID_PRESSURE else Float64
