@@ -154,7 +154,9 @@ class Player:
             missing = [p.topic_name for p in pubs if p.get_subscription_count() < n]
             if not missing:
                 return
-            if time.monotonic() > end or not rclpy.ok():
+            if not rclpy.ok():
+                raise KeyboardInterrupt   # a signal while waiting: a requested stop
+            if time.monotonic() > end:
                 raise PackoffError(f'{missing[0]} has fewer than {n} subscriber(s) after '
                                    f'{deadline_s:g} s (--wait-s)')
             time.sleep(0.01)
@@ -267,6 +269,13 @@ def play(args) -> dict:
         node.destroy_node()
 
 
+def _stopped(args) -> int:
+    """Say that a signal stopped the replay; return exit code 0."""
+    if not args.quiet:
+        print('play: stopped by a signal', file=sys.stderr)
+    return 0
+
+
 def main(argv=None) -> int:
     """Run ``play``; return the exit code."""
     args = build_parser().parse_args(argv)
@@ -284,9 +293,13 @@ def main(argv=None) -> int:
         return fail(exc, 'play')
     except (KeyboardInterrupt, ExternalShutdownException):
         # Ctrl-C or SIGTERM (systemd, a launch file): a requested stop, not a failure.
-        if not args.quiet:
-            print('play: stopped by a signal', file=sys.stderr)
-        return 0
+        return _stopped(args)
+    except Exception:  # noqa: B902 - see below
+        # A signal shuts the context down; an rcl call in flight then raises RCLError
+        # ("context is invalid"). That is the same requested stop; anything else is not.
+        if rclpy.ok():
+            raise
+        return _stopped(args)
     finally:
         rclpy.try_shutdown()
     if not args.quiet:
