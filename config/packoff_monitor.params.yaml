@@ -7,7 +7,10 @@
 # both nodes ("/**" matches any node name); a node ignores the keys it does not use.
 # SI units (docs/interface.md). The defaults below are the ones the offline review uses, so that a
 # bag replayed through the nodes and the same bag reviewed offline give the same diagnosis.
-# `ros2 param describe /packoff_observer <name>` shows each parameter's unit and range.
+# `ros2 param describe /packoff_observer <name>` shows each parameter's unit and range;
+# `ros2 run packoff_monitor observer --help` lists them all. `ros2 param set` applies
+# stale_timeout_s, baseline_learn_duration_s and estimate_timeout_s at once and refuses the
+# others with the reason (they are read at start). A key no node knows is warned at start.
 /**:
   ros__parameters:
     # --- both nodes ---------------------------------------------------------------------
@@ -28,7 +31,8 @@
     momentum_gain_1_s: 0.0          # 1/s
     # --- observer: inputs ---------------------------------------------------------------
     stale_timeout_s: 1.0            # s, an input older than this is stale on /diagnostics
-    input_best_effort: false        # true: best-effort subscriptions (match any publisher)
+    input_best_effort: false        # true: best-effort subscriptions (match any publisher);
+                                    # /diagnostics names a best-effort publisher this misses
     input_queue_depth: 10000        # messages per rig topic subscription
     clock_best_effort: false        # true for `ros2 bag play --clock` (best-effort /clock)
     sim_sample_delay_s: 10.0        # s of sim time, only with use_sim_time (replay)

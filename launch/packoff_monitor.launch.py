@@ -28,9 +28,9 @@ NODES = (
 ARGUMENTS = {
     'params_file': ('', 'parameter file of both nodes (default: the installed '
                         'config/packoff_monitor.params.yaml)'),
-    'well_file': ('', 'the well file; empty = the params file\'s well_file'),
-    'calibration_file': ('', 'calibration file from calibrate; empty = the params file\'s'),
-    'baseline_file': ('', 'detector baseline file; empty = the params file\'s'),
+    'well_file': ('', "the well file; empty = the params file's well_file"),
+    'calibration_file': ('', "calibration file from calibrate; empty = the params file's"),
+    'baseline_file': ('', "detector baseline file; empty = the params file's"),
     'namespace': ('', 'namespace of both nodes (e.g. well7); empty = the root'),
     'use_sim_time': ('false', 'true: run on /clock (a bag replayed with --clock)'),
 }

@@ -68,7 +68,7 @@ def nodes(tmp_path):
 
 
 def base_params(calibration, **more):
-    """The parameters every node needs, plus ``more``."""
+    """Return the parameters every node needs, plus ``more``."""
     values = {'well_file': str(WELL), 'calibration_file': str(calibration)}
     values.update(more)
     return values

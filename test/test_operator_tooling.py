@@ -24,7 +24,7 @@ N_ANNULUS = 4   # the bundled paper well (bags/paper_well.yaml)
 
 
 def detector_status_names() -> set:
-    """The detector's /diagnostics status names: its 'packoff_monitor/detector/...' strings."""
+    """Return the detector's /diagnostics status names (its 'packoff_monitor/detector/...')."""
     tree = ast.parse(NODES['detector'].read_text(encoding='utf-8'))
     return {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
             and isinstance(n.value, str) and re.fullmatch(r'packoff_monitor/detector/\w+',
@@ -62,7 +62,7 @@ def test_every_status_lands_in_exactly_one_analyzer(namespace):
 
 
 def layout_topics(layout: dict) -> set:
-    """The topics a Foxglove layout's panels read (message paths and topic fields)."""
+    """Return the topics a Foxglove layout's panels read (message paths and topic fields)."""
     out = set()
 
     def walk(value):

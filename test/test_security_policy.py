@@ -41,7 +41,7 @@ def covered(name: str, allowed) -> bool:
 
 
 def expected(node: str) -> dict:
-    """The node's topics and services from its code; rig inputs for 1-9 annulus sensors."""
+    """Return the node's topics and services from its code; rig inputs for 1-9 annulus sensors."""
     used = node_interfaces(node)
     subscribe = set(used['subscribe'])
     if RIG_INPUTS in subscribe:
@@ -93,7 +93,7 @@ def test_only_the_operator_calls_the_services_and_the_gateway_publishes_the_rig(
     operator = profile('packoff_operator')
     assert services == operator['request']
     outputs = node_interfaces('observer')['publish'] | node_interfaces('detector')['publish']
-    assert {t for t in outputs} <= operator['subscribe']
+    assert outputs <= operator['subscribe']
     gateway = profile('rig_gateway')
     for topic in rig_topics(9):
         assert covered(topic, gateway['publish'])
