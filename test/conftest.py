@@ -9,6 +9,6 @@ import pytest
 def _release_ros_domains():
     """Release the ROS_DOMAIN_IDs the test claimed (only node tests claim any)."""
     yield
-    harness = sys.modules.get('packoff_monitor.ros.harness')
+    harness = sys.modules.get('packoff_testbed.node_harness')
     if harness is not None:
         harness.release_test_domains()

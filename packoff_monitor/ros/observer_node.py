@@ -310,6 +310,22 @@ class ObserverNode(Node):
         except Exception as exc:  # noqa: B902
             self._note_error(f'diagnostics: {exc}')
 
+    def _qos_of(self, j: int, topic: str, inp) -> str:
+        """Return the QoS problem of an input that delivers nothing ('' for one that does).
+
+        Only a silent input (none received, or stale) is looked up in the ROS
+        graph (about 0.8 ms a topic here), so a monitor receiving every input
+        pays nothing for the check.
+        """
+        silent = (inp.last_rx_ns is None or
+                  (self._now_ns - inp.last_rx_ns) * 1e-9 > self._p['stale_timeout_s'])
+        if silent:
+            return self._check_qos(j, topic)
+        if self._qos_seen[j]:
+            self.get_logger().info(f'{topic}: receiving now')
+            self._qos_seen[j] = ''
+        return ''
+
     def _check_qos(self, j: int, topic: str) -> str:
         """Return the QoS problem of input ``j`` (ROS graph); log it when it appears or ends."""
         problem = qos_problem(topic, self.get_publishers_info_by_topic(topic), self._input_qos,
@@ -353,7 +369,7 @@ class ObserverNode(Node):
                           ('lost_messages', smp.lost[j]),
                           ('duplicate_stamps', inp.stamps.duplicates),
                           ('backwards_stamps', inp.stamps.backwards)),
-                qos_problem=self._check_qos(j, topic))
+                qos_problem=self._qos_of(j, topic, inp))
             inp.window = [0] * len(REASONS)
             rec = input_status(name, self._hardware_id, h)
             if 'header stamp' in rec.message:   # reported: count anew from here
