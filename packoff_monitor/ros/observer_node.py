@@ -317,9 +317,8 @@ class ObserverNode(Node):
         graph (about 0.8 ms a topic here), so a monitor receiving every input
         pays nothing for the check.
         """
-        silent = (inp.last_rx_ns is None or
-                  (self._now_ns - inp.last_rx_ns) * 1e-9 > self._p['stale_timeout_s'])
-        if silent:
+        age_s = None if inp.last_rx_ns is None else (self._now_ns - inp.last_rx_ns) * 1e-9
+        if age_s is None or age_s > self._p['stale_timeout_s']:
             return self._check_qos(j, topic)
         if self._qos_seen[j]:
             self.get_logger().info(f'{topic}: receiving now')
@@ -368,7 +367,7 @@ class ObserverNode(Node):
                 counters=(('held_samples', smp.held[j]), ('late_messages', smp.late[j]),
                           ('lost_messages', smp.lost[j]),
                           ('duplicate_stamps', inp.stamps.duplicates),
-                          ('backwards_stamps', inp.stamps.backwards)),
+                          ('out_of_order_stamps', inp.stamps.backwards)),
                 qos_problem=self._qos_of(j, topic, inp))
             inp.window = [0] * len(REASONS)
             rec = input_status(name, self._hardware_id, h)
