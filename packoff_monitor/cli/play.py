@@ -39,7 +39,7 @@ import math
 import sys
 import time
 
-from packoff_monitor.cli.common import fail, parse_remaps
+from packoff_monitor.cli.common import fail, invocation, parse_remaps
 from packoff_monitor.errors import BagError, PackoffError
 from packoff_monitor.rig import channels
 
@@ -49,7 +49,7 @@ CLOCK_TOPIC = '/clock'
 def build_parser() -> argparse.ArgumentParser:
     """Return the command-line parser."""
     p = argparse.ArgumentParser(
-        prog='python -m packoff_monitor play',
+        prog=invocation('play'),
         description="Publish a bag's topics (and /clock) at a chosen rate.")
     p.add_argument('bag', metavar='BAG', help='rosbag2 bag directory (or .mcap file)')
     p.add_argument('--rate', type=float, default=1.0,
@@ -154,7 +154,9 @@ class Player:
             missing = [p.topic_name for p in pubs if p.get_subscription_count() < n]
             if not missing:
                 return
-            if time.monotonic() > end or not rclpy.ok():
+            if not rclpy.ok():
+                raise KeyboardInterrupt   # a signal while waiting: a requested stop
+            if time.monotonic() > end:
                 raise PackoffError(f'{missing[0]} has fewer than {n} subscriber(s) after '
                                    f'{deadline_s:g} s (--wait-s)')
             time.sleep(0.01)
@@ -267,6 +269,13 @@ def play(args) -> dict:
         node.destroy_node()
 
 
+def _stopped(args) -> int:
+    """Say that a signal stopped the replay; return exit code 0."""
+    if not args.quiet:
+        print('play: stopped by a signal', file=sys.stderr)
+    return 0
+
+
 def main(argv=None) -> int:
     """Run ``play``; return the exit code."""
     args = build_parser().parse_args(argv)
@@ -283,7 +292,14 @@ def main(argv=None) -> int:
     except PackoffError as exc:
         return fail(exc, 'play')
     except (KeyboardInterrupt, ExternalShutdownException):
-        return 130
+        # Ctrl-C or SIGTERM (systemd, a launch file): a requested stop, not a failure.
+        return _stopped(args)
+    except Exception:  # noqa: B902 - see below
+        # A signal shuts the context down; an rcl call in flight then raises RCLError
+        # ("context is invalid"). That is the same requested stop; anything else is not.
+        if rclpy.ok():
+            raise
+        return _stopped(args)
     finally:
         rclpy.try_shutdown()
     if not args.quiet:

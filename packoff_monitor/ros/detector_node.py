@@ -37,6 +37,7 @@ not cleared says so (WARN) from its first heartbeat on, and re-checks it on
 its first full window.
 """
 
+from dataclasses import replace
 import math
 import time
 
@@ -48,10 +49,11 @@ from packoff_monitor.core.observer import Estimate, estimate_labels
 from packoff_monitor.core.screen import merged_groups, sensors_text
 from packoff_monitor.core.session import DetectorSession, SessionSettings
 from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, LATCHED_QOS,
-                                        quiet_publisher, quiet_subscription, run_node, status,
+                                        node_status_prefix, quiet_publisher,
+                                        quiet_subscription, run_node, status,
                                         status_from_record, STREAM_QOS)
 from packoff_monitor.ros.observer_node import EXTRA_LABELS
-from packoff_monitor.ros.params import ConfigError, declare, DETECTOR, detector_config
+from packoff_monitor.ros.params import ConfigError, declare_checked, DETECTOR, detector_config
 from packoff_monitor.well import load_well
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -89,7 +91,7 @@ class DetectorNode(Node):
     def __init__(self, **kwargs):
         """Declare parameters, start the session, subscribe, publish, offer the services."""
         super().__init__(NODE_NAME, **kwargs)
-        p = declare(self, DETECTOR)
+        p = declare_checked(self, DETECTOR)
         self._p = p
         well = load_well(p['well_file'])
         self._well = well
@@ -105,7 +107,9 @@ class DetectorNode(Node):
             learn_duration_s=float(p['baseline_learn_duration_s']),
             baseline_file=p['baseline_file'] or None, event_log_file=p['event_log_file'] or None)
         self._session = DetectorSession(
-            HydraulicsModel(well, Calibration.load(p['calibration_file'])), detector_config(p),
+            HydraulicsModel(well, Calibration.load(p['calibration_file'], well=well,
+                                                   warn=self.get_logger().warning)),
+            detector_config(p),
             settings, log=self._log, clock=lambda: self.get_clock().now().nanoseconds * 1e-9)
         self._baseline_path = p['baseline_file']
         # Health of the input stream.
@@ -208,6 +212,10 @@ class DetectorNode(Node):
     # ------------------------------------------------------------------ services
     def _on_learn_baseline(self, request, response):
         try:
+            # baseline_learn_duration_s may have been set at run time: read it now.
+            self._session.settings = replace(
+                self._session.settings,
+                learn_duration_s=float(self._p['baseline_learn_duration_s']))
             reply = self._session.request_learning()
             response.success, response.message = reply.success, reply.message
         except Exception as exc:  # noqa: B902
@@ -291,9 +299,12 @@ class DetectorNode(Node):
                     self._estimates_diagnostic(self._p['diagnostics_period_s']),
                     self._sensors_diagnostic()]
         stamp = self.get_clock().now().to_msg()
-        self._diag_pub.publish(diagnostic_array(stamp, statuses))
+        self._diag_pub.publish(diagnostic_array(stamp, statuses, node_status_prefix(self)))
 
 
 def main(args=None) -> int:
     """Run the detector node (``ros2 run packoff_monitor detector``)."""
-    return run_node(DetectorNode, args, 'detector')
+    return run_node(DetectorNode, args, 'detector', DETECTOR,
+                    'The detector node: GLRT detection, isolation, location and magnitude on '
+                    'packoff/estimates;\npublishes packoff/alarm, packoff/location, '
+                    'packoff/magnitude; services packoff/learn_baseline, packoff/acknowledge.')
