@@ -44,8 +44,8 @@ def _fmt(value) -> str:
     return str(value)
 
 
-def incident_status(out, *, acknowledged: bool = False,
-                    hardware_id: str = HARDWARE_ID) -> Status:
+def incident_status(out, *, acknowledged: bool = False, hardware_id: str = HARDWARE_ID,
+                    last_event=('', None), start_time_s=None) -> Status:
     """Build the ``packoff/alarm`` status from a detector output.
 
     Parameters
@@ -56,6 +56,10 @@ def incident_status(out, *, acknowledged: bool = False,
         Whether the operator acknowledged the active alarm.
     hardware_id : str
         The node's ``hardware_id`` parameter (the review uses the default).
+    last_event : tuple of (str, float or None)
+        Kind and time (s) of the last event of the run ('' and None before any).
+    start_time_s : float or None
+        Time of the run's first sample, s.
     """
     values = (
         ('incident', out.incident),
@@ -72,6 +76,9 @@ def incident_status(out, *, acknowledged: bool = False,
         ('acknowledged', 'true' if acknowledged else 'false'),
         ('learning_baseline', 'true' if out.learning else 'false'),
         ('annulus_sensors_out', sensors_text(getattr(out, 'sensors_out', 0), sep=',')),
+        ('last_event', str(last_event[0])),
+        ('last_event_time', _fmt(last_event[1])),
+        ('start_time', _fmt(start_time_s)),
     )
     return Status(level=LEVELS[out.level], name=INCIDENT_STATUS, message=out.message,
                   hardware_id=hardware_id, values=values)

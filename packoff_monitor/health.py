@@ -1,4 +1,4 @@
-"""The observer's ``/diagnostics`` statuses, ROS-free: one small function per status.
+"""The nodes' ``/diagnostics`` statuses, ROS-free: one small function per status.
 
 In the manner of diagnostic_updater's ``Updater.add(name, task)``: each
 status is a function of a snapshot record (what the node counted, or what
@@ -254,3 +254,59 @@ class Updater:
                 out.append(make_status(name, 'error', f'status failed: {exc}',
                                        self.hardware_id))
         return out
+
+
+# ---------------------------------------------------------------------- the detector's
+#: The detector's statuses (under the node's namespace prefix).
+DETECTOR_BASELINE_STATUS = 'packoff_monitor/detector/baseline'
+DETECTOR_ESTIMATES_STATUS = 'packoff_monitor/detector/estimates'
+DETECTOR_SENSORS_STATUS = 'packoff_monitor/detector/sensors'
+
+
+def baseline_status(name: str, hardware_id: str, level: str, text: str, baseline,
+                    learning: bool, baseline_file: str = '') -> Status:
+    """Return the detector's baseline status.
+
+    ``level`` and ``text`` are those of
+    :meth:`packoff_monitor.core.session.DetectorSession.baseline_status` (or the
+    review's own words for its interval); ``baseline`` the
+    :class:`~packoff_monitor.core.baseline.Baseline` in use, or None.
+    """
+    b = baseline
+    return make_status(name, level, text, hardware_id, [
+        ('h_d', None if b is None else float(b.h_d)),
+        ('h_i', None if b is None else float(b.h_i)),
+        ('samples', None if b is None else int(b.n_samples)),
+        ('interval_s', None if b is None else f'{b.start_s:g}-{b.end_s:g}'),
+        ('learning', bool(learning)),
+        ('baseline_file', baseline_file or '')])
+
+
+def estimates_status(name: str, hardware_id: str, level: str, text: str, *, rate_hz: float,
+                     expected_rate_hz: float, age_s, estimates: int, invalid: int,
+                     time_s) -> Status:
+    """Return the detector's status of its input stream (rate, freshness, counts)."""
+    return make_status(name, level, text, hardware_id, [
+        ('rate_hz', rate_hz), ('expected_rate_hz', expected_rate_hz), ('age_s', age_s),
+        ('estimates', estimates), ('invalid', invalid), ('time_s', time_s)])
+
+
+def sensors_status(name: str, hardware_id: str, well, sensors_out: int) -> Status:
+    """Return the detector's status of the annulus sensors in use and what it monitors."""
+    from packoff_monitor.core.screen import merged_groups, sensors_text
+
+    if sensors_out & 1:
+        level, text = 'error', ('annulus sensor 1 out of use: diagnosis suspended '
+                                "(the observer's estimates are invalid)")
+    elif sensors_out:
+        groups = [g for g in merged_groups(well.n_annulus, sensors_out) if len(g) > 1]
+        segs = well.segments
+        level = 'warn'
+        text = (f'annulus sensor(s) {sensors_text(sensors_out)} out of use: monitoring '
+                + ', '.join(f'segments {g[0]}-{g[-1]} ({segs[g[0] - 1].bottom_m:.0f}-'
+                            f'{segs[g[-1] - 1].top_m:.0f} m)' for g in groups)
+                + ' as one')
+    else:
+        level, text = 'ok', 'all annulus sensors in use'
+    return make_status(name, level, text, hardware_id,
+                       [('annulus_sensors_out', sensors_text(sensors_out))])

@@ -255,6 +255,41 @@ def test_detector_run_equals_update_with_nans(model, bag):
     _same_state(det, ref)
 
 
+def _published(outs, every):
+    """Return the streamed outputs a node publishes: on every change and every ``every``."""
+    keep, last = [], None
+    for k, o in enumerate(outs):
+        key = (o.level, o.incident, o.segment)
+        if key != last or k % every == 0:
+            keep.append(o)
+        last = key
+    return keep
+
+
+@pytest.mark.parametrize('nans', [False, True])
+def test_detector_run_keeps_the_outputs_a_node_publishes(model, bag, nans):
+    """run(heartbeat_samples=10).outputs are update()'s outputs at the publishing instants.
+
+    The review writes packoff/alarm and packoff/location from these objects, so
+    its messages are the nodes' (message text, segment depths, sensors out...).
+    """
+    series, est, base = bag
+    if nans:
+        est = AdaptiveObserver(model).run(_with_nans(series))
+    outs = _stream_detector(Detector(model, DetectorConfig(), base), est)
+    run = Detector(model, DetectorConfig(), base).run(est, heartbeat_samples=10)
+    want = _published(outs, 10)
+    assert len(run.outputs) == len(want)
+    assert {o.level for o in want} == {'ok', 'warn', 'error'}
+    for a, b in zip(run.outputs, want):
+        for name in ('t_s', 'level', 'incident', 'segment', 'segment_top_m',
+                     'segment_bottom_m', 'onset_s', 'event', 'message', 'learning',
+                     'holding', 'h_d', 'h_i', 'sensors_out'):
+            assert getattr(a, name) == getattr(b, name), (name, a.t_s)
+        assert a.g_d == pytest.approx(b.g_d, rel=RTOL)
+        assert (a.magnitude_pa is None) == (b.magnitude_pa is None)
+
+
 @pytest.mark.parametrize('cuts', [(1, 2, 2700, 2701, 3000, 4321),
                                   (2550, 2650, 2800, 3300, 7700, 7800, 8500)])
 def test_detector_chunks_equal_one_pass(model, bag, cuts):

@@ -553,6 +553,27 @@ def test_bad_values_are_named_on_diagnostics_and_raise_no_alarm(
                for m in said[name]), said
     assert any('segments 2-3' in m for m in said['packoff_monitor/detector/sensors']), said
     assert rig.procs['observer'].poll() is None and rig.procs['detector'].poll() is None
+    # The review writes what the nodes publish: the same alarm (message text, keys,
+    # segments, sensors out) and the same /diagnostics status names and keys.
+    from packoff_monitor.cli.review import alarm_messages, health_messages
+    offline_series = RigSeries(sub.t_s - sub.t_s[0], sub.matrix, sub.start_ns)
+    reviewed = diagnose(offline_series, model, baseline=short_offline[0].baseline,
+                        heartbeat_samples=10)
+    alarms, _ = alarm_messages(reviewed.run)
+    first = next(rec for _, rec in alarms if rec.level == 2)
+    online = harness.status_values(raised[0])
+    offline_values = dict(first.values)
+    assert first.name == raised[0].name
+    assert first.message.split(', +')[0] == raised[0].message.split(', +')[0]
+    assert list(offline_values) == list(online)
+    for key in ('incident', 'segment', 'segment_top_m', 'segment_bottom_m',
+                'annulus_sensors_out', 'acknowledged'):
+        assert offline_values[key] == online[key], key
+    online_names = {s.name: set(harness.status_values(s)) for s in rig.watcher.diagnostics}
+    offline_names = {rec.name: {k for k, _ in rec.values}
+                     for _, recs in health_messages(reviewed, offline_series, 10.0, well)
+                     for rec in recs}
+    assert offline_names == online_names
     # The bag replayed again: /clock jumps back, both nodes start a new run, same verdict.
     n_before = len(rig.watcher.events())
     rig.play(bag, '--start', 700)

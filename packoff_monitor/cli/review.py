@@ -21,12 +21,11 @@ import sys
 import time
 
 import numpy as np
-from packoff_monitor.alarm import (alarm_key, event_record, HARDWARE_ID, incident_status,
-                                   LEVEL_OK, LEVEL_WARN, location_status, Status)
+from packoff_monitor.alarm import event_record, HARDWARE_ID, incident_status, location_status
 from packoff_monitor.cli.common import (add_remap_argument, fail, invocation, parse_remaps,
                                         Progress)
 from packoff_monitor.errors import PackoffError
-from packoff_monitor.text import bar, incident_message
+from packoff_monitor.text import bar
 from packoff_monitor.validate import check_against_well, screen_series
 
 
@@ -78,102 +77,101 @@ class BagSummary:
     sensor_notes: list = ()   # one line per input that was screened out (spikes, frozen, out)
 
 
-@dataclass(frozen=True)
-class _OutputView:
-    """A detector output rebuilt from the batch arrays (what :mod:`alarm` reads)."""
+def alarm_messages(run) -> tuple:
+    """``packoff/alarm`` and ``packoff/location`` statuses, as the detector node publishes them.
 
-    t_s: float
-    level: str
-    incident: str
-    segment: int | None
-    segment_top_m: float | None
-    segment_bottom_m: float | None
-    magnitude_pa: float | None
-    g_d: float
-    h_d: float
-    g_i: float
-    h_i: float
-    onset_s: float | None
-    message: str
-    learning: bool = False
-    event: str | None = None
-
-
-def _output_at(k, run, well, onset_s) -> _OutputView:
-    """Rebuild the detector's state at sample ``k`` of a batch run."""
-    level = str(run.level[k])
-    incident = str(run.incident[k])
-    seg = int(run.segment[k]) if run.segment[k] else None
-    top = bottom = None
-    if seg is not None:
-        s = well.segments[seg - 1]
-        top, bottom = s.top_m, s.bottom_m
-    mag = float(run.magnitude_pa[k])
-    mag = None if math.isnan(mag) else mag
-    if level == 'ok':
-        incident, seg, top, bottom, onset_s = 'none', None, None, None, None
-    message = incident_message(incident, confirmed=level == 'error', segment=seg, top_m=top,
-                               bottom_m=bottom,
-                               magnitude_pa=mag if incident == 'pack_off' else None)
-    return _OutputView(t_s=float(run.t_s[k]), level=level, incident=incident, segment=seg,
-                       segment_top_m=top, segment_bottom_m=bottom, magnitude_pa=mag,
-                       g_d=float(run.g_d[k]), h_d=float(run.h_d), g_i=float(run.g_i[k]),
-                       h_i=float(run.h_i), onset_s=onset_s, message=message)
-
-
-def alarm_messages(run, well, events, sample_rate_hz: float) -> tuple:
-    """``packoff/alarm`` and ``packoff/location`` statuses: on every change and at 1 Hz."""
-    n = len(run.t_s)
-    per_s = max(1, int(round(sample_rate_hz)))
-    keys = list(zip(run.level, run.incident, run.segment))
-    onsets = [(e.t_s, e.onset_s) for e in events if e.event == 'raised']
-    oi, onset = 0, None
+    ``run`` is a :class:`~packoff_monitor.core.outputs.DetectorRun` made with
+    ``heartbeat_samples``: its ``outputs`` are the very outputs the node
+    publishes (on every change and once a second), built by the same code, so
+    the statuses carry the node's message text, segment depths and sensors out.
+    """
     alarms, locations = [], []
-    last = None
-    for k in range(n):
-        while oi < len(onsets) and onsets[oi][0] <= run.t_s[k]:
-            onset = onsets[oi][1]
-            oi += 1
-        if keys[k] != last or k % per_s == 0:
-            view = _output_at(k, run, well, onset if run.level[k] != 'ok' else None)
-            if alarm_key(view) != last or k % per_s == 0:
-                alarms.append((view.t_s, incident_status(view)))
-                locations.append((view.t_s, location_status(view)))
-            last = keys[k]
+    last, start = ('', None), float(run.t_s[0]) if len(run.t_s) else None
+    for o in run.outputs:
+        if o.event is not None:
+            last = (o.event, o.t_s)
+        alarms.append((o.t_s, incident_status(o, last_event=last, start_time_s=start)))
+        locations.append((o.t_s, location_status(o)))
     return alarms, locations
 
 
-def health_messages(diag, series, sample_rate_hz: float) -> list:
-    """``/diagnostics`` at 1 Hz: baseline state, input validity, sensors in use."""
-    from packoff_monitor.core.screen import sensors_text
+def health_messages(diag, series, sample_rate_hz: float, well) -> list:
+    """``/diagnostics`` once a second: the statuses the observer and detector nodes publish.
+
+    The same builders (:mod:`packoff_monitor.health`) and names as the nodes'.
+    What a bag cannot tell is filled from the samples: ``messages`` counts the
+    samples that held a value, ``age_s`` is 0 for a present value; the held,
+    late and lost counters of a live sampler are 0 offline.
+    """
+    from packoff_monitor.core.screen import merged_groups, OK, REASONS, sensors_text
+    from packoff_monitor.health import (baseline_status, DETECTOR_BASELINE_STATUS,
+                                        DETECTOR_ESTIMATES_STATUS, DETECTOR_SENSORS_STATUS,
+                                        estimates_status, input_status, input_status_name,
+                                        InputHealth, OBSERVER_STATUS, observer_status,
+                                        ObserverHealth, sensors_status)
+    from packoff_monitor.rig import channels
 
     est = diag.estimates
     per_s = max(1, int(round(sample_rate_hz)))
     base = diag.baseline
+    n = len(est.t_s)
+    chans = channels(series.n_annulus)
+    m = np.asarray(series.matrix, dtype=float)
+    present = np.cumsum(np.isfinite(m), axis=0)
+    valid = np.asarray(est.valid, dtype=bool)
+    n_valid = np.cumsum(valid)
+    masks = est.column('sensors_out').astype(int)
+    reasons = diag.reasons
+    counted = {r: (np.cumsum(reasons == code, axis=0) if reasons is not None else None)
+               for code, r in enumerate(REASONS) if code != OK}
+    n_fixed = len(chans) - series.n_annulus
     out = []
-    finite = np.isfinite(series.matrix).all(axis=1)
-    for k in range(0, len(est.t_s), per_s):
+    for k in range(0, n, per_s):
         t = float(est.t_s[k])
+        prev = k - per_s
+        mask = int(masks[k])
+        statuses = []
+        for j, ch in enumerate(chans):
+            tot = {r: int(c[k, j]) for r, c in counted.items() if c is not None}
+            win = {r: tot[r] - (int(counted[r][prev, j]) if prev >= 0 else 0) for r in tot}
+            i = j - n_fixed
+            statuses.append(input_status(input_status_name(ch.topic), HARDWARE_ID, InputHealth(
+                topic='/' + ch.topic, messages=int(present[k, j]),
+                bad_values=0, last_value=float(m[k, j]),
+                age_s=0.0 if present[k, j] else None,
+                masked=tot, window=win,
+                reason=(REASONS[reasons[k, j]] if reasons is not None
+                        and reasons[k, j] != OK else 'ok'),
+                out_of_use=i >= 0 and bool(mask >> i & 1),
+                out_what=('diagnosis suspended' if i == 0 else
+                          f'annulus segments {i} and {i + 1} monitored as one'),
+                counters=(('held_samples', 0), ('late_messages', 0), ('lost_messages', 0),
+                          ('duplicate_stamps', 0), ('out_of_order_stamps', 0)))))
+        merged = [g for g in merged_groups(series.n_annulus, mask) if len(g) > 1]
+        statuses.append(observer_status(OBSERVER_STATUS, HARDWARE_ID, ObserverHealth(
+            samples=k + 1, valid_samples=int(n_valid[k]), sample_rate_hz=float(per_s),
+            valid_now=bool(valid[k]), sensors_out_text=sensors_text(mask),
+            sensor_1_out=bool(mask & 1), merged_text=', '.join(f'{g[0]}-{g[-1]}'
+                                                               for g in merged),
+            values=(('samples', k + 1), ('valid_samples', int(n_valid[k])),
+                    ('sample_rate_hz', float(per_s)), ('time_mode', 'bag'),
+                    ('start_time_s', 0.0), ('annulus_sensors_out', sensors_text(mask)),
+                    ('held_samples', 0), ('late_messages', 0), ('lost_messages', 0),
+                    ('last_sensor_event', '')))))
         if t < base.end_s:
-            b = Status(LEVEL_WARN, 'packoff_monitor/baseline',
-                       f'learning baseline {base.start_s:.0f}-{base.end_s:.0f} s',
-                       HARDWARE_ID, (('state', 'learning'),))
+            level, text = 'warn', (f'learning the baseline {base.start_s:g}-{base.end_s:g} s '
+                                   '(review: applied to the whole bag)')
         else:
-            b = Status(LEVEL_OK, 'packoff_monitor/baseline',
-                       f'baseline {base.start_s:.0f}-{base.end_s:.0f} s, '
-                       f'h_D={base.h_d:.1f}, h_I={base.h_i:.1f}', HARDWARE_ID,
-                       (('state', 'ready'), ('h_d', repr(float(base.h_d))),
-                        ('h_i', repr(float(base.h_i)))))
-        ok = bool(finite[k]) and bool(est.valid[k])
-        inp = Status(LEVEL_OK if ok else LEVEL_WARN, 'packoff_monitor/inputs',
-                     'inputs valid' if ok else 'invalid or missing input: adaptation held',
-                     HARDWARE_ID, (('valid', 'true' if ok else 'false'),))
-        mask = int(est.values[k, -1])
-        sens = Status(LEVEL_OK if not mask else LEVEL_WARN, 'packoff_monitor/sensors',
-                      'all annulus sensors in use' if not mask else
-                      f'annulus sensor(s) {sensors_text(mask)} out of use: segments merged',
-                      HARDWARE_ID, (('annulus_sensors_out', sensors_text(mask)),))
-        out.append((t, [b, inp, sens]))
+            level, text = 'ok', (f'baseline {base.start_s:g}-{base.end_s:g} s, '
+                                 f'h_D={base.h_d:.1f}, h_I={base.h_i:.1f}')
+        statuses.append(baseline_status(DETECTOR_BASELINE_STATUS, HARDWARE_ID, level, text,
+                                        base, t < base.end_s))
+        statuses.append(estimates_status(
+            DETECTOR_ESTIMATES_STATUS, HARDWARE_ID, 'ok', 'receiving estimates',
+            rate_hz=float(per_s), expected_rate_hz=float(sample_rate_hz), age_s=0.0,
+            estimates=k + 1, invalid=k + 1 - int(n_valid[k]), time_s=t))
+        statuses.append(sensors_status(DETECTOR_SENSORS_STATUS, HARDWARE_ID, well, mask))
+        out.append((t, statuses))
     return out
 
 
@@ -231,7 +229,8 @@ def review_bag(bag, well, model, args, out_root) -> BagSummary:
                            f'baseline interval {start_s:.0f}:{end_s:.0f} s (--baseline)')
     diag = diagnose(series, model, ObserverConfig(sample_rate_hz=args.sample_rate),
                     DetectorConfig(sample_rate_hz=args.sample_rate),
-                    baseline_interval_s=(start_s, end_s))
+                    baseline_interval_s=(start_s, end_s),
+                    heartbeat_samples=max(1, int(round(args.sample_rate))))
     notes = sensor_notes(diag, series, bag)
     for line in notes:
         print(f'review: warning: {line}', file=sys.stderr)
@@ -282,13 +281,13 @@ def write_bag(path, series, diag, well, sample_rate_hz) -> None:
     if path.exists():
         shutil.rmtree(path)
     run = diag.run
-    alarms, locations = alarm_messages(run, well, diag.events, sample_rate_hz)
+    alarms, locations = alarm_messages(run)
     mag = np.asarray(run.magnitude_pa, dtype=float)
     has = np.isfinite(mag)
     write_diagnosis_bag(
         path, start_ns=series.start_ns, t_s=diag.estimates.t_s, labels=diag.estimates.labels,
         values=diag.estimates.values, magnitude=(run.t_s[has], mag[has]), alarms=alarms,
-        locations=locations, diagnostics=health_messages(diag, series, sample_rate_hz))
+        locations=locations, diagnostics=health_messages(diag, series, sample_rate_hz, well))
 
 
 def write_report(path, name, well, series, diag, truth) -> None:

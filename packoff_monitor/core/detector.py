@@ -172,6 +172,8 @@ class Detector:
         self._topology = SegmentTopology.of(self.model.well.segments)
         self._mag = 0.0
         self._last = None
+        #: (level, incident, segment) of the last output :meth:`run` kept for publishing.
+        self._published_key = ('ok', 'none', None)
         self._i_hold_until = -math.inf
         if b is None:
             return
@@ -486,7 +488,7 @@ class Detector:
             self._note_learning_alarm(t)
         return out
 
-    def run(self, estimates: EstimateSeries) -> DetectorRun:
+    def run(self, estimates: EstimateSeries, heartbeat_samples: int = 0) -> DetectorRun:
         """Process a whole series (the batch form of :meth:`update`; continues the state).
 
         The features are computed in chunks (:meth:`features`); the state
@@ -499,6 +501,10 @@ class Detector:
         ----------
         estimates : EstimateSeries
             Observer outputs, shape (n, n_labels).
+        heartbeat_samples : int
+            When > 0, also keep in :attr:`DetectorRun.outputs` the outputs a
+            node publishes: at every change of (level, incident, segment) and
+            at every sample whose index is a multiple of this (its heartbeat).
 
         Returns
         -------
@@ -531,6 +537,12 @@ class Detector:
         if self._learning is not None:
             self._learning.rows.extend(zip(t[kidx].tolist(), vals[kidx]))
         events = []
+        # Heartbeat samples, as indices of good samples (a bad one repeats the last good).
+        beats = np.arange(0, n, heartbeat_samples) if heartbeat_samples > 0 else np.zeros(0, int)
+        beat_good = np.cumsum(ok)[beats] - 1 if len(beats) else beats
+        want = np.zeros(nk, dtype=bool)
+        want[beat_good[beat_good >= 0]] = True
+        published = {}
         if b is not None and nk:
             masks = vals[kidx, self.columns.sensors_out]
             cuts = set(range(0, nk, _CHUNK)) | set((np.flatnonzero(np.diff(masks)) + 1).tolist())
@@ -542,18 +554,59 @@ class Detector:
                 f = self.features(tc, vals[kidx[a:z]])
                 r = slice(a + 1, z + 1)
                 gd[r], gi[r], hold[r] = f.g_d, f.g_i, f.holds.holding
-                self._step_chunk(tc, f, (lev[r], inc[r], seg[r], mag[r]), events)
+                self._step_chunk(tc, f, (lev[r], inc[r], seg[r], mag[r]), events,
+                                 want[a:z] if heartbeat_samples > 0 else None, published, a)
             for ev in events:
                 if ev.event == 'raised':
                     self._note_learning_alarm(ev.t_s)
                     break
         pos = np.cumsum(ok) if b is not None else np.where(ok, 1, 0)
+        outputs = self._heartbeats(t, kidx, ok, beats, beat_good, published) \
+            if heartbeat_samples > 0 else []
         return DetectorRun(t.copy(), gd[pos], gi[pos], b.h_d if b else math.nan,
                            b.h_i if b else math.nan, lev[pos].astype(str),
-                           inc[pos].astype(str), seg[pos], mag[pos], hold[pos], events)
+                           inc[pos].astype(str), seg[pos], mag[pos], hold[pos], events,
+                           outputs)
 
-    def _step_chunk(self, t, f: Features, outs, events) -> None:
-        """Step the state machine through a chunk, skipping where it is at rest."""
+    def _heartbeats(self, t, kidx, ok, beats, beat_good, published) -> list:
+        """Order the published outputs by sample; a bad heartbeat sample repeats the last good.
+
+        ``published`` maps good-sample indices to the outputs :meth:`_step_chunk`
+        built there: every change of (level, incident, segment), every good
+        heartbeat sample, and the last good sample before each bad heartbeat
+        sample, which (as in :meth:`update`) repeats that output with its own
+        time and no event.
+        """
+        learning = self._learning is not None
+        rows = {int(kidx[g]): o for g, o in published.items()}
+        for k, g in zip(beats.tolist(), beat_good.tolist()):
+            if ok[k]:
+                continue
+            if g >= 0:
+                rows[k] = replace(published[g], t_s=float(t[k]), event=None, learning=learning)
+            elif self.baseline is None:
+                rows[k] = idle_output('No incident', float(t[k]), learning)
+            else:
+                rows[k] = self._output(float(t[k]), AT_REST, None, 0)
+        beat_set = set(beats.tolist())
+        out, last = [], None
+        for k in sorted(rows):
+            o = rows[k]
+            key = (o.level, o.incident, o.segment)
+            if k in beat_set or key != last:
+                out.append(o)
+            last = key
+        return out
+
+    def _step_chunk(self, t, f: Features, outs, events, want=None, published=None,
+                    offset: int = 0) -> None:
+        """Step the state machine through a chunk, skipping where it is at rest.
+
+        With ``want`` (bool per sample of the chunk), the outputs of the wanted
+        samples and of every change of (level, incident, segment) go into
+        ``published`` under their index (plus ``offset``): at a sample skipped
+        at rest the output is :meth:`update`'s there, that of the verdict at rest.
+        """
         lev, inc, seg, mag = outs
         n = len(t)
         conf = self._confirm
@@ -563,8 +616,15 @@ class Detector:
         j = 0
         verdict = AT_REST
         last_j = -1
+        stepped = set()
+        rest_key = (AT_REST.level, AT_REST.incident, AT_REST.segment)
         while j < n:
             if conf.at_rest:
+                if want is not None and self._published_key != rest_key:
+                    # The first sample at rest after a change (a clear) is a change too.
+                    published[offset + j] = self._output(t_l[j], AT_REST, f, j)
+                    self._published_key = rest_key
+                    stepped.add(j)
                 while ci < len(cand) and cand[ci] < j:
                     ci += 1
                 if ci == len(cand):
@@ -572,6 +632,12 @@ class Detector:
                 j = cand[ci]
             verdict = self._step(t_l[j], f, j)
             last_j = j
+            if want is not None:
+                key = (verdict.level, verdict.incident, verdict.segment)
+                stepped.add(j)
+                if key != self._published_key or want[j]:
+                    published[offset + j] = self._output(t_l[j], verdict, f, j)
+                    self._published_key = key
             if verdict.level != 'ok' or verdict.event is not None:
                 lev[j], inc[j], seg[j] = verdict.level, verdict.incident, verdict.segment or 0
                 if verdict.incident == 'pack_off':
@@ -580,6 +646,10 @@ class Detector:
                 events.append(self._output(t_l[j], verdict, f, j))
             j += 1
         self._last = self._output(t_l[-1], verdict if last_j == n - 1 else AT_REST, f, n - 1)
+        if want is not None:
+            for j in np.flatnonzero(want).tolist():
+                if j not in stepped:
+                    published[offset + j] = self._output(t_l[j], AT_REST, f, j)
 
     def _run_loop(self, estimates: EstimateSeries) -> DetectorRun:
         """Run :meth:`update` per sample (for series of an unexpected shape)."""

@@ -89,6 +89,12 @@ class DetectorRun:
     holding : ndarray of bool, shape (n,)
     events : list of DetectorOutput
         The outputs whose ``event`` is not None, in time order.
+    outputs : list of DetectorOutput
+        With ``heartbeat_samples`` given to :meth:`Detector.run`: the outputs a
+        detector node publishes on ``packoff/alarm`` - at every change of
+        level, incident or segment and every ``heartbeat_samples`` samples -
+        the very objects :meth:`Detector.update` returns at those samples.
+        Empty otherwise.
     """
 
     t_s: np.ndarray
@@ -102,3 +108,4 @@ class DetectorRun:
     magnitude_pa: np.ndarray
     holding: np.ndarray
     events: list
+    outputs: list = ()

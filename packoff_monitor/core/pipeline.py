@@ -63,7 +63,7 @@ def diagnose(series: RigSeries, model: HydraulicsModel,
              observer_config: ObserverConfig = ObserverConfig(),
              detector_config: DetectorConfig = DetectorConfig(),
              baseline_interval_s=(300.0, 2400.0), baseline: Baseline = None,
-             screen_config: ScreenConfig = None) -> Diagnosis:
+             screen_config: ScreenConfig = None, heartbeat_samples: int = 0) -> Diagnosis:
     """Screen the inputs, run observer and detector, learning the baseline from the series.
 
     Parameters
@@ -82,6 +82,9 @@ def diagnose(series: RigSeries, model: HydraulicsModel,
     screen_config : ScreenConfig or None
         Input screening (:mod:`packoff_monitor.core.screen`), as the
         observer node does it; default at the observer's sample rate.
+    heartbeat_samples : int
+        When > 0, the run keeps the outputs a detector node publishes (every
+        change and every ``heartbeat_samples`` samples) in ``run.outputs``.
 
     Returns
     -------
@@ -98,6 +101,7 @@ def diagnose(series: RigSeries, model: HydraulicsModel,
         start_s, end_s = baseline_interval_s
         baseline = learn_baseline(estimates, float(start_s), float(end_s), detector_config,
                                   model=model)
-    run = Detector(model, detector_config, baseline).run(estimates)
+    run = Detector(model, detector_config, baseline).run(estimates,
+                                                         heartbeat_samples=heartbeat_samples)
     return Diagnosis(estimates=estimates, baseline=baseline, run=run, events=run.events,
                      sensor_events=sensor_events, reasons=reasons)

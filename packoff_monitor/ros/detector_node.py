@@ -46,12 +46,14 @@ import numpy as np
 from packoff_monitor.alarm import alarm_key, incident_status, location_status
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.observer import Estimate, estimate_labels
-from packoff_monitor.core.screen import merged_groups, sensors_text
 from packoff_monitor.core.session import DetectorSession, SessionSettings
+from packoff_monitor.health import (baseline_status, DETECTOR_BASELINE_STATUS,
+                                    DETECTOR_ESTIMATES_STATUS, DETECTOR_SENSORS_STATUS,
+                                    estimates_status, sensors_status)
 from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, LATCHED_QOS,
                                         node_status_prefix, quiet_publisher,
-                                        quiet_subscription, run_node, status,
-                                        status_from_record, STREAM_QOS)
+                                        quiet_subscription, run_node, status_from_record,
+                                        STREAM_QOS)
 from packoff_monitor.ros.observer_node import EXTRA_LABELS
 from packoff_monitor.ros.params import ConfigError, declare_checked, DETECTOR, detector_config
 from packoff_monitor.well import load_well
@@ -198,11 +200,10 @@ class DetectorNode(Node):
     def _publish_alarm(self) -> None:
         s = self._session
         rec = incident_status(s.output, acknowledged=s.acknowledged,
-                              hardware_id=self._hardware_id)
-        extra = [('last_event', s.last_event[0]), ('last_event_time', s.last_event[1]),
-                 ('start_time', s.start_time_s)]
+                              hardware_id=self._hardware_id, last_event=s.last_event,
+                              start_time_s=s.start_time_s)
         stamp = self.get_clock().now().to_msg()
-        self._alarm_pub.publish(diagnostic_array(stamp, [status_from_record(rec, extra)]))
+        self._alarm_pub.publish(diagnostic_array(stamp, [status_from_record(rec)]))
 
     def _publish_location(self) -> None:
         rec = location_status(self._session.output, hardware_id=self._hardware_id)
@@ -246,15 +247,10 @@ class DetectorNode(Node):
 
     def _baseline_diagnostic(self):
         s = self._session
-        b = s.detector.baseline
         level, text = s.baseline_status()
-        return status('packoff_monitor/detector/baseline', level, text, self._hardware_id, [
-            ('h_d', None if b is None else float(b.h_d)),
-            ('h_i', None if b is None else float(b.h_i)),
-            ('samples', None if b is None else int(b.n_samples)),
-            ('interval_s', None if b is None else f'{b.start_s:g}-{b.end_s:g}'),
-            ('learning', s.detector.learning or s.learning),
-            ('baseline_file', self._baseline_path or '')])
+        return status_from_record(baseline_status(
+            DETECTOR_BASELINE_STATUS, self._hardware_id, level, text, s.detector.baseline,
+            s.detector.learning or s.learning, self._baseline_path or ''))
 
     def _estimates_diagnostic(self, period: float):
         rate = self._count_window / period
@@ -271,28 +267,14 @@ class DetectorNode(Node):
         if self._errors:
             level, text = 'error', f'{self._errors} bad estimate(s), last: {self._last_error}'
             self._errors = 0
-        return status('packoff_monitor/detector/estimates', level, text, self._hardware_id, [
-            ('rate_hz', rate), ('expected_rate_hz', self._p['sample_rate_hz']),
-            ('age_s', age), ('estimates', self._count), ('invalid', self._invalid),
-            ('time_s', self._session.last_t_s)])
+        return status_from_record(estimates_status(
+            DETECTOR_ESTIMATES_STATUS, self._hardware_id, level, text, rate_hz=rate,
+            expected_rate_hz=self._p['sample_rate_hz'], age_s=age, estimates=self._count,
+            invalid=self._invalid, time_s=self._session.last_t_s))
 
     def _sensors_diagnostic(self):
-        out_mask = self._sensors_out
-        if out_mask & 1:
-            level, text = 'error', ('annulus sensor 1 out of use: diagnosis suspended '
-                                    "(the observer's estimates are invalid)")
-        elif out_mask:
-            groups = [g for g in merged_groups(self._well.n_annulus, out_mask) if len(g) > 1]
-            segs = self._well.segments
-            level = 'warn'
-            text = (f'annulus sensor(s) {sensors_text(out_mask)} out of use: monitoring '
-                    + ', '.join(f'segments {g[0]}-{g[-1]} ({segs[g[0] - 1].bottom_m:.0f}-'
-                                f'{segs[g[-1] - 1].top_m:.0f} m)' for g in groups)
-                    + ' as one')
-        else:
-            level, text = 'ok', 'all annulus sensors in use'
-        return status('packoff_monitor/detector/sensors', level, text, self._hardware_id, [
-            ('annulus_sensors_out', sensors_text(out_mask))])
+        return status_from_record(sensors_status(DETECTOR_SENSORS_STATUS, self._hardware_id,
+                                                 self._well, self._sensors_out))
 
     def _publish_diagnostics(self) -> None:
         statuses = [self._baseline_diagnostic(),
