@@ -277,7 +277,9 @@ def test_learn_baseline_service_acknowledge_and_restart(rig_factory, short_bag, 
     resp = rig.watcher.call(Trigger, 'packoff/learn_baseline')
     assert resp is not None and resp.success, resp
     rig.play(short_bag)
-    rig.wait_time(900.0)
+    # The bag's end (1300 s): the pack-off (800-1120 s) has cleared by then. The
+    # detector may lag the player, so wait on its own time, not the player's.
+    rig.wait_time(1299.0)
     assert baseline.exists(), rig.logs()
     raised = [e for e in rig.watcher.events() if e[0] == 'raised']
     assert [e[2:4] for e in raised] == [('pack_off', 2)], rig.watcher.events()
