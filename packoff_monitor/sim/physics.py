@@ -29,6 +29,10 @@ previous flow (secant), the face flows are eliminated, and the node
 pressures solve a pentadiagonal system (drillstring and annulus nodes
 interleaved by depth: a washout or the bit couples neighbours). Stable for
 any step; steady states are exact (the linearisation is exact at q = q^n).
+
+Size: about 650 lines, because the cells' mass and momentum balances, their
+friction laws and the incidents' physics act on the same staggered grid in one
+step; the mud rheology lives apart in :mod:`packoff_monitor.sim.rheology`.
 """
 
 from dataclasses import dataclass
