@@ -29,7 +29,9 @@ from std_srvs.srv import Trigger
 pytestmark = [pytest.mark.dds, pytest.mark.subprocess]   # node processes over DDS
 REPO = harness.REPO
 WELL = REPO / 'bags' / 'paper_well.yaml'
-RATE = 40.0   # x real time: the nodes sustain about 60x here (bench/bench_nodes.py)
+#: Replay rate, x real time. The streaming core is the n = 1 case of the batch code now
+#: (README, "Benchmarks"): 20x leaves the nodes headroom on a loaded 2-core machine.
+RATE = 20.0
 
 
 domain = harness.claim_test_domain
