@@ -12,6 +12,7 @@ import time
 from packoff_monitor.cli.common import invocation
 from packoff_monitor.ros.params import DETECTOR, OBSERVER
 from packoff_testbed import node_harness as harness
+from packoff_testbed.tools import run_tool
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
@@ -21,23 +22,6 @@ from std_srvs.srv import Trigger
 
 REPO = harness.REPO
 WELL = REPO / 'bags' / 'paper_well.yaml'
-
-
-def run_tool(*args, timeout=120):
-    """Run ``python -m packoff_monitor ARGS`` to completion."""
-    return subprocess.run([sys.executable, '-m', 'packoff_monitor'] + [str(a) for a in args],
-                          cwd=str(REPO), env=harness.node_env(0), capture_output=True,
-                          text=True, timeout=timeout)
-
-
-@pytest.fixture(scope='module')
-def calibration(tmp_path_factory):
-    """Fit a calibration on the bundled flow sweep."""
-    out = tmp_path_factory.mktemp('cal') / 'calibration.yaml'
-    proc = run_tool('calibrate', REPO / 'bags' / 'calibration_sweep', '--well', WELL,
-                    '--out', out, '--no-plot')
-    assert proc.returncode == 0, proc.stderr
-    return out
 
 
 @pytest.fixture

@@ -7,10 +7,7 @@ command line writes, since that is what a reviewer reads.
 """
 
 import json
-import os
 from pathlib import Path
-import subprocess
-import sys
 
 import numpy as np
 from packoff_monitor.bag.codec import decode_values
@@ -19,6 +16,7 @@ from packoff_monitor.bag.series import read_rig_series
 from packoff_monitor.bag.write import write_rig_bag
 from packoff_monitor.rig import FLOAT64
 from packoff_monitor.sim import load_truth
+from packoff_testbed.tools import run_tool
 import pytest
 
 pytestmark = pytest.mark.subprocess     # runs the calibrate and review commands
@@ -27,13 +25,6 @@ BAGS = REPO / 'bags'
 WELL = BAGS / 'paper_well.yaml'
 SPEC_EVENT_KEYS = {'event', 't_s', 'onset_s', 'incident', 'segment', 'segment_top_m',
                    'segment_bottom_m', 'magnitude_pa'}
-
-
-def run_tool(*args, timeout=600):
-    """Run ``python -m packoff_monitor ARGS``; return the CompletedProcess."""
-    env = dict(os.environ, MPLBACKEND='Agg')
-    return subprocess.run([sys.executable, '-m', 'packoff_monitor', *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout, cwd=REPO, env=env)
 
 
 @pytest.fixture(scope='module')

@@ -8,16 +8,14 @@ never a diagnosis. The inputs are small: a 1200 m well with two annulus sensors 
 """
 
 import copy
-import os
 from pathlib import Path
-import subprocess
-import sys
 
 import numpy as np
 from packoff_monitor.bag.write import write_rig_bag
 from packoff_monitor.errors import DataError, WellFileError
 from packoff_monitor.rig import RigSeries
 from packoff_monitor.well import well_from_dict
+from packoff_testbed.tools import run_tool
 import pytest
 import yaml
 
@@ -30,13 +28,6 @@ WELL = {'name': 'units-well', 'vertical_depth_m': 1200.0,
         'fluid': {'density_kg_m3': 1200.0, 'bulk_modulus_pa': 2.2e9},
         'choke_downstream_pressure_pa': 1.0e5}
 UC = 6   # column of the choke opening in RigSeries.matrix (packoff_monitor.rig.channels)
-
-
-def run_tool(*args, timeout=300):
-    """Run ``python -m packoff_monitor ARGS``; return the CompletedProcess."""
-    env = dict(os.environ, MPLBACKEND='Agg')
-    return subprocess.run([sys.executable, '-m', 'packoff_monitor', *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout, cwd=REPO, env=env)
 
 
 def error_line(proc) -> str:
