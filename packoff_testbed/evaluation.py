@@ -930,17 +930,24 @@ def evaluate_suite(wells: dict, *, quick: bool = False, progress=None,
             f'{len(r.alarms["glrt"])}, CPU sim {r.timing_s["simulate"]:.0f} s, '
             f'core {r.timing_s["diagnose"]:.0f} s')
 
+    run_jobs(_evaluate_job, work, jobs, done)
+    results.sort(key=lambda r: order[r.spec.name])
+    return score_suite(results, cal_s)
+
+
+def run_jobs(fn, work, jobs: int, done) -> None:
+    """Call ``done(fn(w))`` for each item of ``work``: in ``jobs`` processes when jobs > 1.
+
+    With processes, ``done`` sees the results in the order they finish.
+    """
     if jobs > 1:
         from concurrent.futures import as_completed, ProcessPoolExecutor
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(_evaluate_job, w) for w in work]
-            for f in as_completed(futures):
+            for f in as_completed([pool.submit(fn, w) for w in work]):
                 done(f.result())
     else:
         for w in work:
-            done(_evaluate_job(w))
-    results.sort(key=lambda r: order[r.spec.name])
-    return score_suite(results, cal_s)
+            done(fn(w))
 
 
 def score_suite(results, calibration_s: float = 0.0) -> SuiteResult:

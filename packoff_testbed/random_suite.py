@@ -596,7 +596,7 @@ def evaluate_random_suite(suite: RandomSuite, *, jobs: int = 1, progress=None):
     :class:`packoff_testbed.evaluation.SuiteResult`.
     """
     import time
-    from packoff_testbed.evaluation import score_suite
+    from packoff_testbed.evaluation import run_jobs, score_suite
     say = progress or (lambda s: None)
     rws = list(suite.wells.values())
     tc = time.perf_counter()
@@ -623,13 +623,7 @@ def evaluate_random_suite(suite: RandomSuite, *, jobs: int = 1, progress=None):
             f'{len(r.alarms["glrt"])}, CPU sim {r.timing_s["simulate"]:.0f} s')
 
     if jobs > 1:
-        from concurrent.futures import as_completed, ProcessPoolExecutor
-        work.sort(key=lambda w: -w[0].raw['duration_s'])
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for f in as_completed([pool.submit(_run_job, w) for w in work]):
-                done(f.result())
-    else:
-        for w in work:
-            done(_run_job(w))
+        work.sort(key=lambda w: -w[0].raw['duration_s'])   # longest first across processes
+    run_jobs(_run_job, work, jobs, done)
     results.sort(key=lambda r: order[r.spec.name])
     return score_suite(results, cal_s)
