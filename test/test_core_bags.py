@@ -11,6 +11,7 @@ pressure drop at each peak. Short simulated runs of the other four incidents
 from pathlib import Path
 
 import numpy as np
+from packoff_monitor.core.detector_config import DetectorConfig
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.well import load_well
@@ -159,3 +160,61 @@ def test_packoff_right_after_a_flow_change_is_raised(model):
     raised = _ops_run(model, pump, {'opening_pct': 50.0}, [inc])
     assert [(e.incident, e.segment) for e in raised] == [('pack_off', 2)]
     assert 770.0 < raised[0].t_s < 800.0
+
+
+def _standing_run(model, first, second, duration_s=1200.0):
+    raw = {'description': 'an incident while an alarm stands', 'well': 'paper_well.yaml',
+           'duration_s': duration_s, 'sample_rate_hz': 10.0, 'seed': 23,
+           'noise': {'relative_std': 0.001, 'reference_s': [100.0, 600.0]},
+           'pump_flow_l_min': 1000.0, 'backpressure_pump_flow_l_min': 0.0,
+           'choke': {'opening_pct': 50.0}, 'incidents': [first, second]}
+    result = sim.simulate(sim.scenario_from_dict(raw, base_dir=BAGS))
+    return diagnose(result.series, model, baseline_interval_s=(100.0, 600.0))
+
+
+STANDING = {'type': 'pack_off', 'depth_m': 2250.0, 'start_s': 650.0, 'ramp_s': 60.0,
+            'hold_s': 3600.0, 'release_s': 60.0, 'pressure_drop_pa': 3.0e5}
+
+
+@pytest.mark.parametrize('second,expected', [
+    ({'type': 'pack_off', 'depth_m': 800.0, 'pressure_drop_pa': 3.0e5}, ('pack_off', 3)),
+    ({**SHORT['drillstring_washout'], 'type': 'drillstring_washout'},
+     ('drillstring_washout', None)),
+    ({**SHORT['gas_influx'], 'type': 'gas_influx'}, ('gas_influx', None)),
+    ({**SHORT['lost_circulation'], 'type': 'lost_circulation'}, ('lost_circulation', None)),
+    ({**SHORT['bit_nozzle_plugging'], 'type': 'bit_nozzle_plugging'},
+     ('bit_nozzle_plugging', None)),
+])
+def test_an_incident_while_an_alarm_stands_is_raised(model, second, expected):
+    """A pack-off in segment 1 stands (never released); a second incident at 1000 s is raised.
+
+    The standing alarm is anchored 30 s after it was raised; the second
+    change is detected against that anchor, with the window, threshold and
+    confirmation of a quiet state: raised within 75 s of its onset (the
+    incidents ramp in over 60 s, as in test_short_incident_isolated_as_its_type),
+    as its own type (and segment), and nothing else is raised or cleared.
+    """
+    d = _standing_run(model, STANDING, dict(start_s=1000.0, ramp_s=60.0, hold_s=3600.0,
+                                            release_s=60.0, **second))
+    raised = [e for e in d.events if e.event == 'raised']
+    assert [(e.incident, e.segment) for e in raised] == [('pack_off', 1), expected]
+    assert 1000.0 < raised[1].t_s < 1075.0
+    assert [e.event for e in d.events] == ['raised', 'raised']
+
+
+def test_a_standing_alarm_says_when_it_is_steady(model):
+    """An alarm with no further change for steady_after_s says so in its message."""
+    config = DetectorConfig(steady_after_s=300.0)
+    raw = {'description': 'standing pack-off', 'well': 'paper_well.yaml',
+           'duration_s': 1200.0, 'sample_rate_hz': 10.0, 'seed': 24,
+           'noise': {'relative_std': 0.001, 'reference_s': [100.0, 600.0]},
+           'pump_flow_l_min': 1000.0, 'backpressure_pump_flow_l_min': 0.0,
+           'choke': {'opening_pct': 50.0}, 'incidents': [STANDING]}
+    series = sim.simulate(sim.scenario_from_dict(raw, base_dir=BAGS)).series
+    d = diagnose(series, model, detector_config=config, baseline_interval_s=(100.0, 600.0),
+                 heartbeat_samples=10)
+    msgs = {round(o.t_s): o.message for o in d.run.outputs if o.level == 'error'}
+    early = [m for t, m in msgs.items() if t < 1000]
+    late = [m for t, m in msgs.items() if t > 1150]
+    assert early and not any('steady for' in m for m in early)
+    assert late and all('steady for' in m and 're-learn the baseline' in m for m in late)

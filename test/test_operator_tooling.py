@@ -8,13 +8,13 @@ holds; the recording topic list (config/record_topics.txt) must hold every
 input ``review`` reads.
 """
 
-import ast
 import json
 from pathlib import Path
 import re
 
+from packoff_monitor import health
 from packoff_monitor.health import input_status_name, OBSERVER_STATUS, status_prefix
-from packoff_testbed.ros_interfaces import absolute, NODES, output_topics, rig_topics
+from packoff_testbed.ros_interfaces import absolute, output_topics, rig_topics
 import pytest
 import yaml
 
@@ -24,11 +24,9 @@ N_ANNULUS = 4   # the bundled paper well (bags/paper_well.yaml)
 
 
 def detector_status_names() -> set:
-    """Return the detector's /diagnostics status names (its 'packoff_monitor/detector/...')."""
-    tree = ast.parse(NODES['detector'].read_text(encoding='utf-8'))
-    return {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
-            and isinstance(n.value, str) and re.fullmatch(r'packoff_monitor/detector/\w+',
-                                                          n.value)}
+    """Return the detector's /diagnostics status names (the DETECTOR_*_STATUS of health.py)."""
+    return {getattr(health, n) for n in dir(health)
+            if n.startswith('DETECTOR_') and n.endswith('_STATUS')}
 
 
 def status_names(namespace: str = '/') -> list:

@@ -15,10 +15,24 @@ the *plausible* isolations over the run (samples where no incident is
 plausible do not vote; if none voted, the current sample's best score is
 taken). While the alarm is active and the run continues, the type is revised
 to the run's majority once that has more than 2 × ``confirm_samples`` votes,
-and a pack-off's segment to the majority segment; the ``raised`` event keeps
-the type at confirmation. Before confirmation the warning names the
+and a pack-off's segment to the majority segment, with a ``reclassified``
+event; the ``raised`` event keeps the type at confirmation. Before
+confirmation the warning names the
 majority of the run's plausible isolations, or no type at all while none is
 plausible yet (the onset of a change fits no incident's pattern reliably).
+
+Changes on top of a standing alarm (not in the paper). Once the detector has
+*anchored* the alarm (taken its shift as the reference for further changes,
+``anchor_after_s`` after the raise), each step receives the sample's on-top
+test (:class:`OnTop`): above threshold against the anchor, and the isolation
+of the shift since the anchor. ``confirm_samples`` of them in a row outside a
+hold confirm a further change: another incident or another segment is
+``raised`` as the alarm's new call (the operator is told, as from a quiet
+state); the same call growing, or the shift going back towards μ0 (the cause
+easing), only moves the anchor; a change that fits no incident yet is watched
+on until it does (half a confirmation of plausible votes). The revision above
+stops once anchored: a later change is an on-top change, not a re-vote of the
+whole run.
 """
 
 from dataclasses import dataclass
@@ -48,9 +62,14 @@ class Verdict:
     onset_s : float or None
         First sample of the run behind the verdict, s.
     event : str or None
-        ``'raised'`` or ``'cleared'`` on the sample where that happens.
+        ``'raised'``, ``'reclassified'`` or ``'cleared'`` on the sample where
+        that happens.
     restored : bool
         A warning for an alarm restored from the event log, not yet re-checked.
+    anchor : str or None
+        The detector moves the anchor of the standing alarm to this sample:
+        ``'all'`` of it, or only the components going back towards μ0
+        (``'easing'``: what else has moved since the anchor stays to be seen).
     """
 
     level: str
@@ -59,6 +78,18 @@ class Verdict:
     onset_s: object = None
     event: object = None
     restored: bool = False
+    anchor: object = None
+
+
+@dataclass(frozen=True, slots=True)
+class OnTop:
+    """The on-top test of one sample of an anchored alarm (see the module docstring)."""
+
+    above: bool           # g against the anchor above its threshold
+    incident: str         # isolation of the shift since the anchor
+    plausible: bool
+    segment: object       # its localization (pack-off)
+    easing: bool          # the shift since the anchor only goes back towards μ0
 
 
 #: The verdict of a sample where nothing happens.
@@ -79,7 +110,8 @@ class Confirmation:
     """
 
     __slots__ = ('confirm', 'clear', 'run', 'onset_s', 'counts', 'seg_counts', 'active',
-                 'quiet', 'restore_pending')
+                 'quiet', 'restore_pending', 'anchored', 'top_run', 'top_onset_s',
+                 'top_counts', 'top_seg_counts')
 
     def __init__(self, confirm_samples: int, clear_samples: int):
         self.confirm = int(confirm_samples)
@@ -91,6 +123,11 @@ class Confirmation:
         self.active = None            # Alarm or None
         self.quiet = 0                # samples below the clearing level
         self.restore_pending = None   # Alarm restored from the event log, not re-checked
+        self.anchored = False         # the detector holds an anchor for the active alarm
+        self.top_run = 0              # consecutive on-top samples above outside a hold
+        self.top_onset_s = None
+        self.top_counts = {}
+        self.top_seg_counts = {}
 
     @property
     def at_rest(self) -> bool:
@@ -121,7 +158,7 @@ class Confirmation:
 
     def step(self, t_s: float, above: bool, low: bool, holding: bool, changing: bool,
              hold_end: bool, full: bool, incident: str, plausible: bool,
-             segment) -> Verdict:
+             segment, top: OnTop = None) -> Verdict:
         """Advance by one sample.
 
         Parameters
@@ -138,11 +175,15 @@ class Confirmation:
             The sample's isolation (meaningful when above outside a hold).
         segment : int or None
             The sample's localization (meaningful for a pack-off).
+        top : OnTop or None
+            The on-top test, for an anchored alarm with a full window.
         """
         if changing:
             self.run = 0            # a run that began with the move does not count
+            self.top_run = 0
         if hold_end:
             self.run = 0
+            self.top_run = 0
             self.counts, self.seg_counts = {}, {}
         res = self.restore_pending
         if res is not None and self.active is None:
@@ -189,14 +230,25 @@ class Confirmation:
                     seg = _majority(self.seg_counts) if self.seg_counts else now_seg
                 return Verdict('warn', inc, seg, self.onset_s)
             return AT_REST
-        if above and not holding and self.counts:
+        move_anchor = None
+        if top is not None and not holding:
+            verdict = self._on_top(t_s, act, top)
+            if verdict is not None and verdict.event == 'raised':
+                return verdict
+            move_anchor = verdict.anchor if verdict is not None else None
+        if above and not holding and self.counts and not self.anchored:
             # Revise the type (and segment) while active: the run's plausible majority.
             inc = _majority(self.counts)
+            new = act
             if inc != act.incident and self.counts[inc] > 2 * self.confirm:
-                act = Alarm(inc, None, act.onset_s)
-            if act.incident == 'pack_off' and self.seg_counts:
-                act = Alarm(act.incident, _majority(self.seg_counts), act.onset_s)
-            self.active = act
+                new = Alarm(inc, None, act.onset_s)
+            if new.incident == 'pack_off' and self.seg_counts:
+                new = Alarm(new.incident, _majority(self.seg_counts), new.onset_s)
+            self.active = new
+            if (new.incident, new.segment) != (act.incident, act.segment):
+                self.quiet = 0
+                return Verdict('error', new.incident, new.segment, new.onset_s, 'reclassified')
+            act = new
         if low:
             self.quiet += 1
         elif above:
@@ -204,5 +256,44 @@ class Confirmation:
         if self.quiet >= self.clear:
             self.active = None
             self.run = 0
+            self.top_run = 0
             return Verdict('ok', act.incident, act.segment, act.onset_s, 'cleared')
-        return Verdict('error', act.incident, act.segment, act.onset_s)
+        return Verdict('error', act.incident, act.segment, act.onset_s, anchor=move_anchor)
+
+    def _on_top(self, t_s: float, act: Alarm, top: OnTop):
+        """Count the on-top run; on its confirmation raise a new call or move the anchor.
+
+        Returns None (nothing), a verdict with ``anchor`` set (move the anchor;
+        the step goes on with the clearing count) or the ``raised`` verdict.
+        """
+        if not top.above:
+            self.top_run = 0
+            return None
+        if self.top_run == 0:
+            self.top_onset_s = t_s
+            self.top_counts, self.top_seg_counts = {}, {}
+        self.top_run += 1
+        if top.plausible:
+            self.top_counts[top.incident] = self.top_counts.get(top.incident, 0) + 1
+            if top.incident == 'pack_off':
+                self.top_seg_counts[top.segment] = self.top_seg_counts.get(top.segment, 0) + 1
+        if self.top_run < self.confirm:
+            return None
+        if top.easing:
+            self.top_run = 0
+            return Verdict('error', act.incident, act.segment, act.onset_s, anchor='easing')
+        inc = _majority(self.top_counts) if self.top_counts else 'none'
+        # A further change fits an incident once half a confirmation of its run
+        # was plausibly isolated as one type; until then its run goes on (a change
+        # that builds up becomes plausible as it grows).
+        if inc == 'none' or 2 * self.top_counts[inc] < self.confirm:
+            return None
+        seg = None
+        if inc == 'pack_off':
+            seg = _majority(self.top_seg_counts) if self.top_seg_counts else top.segment
+        self.top_run = 0
+        self.quiet = 0
+        if (inc, seg) == (act.incident, act.segment):      # the same call, growing
+            return Verdict('error', act.incident, act.segment, act.onset_s, anchor='all')
+        self.active = Alarm(inc, seg, self.top_onset_s)
+        return Verdict('error', inc, seg, self.top_onset_s, 'raised', anchor='all')

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 from packoff_monitor.core.baseline import Baseline, baseline_from_values, learn_baseline
-from packoff_monitor.core.confirmation import Alarm, AT_REST, Confirmation, Verdict
+from packoff_monitor.core.confirmation import Alarm, AT_REST, Confirmation, OnTop, Verdict
 from packoff_monitor.core.detector_config import (DEFAULT_DIRECTIONS, DetectorConfig,
                                                   EstimateColumns, INCIDENTS)
 from packoff_monitor.core.glrt import g_many, MovingGlrt
@@ -71,6 +71,10 @@ class Features:
         Localization (1-based) where above outside a hold.
     magnitude_pa : ndarray, shape (n,)
         F̂_po (eq. 15), low-pass filtered, Pa.
+    delta_d, delta_i : ndarray, shape (n, 4) and (n, N_a in use)
+        The window means' shift from μ0 of Θ_D and Θ_I (what an anchor holds).
+    use_i : ndarray of bool, shape (n,)
+        Θ_I takes part in detection (``detect_on_location``, outside its settling).
     """
 
     g_d: np.ndarray
@@ -83,6 +87,20 @@ class Features:
     plausible: np.ndarray
     segment: np.ndarray
     magnitude_pa: np.ndarray
+    delta_d: np.ndarray
+    delta_i: np.ndarray
+    use_i: np.ndarray
+
+
+@dataclass(slots=True)
+class _Anchor:
+    """The standing alarm's shift taken as the reference for further changes."""
+
+    delta_d: np.ndarray         # Θ_D shift from μ0 at the anchor
+    delta_i: np.ndarray         # Θ_I shift (in the sensors in use then)
+    z_d: np.ndarray             # ... in fault-free standard deviations of a window mean
+    z_i: np.ndarray
+    t_s: float                  # when it was set
 
 
 @dataclass(slots=True)
@@ -171,6 +189,8 @@ class Detector:
         self._holds = self._hold_rule.new_state()
         self._topology = SegmentTopology.of(self.model.well.segments)
         self._mag = 0.0
+        self._anchor = None
+        self._anchor_due = None
         self._last = None
         #: (level, incident, segment) of the last output :meth:`run` kept for publishing.
         self._published_key = ('ok', 'none', None)
@@ -179,6 +199,9 @@ class Detector:
             return
         self._location = location_statistics(b, 0, self._weights)
         self._isolator = Isolator(cfg, b)
+        # Θ_I per component in fault-free standard deviations of a window mean (anchors).
+        self._sd_i = (np.asarray(b.window_sd_i, dtype=float) if b.window_sd_i is not None
+                      else np.sqrt(np.diag(b.s_i) / b.window_samples))
         self._reference = FlowReference(self.model, cfg, b)
         self._ref_state = self._reference.new_state()
         self._glrt_d = MovingGlrt(inv_cov(b.s_d), b.window_samples, b.mu0_d)
@@ -200,6 +223,10 @@ class Detector:
                                   self._location.project(b.mu0_i))
         self._i_hold_until = float(t_s) + self.config.settle_s
         self._confirm.relocate(self._topology.deepest)
+        if self._anchor is not None:
+            # Θ_I has other components now: anchor again once the location settled.
+            self._drop_anchor()
+            self._anchor_due = self._i_hold_until
 
     def restore(self, incident: str, segment=None, onset_s=None) -> None:
         """Resume an alarm that was active when a previous detector process stopped.
@@ -389,6 +416,7 @@ class Detector:
         h_i = self._location.h_i
         above = g_d > b.h_d
         low = g_d < cfg.clear_fraction * b.h_d
+        use_i = np.zeros(n, dtype=bool)
         if cfg.detect_on_location:
             use_i = t_s >= self._i_hold_until
             above |= use_i & (g_i > h_i)
@@ -403,16 +431,120 @@ class Detector:
             iso[cand], plaus[cand] = isolation.index, isolation.plausible
             loc[cand] = localize_many(delta_i[cand], self._location.s_inv,
                                       self._topology.deepest)
-        return Features(g_d, g_i, full, above, low, holds, iso, plaus, loc, mags)
+        return Features(g_d, g_i, full, above, low, holds, iso, plaus, loc, mags, delta_d,
+                        delta_i, use_i)
 
     def _step(self, t_s: float, f: Features, j: int) -> Verdict:
-        """Step the state machine on sample ``j`` of ``f``."""
+        """Step the state machine on sample ``j`` of ``f``; keep the standing alarm's anchor."""
         holds = f.holds
-        return self._confirm.step(t_s, bool(f.above[j]), bool(f.low[j]),
-                                  bool(holds.holding[j]), bool(holds.changing[j]),
-                                  bool(holds.hold_end[j]), bool(f.full[j]),
-                                  INCIDENTS[f.incident[j]], bool(f.plausible[j]),
-                                  int(f.segment[j]))
+        conf = self._confirm
+        holding = bool(holds.holding[j])
+        top = None
+        if conf.anchored and f.full[j]:
+            top = self._on_top(f, j)
+        verdict = conf.step(t_s, bool(f.above[j]), bool(f.low[j]), holding,
+                            bool(holds.changing[j]), bool(holds.hold_end[j]), bool(f.full[j]),
+                            INCIDENTS[f.incident[j]], bool(f.plausible[j]), int(f.segment[j]),
+                            top)
+        if verdict.anchor:
+            self._set_anchor(f, j, t_s, easing_only=verdict.anchor == 'easing')
+        elif verdict.event == 'raised':
+            self._anchor_due = t_s + self.config.anchor_after_s
+        elif conf.active is None:
+            self._drop_anchor()
+        if (self._anchor_due is not None and conf.active is not None and t_s >= self._anchor_due
+                and f.full[j] and not holding):
+            self._set_anchor(f, j, t_s)
+        return verdict
+
+    def _set_anchor(self, f: Features, j: int, t_s: float, easing_only: bool = False) -> None:
+        """Take sample ``j``'s shift as the reference for changes on top of the alarm.
+
+        ``easing_only``: move only the components going back towards μ0
+        (:meth:`_back`), keep the others where they were.
+        """
+        dd, di = f.delta_d[j].copy(), f.delta_i[j].copy()
+        anc = self._anchor
+        if easing_only and anc is not None:
+            back_d, back_i = self._back(dd - anc.delta_d, di - anc.delta_i)
+            dd = np.where(back_d, dd, anc.delta_d)
+            di = np.where(back_i, di, anc.delta_i)
+        self._anchor = _Anchor(dd, di, dd / self._isolator.sd_d, di / self._sd_i,
+                               float(t_s))
+        self._anchor_due = None
+        self._confirm.anchored = True
+
+    def _back(self, dd, di) -> tuple:
+        """Components of a shift since the anchor that go back towards μ0 (see _on_top)."""
+        anc = self._anchor
+        sig = self.config.significance_sigma
+        z_d, z_i = dd / self._isolator.sd_d, di / self._sd_i
+        return ((z_d * anc.z_d < 0) & (np.abs(z_d) <= np.abs(anc.z_d) + sig),
+                (z_i * anc.z_i < 0) & (np.abs(z_i) <= np.abs(anc.z_i) + sig))
+
+    def _drop_anchor(self) -> None:
+        self._anchor = None
+        self._anchor_due = None
+        self._confirm.anchored = False
+
+    def _on_top(self, f: Features, j: int) -> OnTop:
+        """Test sample ``j`` on top of the anchor: the shift since it, tested and isolated.
+
+        Only while the sample is above threshold itself (the standing shift is
+        still there; once it has eased below h the alarm is clearing). The
+        shift since the anchor is split per component, in fault-free standard
+        deviations of a window mean: a component going back towards μ0 (against
+        the anchor's sign, by no more than the anchor plus ``significance_sigma``)
+        is the standing cause easing or settling (the Δq̂ of a pressure ramp
+        returns when the ramp ends; a pack-off releases); the rest is a new
+        change. The new change must be above h and at least ``on_top_fraction``
+        of the standing shift (the estimates of a large lasting shift drift by a
+        few per cent while the observer settles); it is isolated and localized
+        as a shift from a quiet state is, with twice its significance. A shift
+        that is only easing moves the anchor (``easing``).
+        """
+        anc = self._anchor
+        m = self.baseline.window_samples
+        cfg = self.config
+        dd = f.delta_d[j] - anc.delta_d
+        di = f.delta_i[j] - anc.delta_i
+        sig = cfg.significance_sigma
+        back_d, back_i = self._back(dd, di)
+        new_d, new_i = np.where(back_d, 0.0, dd), np.where(back_i, 0.0, di)
+        use_i = bool(f.use_i[j])
+        frac_d = cfg.on_top_fraction * math.hypot(*anc.z_d)
+        frac_i = cfg.on_top_fraction * math.hypot(*anc.z_i)
+        h_d, h_i = self.baseline.h_d, self._location.h_i
+        s_d, s_i = self._glrt_d.s_inv, self._location.s_inv
+
+        def above(x_d, x_i):
+            return ((0.5 * m * x_d @ s_d @ x_d > h_d
+                     and math.hypot(*(x_d / self._isolator.sd_d)) > frac_d)
+                    or (use_i and 0.5 * m * x_i @ s_i @ x_i > h_i
+                        and math.hypot(*(x_i / self._sd_i)) > frac_i))
+
+        if not f.above[j]:
+            return OnTop(False, 'none', False, None, False)
+        # Twice the significance of a quiet state: after a large change the
+        # estimates leave the fault-free noise model (θ̂_b moves by 3-7 σ while a
+        # pack-off near the bit builds up or releases, on the paper bag).
+        sig_top = 2.0 * sig
+        z_d, z_i = dd / self._isolator.sd_d, di / self._sd_i
+        easing = (math.hypot(*z_d[back_d]) > max(sig_top, frac_d)
+                  or math.hypot(*z_i[back_i]) > max(sig_top, frac_i))
+        if easing or not above(new_d, new_i):
+            # The standing cause easing (or settling) significantly: what else moves
+            # meanwhile is its cross-talk; judged once the easing stops.
+            easing = bool((easing or back_d.any() or back_i.any()) and above(dd, di))
+            return OnTop(easing, 'none', False, None, easing)
+        iso = self._isolator.isolate_many(new_d[None], sigma=sig_top)
+        seg = int(localize_many(new_i[None], s_i, self._topology.deepest)[0])
+        incident = INCIDENTS[int(iso.index[0])]
+        plausible = bool(iso.plausible[0])
+        if incident == 'pack_off':
+            # ... and a pack-off on top has moved its own segment's θ̂ as much.
+            plausible &= bool(new_i[seg - 1] / self._sd_i[seg - 1] > sig_top)
+        return OnTop(True, incident, plausible, seg, False)
 
     def _output(self, t_s, verdict: Verdict, f, j: int) -> DetectorOutput:
         """Build the DetectorOutput of ``verdict`` at sample ``j`` of ``f`` (None: before any)."""
@@ -434,6 +566,14 @@ class Detector:
                                    magnitude_pa=mag, last_segment=last)
             if verdict.restored:
                 msg += '; active before the detector restarted, re-checking'
+            elif verdict.event == 'reclassified':
+                msg += '; reclassified'
+            elif verdict.level == 'error' and self._anchor is not None:
+                steady = float(t_s) - self._anchor.t_s
+                if steady >= self.config.steady_after_s:
+                    msg += (f'; steady for {steady / 60:.0f} min: a lasting incident or an '
+                            'operating point the baseline does not know; check the well, '
+                            're-learn the baseline if it is sound')
         holding = bool(f.holds.holding[j]) if f is not None else False
         return DetectorOutput(
             t_s=float(t_s), level=verdict.level, incident=incident, segment=segment,

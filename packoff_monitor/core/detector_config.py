@@ -90,6 +90,19 @@ class DetectorConfig:
         many fault-free standard deviations (plausibility of an incident).
     magnitude_time_constant_s : float
         Low-pass of F̂_po (eq. 15), s.
+    anchor_after_s : float
+        A standing alarm's shift is taken as the reference for further
+        changes this long after it was raised, s: a change on top of it
+        (another incident, another segment) is then detected with the same
+        window, threshold and confirmation as from a quiet state.
+    on_top_fraction : float
+        A change on top of a standing alarm must also be at least this
+        fraction of the standing shift (whitened norm) [-]: the estimates of
+        a large lasting shift drift by a few per cent while the observer
+        settles, which the threshold alone would raise.
+    steady_after_s : float
+        A standing alarm with no further change for this long says that it
+        may be an operating-point change the baseline does not know, s.
     covariance : str
         S of eq. (7): ``'sample'`` (the paper: covariance of the estimates)
         or ``'window'`` (M × covariance of the M-sample moving means, i.e.
@@ -114,6 +127,9 @@ class DetectorConfig:
     rereference_after_change: bool = False
     significance_sigma: float = 3.0
     magnitude_time_constant_s: float = 10.0
+    anchor_after_s: float = 30.0
+    on_top_fraction: float = 0.05
+    steady_after_s: float = 1800.0
     covariance: str = 'sample'
     directions: dict = field(default_factory=lambda: dict(DEFAULT_DIRECTIONS))
 

@@ -66,14 +66,18 @@ class Isolator:
         sc = self.scale_d
         self.s_inv_scaled = inv_cov(np.asarray(baseline.s_d) * np.outer(sc, sc))
 
-    def isolate_many(self, delta_d) -> Isolation:
-        """Incident of each Θ_D shift, shape (n, 4) in its own units (Δq̂ in m³/s)."""
+    def isolate_many(self, delta_d, sigma: float = None) -> Isolation:
+        """Incident of each Θ_D shift, shape (n, 4) in its own units (Δq̂ in m³/s).
+
+        ``sigma``: the significance of the plausibility rule, in fault-free
+        standard deviations of a window mean (default ``significance_sigma``).
+        """
         delta_d = np.asarray(delta_d, dtype=float)
         z = delta_d / self.sd_d
         scores = direction_scores_many(delta_d * self.scale_d, self.directions,
                                        self.s_inv_scaled)
         moved = z[:, :, None] * self.signs[None, :, :]
-        sig = self.sigma
+        sig = self.sigma if sigma is None else float(sigma)
         plausible = (np.all(~self.major[None] | (moved > sig), axis=1)
                      & np.all((self.signs == 0)[None] | (moved > -sig), axis=1))
         anyp = np.any(plausible, axis=1)

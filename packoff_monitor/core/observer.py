@@ -196,6 +196,9 @@ class _Layout:
     fill: tuple
 
 
+_all_rows = np.logical_and.reduce
+
+
 def first_order(c: np.ndarray, d: np.ndarray, y0: np.ndarray) -> np.ndarray:
     """Run y_k = c_k y_(k-1) + d_k column by column from y_(-1) = ``y0``; return y.
 
@@ -248,8 +251,9 @@ class AdaptiveObserver:
         self._lab = lab
         n_terms = len(model.terms)
         self._n_terms = n_terms
-        self._input_labels = [lab['q_p_m3_s'], lab['u_c_pct']]
-        self._input_cols = [self._col['pump_flow_m3_s'], self._col['choke_opening_pct']]
+        # (estimate column, sample column) of the inputs the estimate repeats.
+        self._inputs = ((lab['q_p_m3_s'], self._col['pump_flow_m3_s']),
+                        (lab['u_c_pct'], self._col['choke_opening_pct']))
         # Columns of θ̂, Δq̂, x̂ in the estimate: what a bad sample holds.
         self._held_cols = np.array([lab[name] for name in self.labels[:n_terms]]
                                    + [lab['delta_q_m3_s'], lab['p_p_hat_pa'],
@@ -380,19 +384,22 @@ class AdaptiveObserver:
         lay = self._layout_for(state.sensors_out)
         n = len(m)
         values = np.empty((n, len(self.labels)))
-        values[:, self._input_labels] = m[:, self._input_cols]
+        for lab_j, col_j in self._inputs:
+            values[:, lab_j] = m[:, col_j]
         values[:, self._lab['sensors_out']] = lay.sensors_out
         finite = np.isfinite(m)
-        good = (finite[:, lay.need].all(axis=1)
+        # (ufunc reductions and array methods, not the np.* wrappers: this runs per sample)
+        good = (_all_rows(finite[:, lay.need], axis=1)
                 & (m[:, col['pump_flow_m3_s']] >= cfg.min_flow_m3_s))
-        n_good = state.n_good + np.cumsum(good)
+        n_good = good.cumsum()
+        n_good += state.n_good
         valid = good & (n_good * self._dt > cfg.warmup_s)
         if n > 1 and cfg.momentum_gain_1_s > 0.0:
             # The q_b row couples θ̂ and x̂ within a sample: one sample at a time.
             for i in range(n):
                 state, values[i:i + 1], valid[i:i + 1] = self.advance(state, m[i:i + 1])
             return state, values, valid
-        if good.all():
+        if _all_rows(good):
             with np.errstate(all='ignore'):   # a non-finite θ̂ or x̂ is handled, not raised
                 state, values[:, self._held_cols] = self._advance_good(state, lay, m, finite)
             return state, values, valid
@@ -422,7 +429,7 @@ class AdaptiveObserver:
         for c, below, above, w in lay.fill:
             clean[:, c] = clean[:, below] + w * (clean[:, above] - clean[:, below])
         q_p = clean[:, col['pump_flow_m3_s']]
-        if not finite[:, col['choke_flow_m3_s']].all():
+        if not _all_rows(finite[:, col['choke_flow_m3_s']]):
             # Choke flow not measured: the choke characteristic g_c(u_c) √|p_c - p_c,0| of
             # eq. (1b); without a choke table, q_p + q_bpp (no flow difference).
             miss = ~finite[:, col['choke_flow_m3_s']]
@@ -436,7 +443,8 @@ class AdaptiveObserver:
         # p_p, p_c, q_p (where x̂ restarts).
         lin = np.matmul(self._lin, clean[:, :, None])[:, :, 0] + self._lin_offset
         # Friction at q_b := q_p (the paper's assumption: bit flow is not measured).
-        f = np.multiply.outer(q_p * q_p, model.k2_pa_s2_m6) + model.k1_pa
+        f = (q_p * q_p)[:, None] * model.k2_pa_s2_m6
+        f += model.k1_pa
         # Parameter law (eq. 3b-3c), departure: each friction term is a scalar linear
         # regression y_j = θ_j f_j(q_b) (eq. 1e-1h), and the output-error law
         # -Λ λᵀ (ẑ - z) of eq. (3b), ẑ_j = θ̂_j f_j, is the discrete normalised gradient

@@ -32,7 +32,7 @@ class DetectorOutput:
     onset_s : float or None
         First sample of the run above threshold behind the current state, s.
     event : str or None
-        ``'raised'`` or ``'cleared'`` on the sample where that happens.
+        ``'raised'``, ``'reclassified'`` or ``'cleared'`` on the sample where that happens.
     message : str
         One line for the driller (:func:`packoff_monitor.text.incident_message`).
     learning : bool

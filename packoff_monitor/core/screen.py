@@ -1,10 +1,10 @@
 """Input screening: implausible values, spikes, frozen sensors, sensors out of use.
 
 ROS-free. The observer node screens each sample it forms with
-:meth:`InputScreen.update`; the offline review screens a whole series with
-:meth:`InputScreen.run`, its batch twin (same masks, same events), so that a
-bag replayed through the nodes and the same bag reviewed offline see the same
-clean samples.
+:meth:`InputScreen.run` on the samples that are due (one, live), the offline
+review on a whole series: one implementation, whose state carries over, so
+that a bag replayed through the nodes and the same bag reviewed offline see
+the same clean samples (:meth:`InputScreen.update` is ``run`` with n = 1).
 
 What a sensor cannot do, per channel of the sampled rows:
 
@@ -36,9 +36,7 @@ segment to merge it with, so while it is out the estimates are invalid and
 the monitor says so.
 """
 
-from collections import deque
 from dataclasses import dataclass
-import math
 
 import numpy as np
 from packoff_monitor.rig import channels, SCALAR_CHANNELS
@@ -51,6 +49,7 @@ REASONS = ('ok', 'missing', 'implausible', 'spike', 'frozen')
 _N_SCALAR = len(SCALAR_CHANNELS)
 _PRESSURES = ('pump_pressure_pa', 'choke_pressure_pa', 'drillstring_pressure_pa')
 _SPIKE_FLOWS = ('pump_flow_m3_s', 'choke_flow_m3_s')
+_BLOCK = 1 << 14          # rows per block of InputScreen.run (bounds the spike windows' memory)
 
 
 @dataclass(frozen=True)
@@ -151,10 +150,9 @@ class InputScreen:
         pressure = np.array([c.key in _PRESSURES or c.key.startswith('annulus_')
                              for c in self.channels])
         self._frozen_cols = np.flatnonzero(pressure)
+        self._frozen_idx = np.arange(len(self._frozen_cols))
         spike = pressure | np.array([c.key in _SPIKE_FLOWS for c in self.channels])
         self._spike_cols = np.flatnonzero(spike)
-        self._spike_set = frozenset(self._spike_cols.tolist())
-        self._frozen_set = frozenset(self._frozen_cols.tolist())
         self._floor = np.where(pressure, config.spike_floor_pa, config.spike_floor_m3_s)
         if config.spike_window < 3 or config.spike_window % 2 == 0:
             raise ValueError('spike_window must be odd and at least 3')
@@ -167,18 +165,20 @@ class InputScreen:
         """Forget every channel's history."""
         n = self.n_channels
         w = self.config.spike_window
-        self._hist = [deque(maxlen=w) for _ in range(n)]
-        self._last = [math.nan] * n
-        self._repeat = [0] * n
-        self._bad_run = [0] * n
-        self._good_run = [0] * n
+        k = len(self._spike_cols)
+        self._hist = np.full((k, w), np.nan)          # last w accepted values, right-aligned
+        self._n_hist = np.zeros(k, dtype=np.int64)
+        self._last = np.full(n, np.nan)                # last plausible value
+        self._repeat = np.zeros(n, dtype=np.int64)     # exact repeats ending there
+        self._bad_run = np.zeros(self.n_annulus, dtype=np.int64)
+        self._good_run = np.zeros(self.n_annulus, dtype=np.int64)
         self.sensors_out = 0
         self.reasons = [OK] * n
-        self.frozen = [False] * n
+        self.frozen = np.zeros(n, dtype=bool)
 
     # ----------------------------------------------------------------- streaming
     def update(self, t_s: float, row) -> tuple:
-        """Screen one row.
+        """Screen one row: :meth:`run` with n = 1 (the observer node's path).
 
         Returns
         -------
@@ -189,84 +189,19 @@ class InputScreen:
         events : list of SensorEvent
             State changes at this sample.
         """
-        x = np.array(row, dtype=float)
-        events = []
-        reasons = self.reasons
-        cfg = self.config
-        thr_k = cfg.spike_sigma * 1.4826
-        half = cfg.spike_window // 2
-        spike_cols = self._spike_set
-        frozen_cols = self._frozen_set
-        for j in range(self.n_channels):
-            v = float(x[j])
-            if v != v:
-                reason = MISSING
-            elif not (self._low[j] <= v <= self._high[j]):
-                reason = IMPLAUSIBLE
-            else:
-                reason = OK
-                if j in frozen_cols:
-                    self._repeat[j] = self._repeat[j] + 1 if v == self._last[j] else 0
-                    was = self.frozen[j]
-                    now = self._repeat[j] + 1 >= self._n_frozen
-                    if now != was:
-                        self.frozen[j] = now
-                        events.append(self._frozen_event(t_s, j, now, v))
-                    if now:
-                        reason = FROZEN
-                self._last[j] = v
-                if reason == OK and j in spike_cols:
-                    hist = self._hist[j]
-                    if len(hist) == cfg.spike_window:
-                        win = np.fromiter(hist, float, len(hist))
-                        med = float(np.partition(win, half)[half])
-                        mad = float(np.partition(np.abs(win - med), half)[half])
-                        if abs(v - med) > max(thr_k * mad, self._floor[j]):
-                            reason = SPIKE
-                    hist.append(v)
-            if reason != OK:
-                x[j] = math.nan
-            reasons[j] = reason
-        for i in range(self.n_annulus):
-            j = _N_SCALAR + i
-            ev = self._out_state(t_s, i, reasons[j] != OK)
-            if ev is not None:
-                events.append(ev)
-        events.sort(key=lambda e: e.channel)
-        return x, self.sensors_out, events
+        clean, out, _, events = self.run(np.array([t_s], dtype=float),
+                                         np.array(row, dtype=float)[None, :])
+        return clean[0], int(out[0]), events
 
-    def _frozen_event(self, t_s, j, frozen, v) -> SensorEvent:
-        topic = self.channels[j].topic
-        if frozen:
-            text = (f'{topic} frozen at {v:.6g} {self.channels[j].unit} for '
-                    f'{self.config.frozen_s:g} s')
-            return SensorEvent(float(t_s), j, topic, 'frozen', text)
-        return SensorEvent(float(t_s), j, topic, 'unfrozen', f'{topic} moving again')
-
-    def _out_state(self, t_s, i, bad) -> SensorEvent:
-        """Advance the out-of-use state of annulus sensor ``i + 1``; return its event."""
-        j = _N_SCALAR + i
-        bit = 1 << i
-        if bad:
-            self._bad_run[j] += 1
-            self._good_run[j] = 0
-        else:
-            self._good_run[j] += 1
-            self._bad_run[j] = 0
-        topic = self.channels[j].topic
-        if not self.sensors_out & bit and self._bad_run[j] >= self._n_out:
-            self.sensors_out |= bit
-            text = _out_text(self.n_annulus, i + 1, topic, REASONS[self.reasons[j]])
-            return SensorEvent(float(t_s), j, topic, 'out', text)
-        if self.sensors_out & bit and self._good_run[j] >= self._n_back:
-            self.sensors_out &= ~bit
-            return SensorEvent(float(t_s), j, topic, 'in',
-                               f'annulus sensor {i + 1} ({topic}) back in use')
-        return None
-
-    # ----------------------------------------------------------------- batch
+    # ----------------------------------------------------------------- screening
     def run(self, t_s, matrix) -> tuple:
-        """Screen many rows (the batch twin of :meth:`update`; continues the state).
+        """Screen rows ``matrix`` at times ``t_s``, continuing the state from the last call.
+
+        One implementation for a single row (the node) and a whole series
+        (the review): each test is written over a block of rows and all the
+        channels it applies to at once, and the block's state after is what
+        one row at a time would leave. Long series go through in blocks of
+        ``_BLOCK`` rows (the spike windows are gathered per block).
 
         Returns
         -------
@@ -277,123 +212,153 @@ class InputScreen:
         """
         t_s = np.asarray(t_s, dtype=float)
         m = np.array(matrix, dtype=float)
+        if m.ndim != 2 or m.shape[1] != self.n_channels or len(t_s) != len(m):
+            raise ValueError(f'rows must have shape (n, {self.n_channels}) with n times')
         n = len(m)
         reasons = np.zeros(m.shape, dtype=np.int8)
+        out = np.zeros(n, dtype=np.int64)
         events = []
-        with np.errstate(invalid='ignore'):
-            missing = np.isnan(m)
-            implaus = ~missing & ~((m >= self._low) & (m <= self._high))
+        for a in range(0, n, _BLOCK):
+            z = min(n, a + _BLOCK)
+            self._block(t_s[a:z], m[a:z], reasons[a:z], out[a:z], events)
+        m[reasons != OK] = np.nan
+        events.sort(key=lambda e: (e.t_s, e.channel))
+        if n:
+            self.reasons = reasons[-1].tolist()
+        return m, out, reasons, events
+
+    def _block(self, t_s, m, reasons, out, events) -> None:
+        """Screen one block: fill ``reasons`` and ``out``, add the events, advance the state."""
+        missing = np.isnan(m)                      # (comparisons with NaN are False, silently)
+        implaus = ~missing & ~((m >= self._low) & (m <= self._high))
         reasons[missing] = MISSING
         reasons[implaus] = IMPLAUSIBLE
         good = ~(missing | implaus)
-        for j in range(self.n_channels):
-            col = m[:, j]
-            gidx = np.flatnonzero(good[:, j])
-            if not len(gidx):
-                continue
-            if j in self._frozen_cols:
-                self._frozen_batch(t_s, j, col, gidx, reasons, events)
-            if j in self._spike_cols:
-                self._spike_batch(j, col, gidx, reasons)
-        m[reasons != OK] = np.nan
-        out = np.zeros(n, dtype=np.int64)
-        entry = self.sensors_out
-        a_events = []
-        for i in range(self.n_annulus):
-            a_events.append(self._out_batch(t_s, i, reasons[:, _N_SCALAR + i] != OK,
-                                            reasons[:, _N_SCALAR + i]))
-        # The mask per sample, from the transitions of every sensor.
-        trans = sorted((ev_k, i, ev) for i, evs in enumerate(a_events) for ev_k, ev in evs)
-        state = entry
+        self._frozen_test(t_s, m, good, reasons, events)
+        self._spike_test(m, good, reasons)
+        self._out_of_use(t_s, reasons, out, events)
+
+    def _frozen_test(self, t_s, m, good, reasons, events) -> None:
+        """Pressures repeating exactly ``frozen_s``: FROZEN (runs count plausible values only)."""
+        cols = self._frozen_cols
+        n = len(m)
+        g, v = good[:, cols], m[:, cols]
+        rows = np.arange(n)[:, None]
+        # The previous plausible value of each sample (the carried one before the block).
+        last_at = np.maximum.accumulate(np.where(g, rows, -1), axis=0)
+        prev_at = np.empty_like(last_at)
+        prev_at[0] = -1
+        prev_at[1:] = last_at[:-1]
+        prev = np.where(prev_at >= 0, v[np.maximum(prev_at, 0), self._frozen_idx],
+                        self._last[cols])
+        same = g & (v == prev)
+        # Repeats ending at each plausible sample, continuing the carried count.
+        count = g.cumsum(axis=0)
+        reset = np.maximum.accumulate(np.where(g & ~same, count, -1), axis=0)
+        rep = np.where(reset >= 0, count - reset, count + self._repeat[cols])
+        frozen_g = g & (rep + 1 >= self._n_frozen)
+        # The frozen state at every sample: that of the last plausible sample.
+        state = np.where(last_at >= 0, frozen_g[np.maximum(last_at, 0), self._frozen_idx],
+                         self.frozen[cols])
+        was = np.empty_like(state)
+        was[0] = self.frozen[cols]
+        was[1:] = state[:-1]
+        flips = g & (state != was)
+        for i, c in zip(*np.nonzero(flips)) if flips.any() else ():
+            j = int(cols[c])
+            events.append(self._frozen_event(t_s[i], j, bool(state[i, c]), float(v[i, c])))
+        sub = reasons[:, cols]
+        sub[frozen_g] = FROZEN
+        reasons[:, cols] = sub
+        seen = last_at[-1] >= 0
+        k = np.flatnonzero(seen)
+        self._last[cols[k]] = v[last_at[-1, k], k]
+        self._repeat[cols[k]] = rep[last_at[-1, k], k]
+        self.frozen[cols] = state[-1]
+
+    def _spike_test(self, m, good, reasons) -> None:
+        """Hampel test of each accepted value against its channel's ``spike_window`` last ones."""
+        cfg = self.config
+        cols = self._spike_cols
+        w = cfg.spike_window
+        half = w // 2
+        k = len(cols)
+        acc = good[:, cols] & (reasons[:, cols] == OK)   # not frozen: they enter the window
+        count = acc.cumsum(axis=0)
+        total = count[-1] if len(acc) else np.zeros(k, dtype=np.int64)
+        # Each channel's sequence: its last w accepted values, then this block's.
+        seq = np.full((k, w + len(m)), np.nan)
+        seq[:, :w] = self._hist
+        ii, cc = np.nonzero(acc)
+        q = count[ii, cc] - 1                              # place in this block's values
+        seq[cc, w + q] = m[ii, cols[cc]]
+        test = self._n_hist[cc] + q >= w                   # a full window before it
+        ii, cc, q = ii[test], cc[test], q[test]
+        if len(q):
+            win = seq[cc[:, None], q[:, None] + np.arange(w)]
+            win.partition(half, axis=1)                       # (a fresh array: in place)
+            med = win[:, half]
+            dev = np.abs(win - med[:, None])
+            dev.partition(half, axis=1)
+            mad = dev[:, half]
+            thr = np.maximum(cfg.spike_sigma * 1.4826 * mad, self._floor[cols[cc]])
+            bad = np.abs(seq[cc, w + q] - med) > thr
+            reasons[ii[bad], cols[cc[bad]]] = SPIKE
+        self._hist = seq[np.arange(k)[:, None], total[:, None] + np.arange(w)]
+        self._n_hist = np.minimum(self._n_hist + total, w)
+
+    def _out_of_use(self, t_s, reasons, out, events) -> None:
+        """Set annulus sensors out of use (``out_after_s`` masked) and back (``back_after_s``)."""
+        n = len(reasons)
+        cols = _N_SCALAR + np.arange(self.n_annulus)
+        bad = reasons[:, cols] != OK
+        rows = np.arange(n)[:, None]
+        last_good = np.maximum.accumulate(np.where(~bad, rows, -1), axis=0)
+        last_bad = np.maximum.accumulate(np.where(bad, rows, -1), axis=0)
+        bad_run = np.where(last_good >= 0, rows - last_good, rows + 1 + self._bad_run)
+        good_run = np.where(last_bad >= 0, rows - last_bad, rows + 1 + self._good_run)
+        bad_run[~bad] = 0
+        good_run[bad] = 0
+        trans = []
+        cand = (bad_run == self._n_out) | (good_run == self._n_back)
+        for i in np.flatnonzero(cand.any(axis=0)).tolist():
+            # Candidates: the run reaching its length; alternate from the state carried in.
+            goes = np.flatnonzero(bad_run[:, i] == self._n_out).tolist()
+            back = np.flatnonzero(good_run[:, i] == self._n_back).tolist()
+            is_out = bool(self.sensors_out >> i & 1)
+            for k, kind in sorted([(k, 'out') for k in goes] + [(k, 'in') for k in back]):
+                if (kind == 'out') != is_out:
+                    trans.append((k, i, self._out_event(t_s[k], i, kind, reasons[k, cols[i]])))
+                    is_out = not is_out
+        state = self.sensors_out
         prev_k = 0
-        for k, i, ev in trans:
+        for k, i, ev in sorted(trans, key=lambda x: x[:2]):
             out[prev_k:k] = state
             state = state | (1 << i) if ev.kind == 'out' else state & ~(1 << i)
             prev_k = k
+            events.append(ev)
         out[prev_k:] = state
-        events.extend(ev for _, _, ev in trans)
-        events.sort(key=lambda e: (e.t_s, e.channel))
+        self.sensors_out = state
         if n:
-            self.reasons = [int(r) for r in reasons[-1]]
-        return m, out, reasons, events
+            self._bad_run, self._good_run = bad_run[-1].copy(), good_run[-1].copy()
 
-    def _frozen_batch(self, t_s, j, col, gidx, reasons, events) -> None:
-        vals = col[gidx]
-        prev = np.concatenate([[self._last[j]], vals[:-1]])
-        same = vals == prev
-        # Run length of repeats ending at each good sample, continuing the state.
-        idx = np.arange(len(vals))
-        reset_at = np.maximum.accumulate(np.where(~same, idx, -1))
-        rep = np.where(reset_at >= 0, idx - reset_at, idx + 1 + self._repeat[j])
-        frozen = rep + 1 >= self._n_frozen
-        was = np.concatenate([[self.frozen[j]], frozen[:-1]])
-        for k in np.flatnonzero(frozen != was).tolist():
-            events.append(self._frozen_event(t_s[gidx[k]], j, bool(frozen[k]), float(vals[k])))
-        reasons[gidx[frozen], j] = FROZEN
-        self._repeat[j] = int(rep[-1])
-        self._last[j] = float(vals[-1])
-        self.frozen[j] = bool(frozen[-1])
-
-    def _spike_batch(self, j, col, gidx, reasons) -> None:
-        cfg = self.config
-        w = cfg.spike_window
-        half = w // 2
-        keep = gidx[reasons[gidx, j] == OK]        # not frozen: they enter the window
-        if not len(keep):
-            return
-        hist = np.fromiter(self._hist[j], float, len(self._hist[j]))
-        seq = np.concatenate([hist, col[keep]])
-        h0 = len(hist)
-        thr_k = cfg.spike_sigma * 1.4826
-        # Value p = h0 + q of seq is tested against seq[p - w:p] once p >= w.
-        first = max(0, w - h0)
-        chunk = 1 << 15
-        for a in range(first, len(keep), chunk):
-            b = min(len(keep), a + chunk)
-            p = np.arange(a, b) + h0
-            win = np.lib.stride_tricks.sliding_window_view(seq[p[0] - w:p[-1]], w)
-            med = np.partition(win, half, axis=1)[:, half]
-            mad = np.partition(np.abs(win - med[:, None]), half, axis=1)[:, half]
-            bad = np.abs(seq[p] - med) > np.maximum(thr_k * mad, self._floor[j])
-            reasons[keep[a:b][bad], j] = SPIKE
-        self._hist[j].extend(seq[-w:].tolist())
-
-    def _out_batch(self, t_s, i, bad, reasons_col) -> list:
-        """Transitions (sample index, event) of annulus sensor ``i + 1``; advance its state."""
-        j = _N_SCALAR + i
-        bit = 1 << i
-        out = []
-        is_out = bool(self.sensors_out & bit)
-        bad_run, good_run = self._bad_run[j], self._good_run[j]
-        # Only the change points of ``bad`` matter: walk its runs.
-        n = len(bad)
-        if n == 0:
-            return out
-        edges = np.flatnonzero(np.diff(bad.astype(np.int8))) + 1
-        starts = np.concatenate([[0], edges])
-        ends = np.concatenate([edges, [n]])
+    def _frozen_event(self, t_s, j, frozen, v) -> SensorEvent:
         topic = self.channels[j].topic
-        for s, e in zip(starts.tolist(), ends.tolist()):
-            length = e - s
-            if bad[s]:
-                if not is_out and bad_run + length >= self._n_out:
-                    k = s + self._n_out - bad_run - 1
-                    out.append((k, SensorEvent(float(t_s[k]), j, topic, 'out', _out_text(
-                        self.n_annulus, i + 1, topic, REASONS[int(reasons_col[k])]))))
-                    is_out = True
-                bad_run += length
-                good_run = 0
-            else:
-                if is_out and good_run + length >= self._n_back:
-                    k = s + self._n_back - good_run - 1
-                    out.append((k, SensorEvent(float(t_s[k]), j, topic, 'in',
-                                               f'annulus sensor {i + 1} ({topic}) back in use')))
-                    is_out = False
-                good_run += length
-                bad_run = 0
-        self._bad_run[j], self._good_run[j] = bad_run, good_run
-        self.sensors_out = (self.sensors_out | bit) if is_out else (self.sensors_out & ~bit)
-        return out
+        if frozen:
+            text = (f'{topic} frozen at {v:.6g} {self.channels[j].unit} for '
+                    f'{self.config.frozen_s:g} s')
+            return SensorEvent(float(t_s), j, topic, 'frozen', text)
+        return SensorEvent(float(t_s), j, topic, 'unfrozen', f'{topic} moving again')
+
+    def _out_event(self, t_s, i, kind, reason) -> SensorEvent:
+        """Return the event of annulus sensor ``i + 1`` going out of use or coming back."""
+        j = _N_SCALAR + i
+        topic = self.channels[j].topic
+        if kind == 'out':
+            return SensorEvent(float(t_s), j, topic, 'out',
+                               _out_text(self.n_annulus, i + 1, topic, REASONS[int(reason)]))
+        return SensorEvent(float(t_s), j, topic, 'in',
+                           f'annulus sensor {i + 1} ({topic}) back in use')
 
 
 def _out_text(n_annulus: int, sensor: int, topic: str, reason: str) -> str:

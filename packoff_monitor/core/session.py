@@ -33,6 +33,9 @@ from packoff_monitor.core.detector import Detector, DetectorOutput, idle_output
 from packoff_monitor.core.observer import Estimate, EstimateSeries
 from packoff_monitor.errors import DataError, PackoffError
 
+#: The event-log kinds that change the alarm a restart restores.
+_ALARM_EVENTS = ('raised', 'reclassified', 'cleared')
+
 
 @dataclass(frozen=True)
 class SessionSettings:
@@ -155,14 +158,14 @@ class DetectorSession:
                         # A line cut by a crash while it was written: skip it, say so.
                         self._log('warning', f'{self._event_log}: line {n} unreadable, skipped')
                         continue
-                    if isinstance(rec, dict) and rec.get('event') in ('raised', 'cleared'):
+                    if isinstance(rec, dict) and rec.get('event') in _ALARM_EVENTS:
                         last = rec
         except FileNotFoundError:
             return
         except OSError as exc:
             self._log('error', f'{self._event_log}: cannot read ({exc.strerror})')
             return
-        if last is None or last['event'] != 'raised':
+        if last is None or last['event'] == 'cleared':
             return
         try:
             self.detector.restore(last['incident'], last.get('segment'), last.get('onset_s'))

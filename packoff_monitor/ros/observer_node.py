@@ -28,6 +28,7 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
 from packoff_monitor.bag.codec import decode_float64, decode_fluid_pressure, decode_stamp_ns
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver
@@ -36,7 +37,7 @@ from packoff_monitor.core.screen import (FROZEN, IMPLAUSIBLE, InputScreen, merge
 from packoff_monitor.health import (input_status, input_status_name, InputHealth,
                                     OBSERVER_STATUS, observer_status, ObserverHealth, round_time,
                                     Updater)
-from packoff_monitor.rig import channels, FLUID_PRESSURE, RigSample
+from packoff_monitor.rig import channels, FLUID_PRESSURE, RigSeries
 from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, node_status_prefix,
                                         qos_problem, quiet_publisher, quiet_subscription,
                                         run_node, status_from_record, STREAM_QOS)
@@ -277,27 +278,37 @@ class ObserverNode(Node):
 
     # ------------------------------------------------------------------ samples
     def _advance(self, now_ns) -> None:
-        """Form the due samples, run the observer, publish the estimates."""
+        """Form the due samples, screen them, run the observer, publish the estimates.
+
+        The samples due at one call (one, live; several when a replay or a
+        busy executor delivered them together) go through the screen's and
+        the observer's array path as one block: the same floats as one at a
+        time (the state carries over), at a fraction of the cost per sample.
+        """
         sampler = self._sampler
-        screen = self._screen
-        inputs = self._inputs
-        for t_ns, values in sampler.ready(now_ns, time.monotonic_ns()):
-            t_s = (t_ns - sampler.start_ns) * 1e-9   # as the offline review forms it (bagio)
-            clean, sensors_out, events = screen.update(t_s, values)
-            for j, r in enumerate(screen.reasons):
-                if r != OK:
-                    inputs[j].masked[r] += 1
-                    inputs[j].window[r] += 1
-            for ev in events:
-                self._note_sensor_event(ev)
-            est = self._observer.update(RigSample.from_vector(t_s, clean), sensors_out)
-            self._n_samples += 1
-            self._samples_window += 1
-            self._valid_now = bool(est.valid)
-            if est.valid:
-                self._n_valid += 1
-            self._pub.publish(estimates_message(self._observer.labels, est.values, t_s,
-                                                est.valid, sampler.start_ns * 1e-9))
+        due = sampler.ready(now_ns, time.monotonic_ns())
+        if not due:
+            return
+        start_ns = sampler.start_ns
+        t = np.array([(t_ns - start_ns) * 1e-9 for t_ns, _ in due])  # as the review forms it
+        clean, sensors_out, reasons, events = self._screen.run(
+            t, np.array([values for _, values in due], dtype=float))
+        for j, inp in enumerate(self._inputs):
+            for r in reasons[:, j][reasons[:, j] != OK].tolist():
+                inp.masked[r] += 1
+                inp.window[r] += 1
+        for ev in events:
+            self._note_sensor_event(ev)
+        est = self._observer.run(RigSeries(t, clean, start_ns), sensors_out=sensors_out)
+        n = len(t)
+        self._n_samples += n
+        self._samples_window += n
+        self._valid_now = bool(est.valid[-1])
+        self._n_valid += int(np.count_nonzero(est.valid))
+        labels = self._observer.labels
+        for k in range(n):
+            self._pub.publish(estimates_message(labels, est.values[k], float(t[k]),
+                                                bool(est.valid[k]), start_ns * 1e-9))
 
     # ------------------------------------------------------------------ health
     def _publish_diagnostics(self) -> None:
