@@ -60,8 +60,29 @@ class ChannelReport:
         return self.n_bad / max(self.n_total, 1)
 
 
-def check_series(series) -> list:
+def _before_start(series, key: str, starts_s) -> np.ndarray:
+    """Mark the samples of channel ``key`` before its first message (all, when absent)."""
+    t = np.asarray(series.t_s)
+    if starts_s is None or key not in starts_s:
+        return np.zeros(len(t), dtype=bool)
+    first = starts_s[key]
+    if first is None or first != first:      # absent: NaN
+        return np.ones(len(t), dtype=bool)
+    return t < first - 1e-9
+
+
+def check_series(series, starts_s=None) -> list:
     """Report every channel of a :class:`~packoff_monitor.rig.RigSeries` with bad samples.
+
+    Parameters
+    ----------
+    series : RigSeries
+        The sampled channels.
+    starts_s : mapping or None
+        Channel key -> time of its first message, s (NaN or None: the bag
+        lacks the topic). The samples before it are missing, not implausible:
+        a topic that starts late, or a channel the rig does not have, is not
+        a sensor fault.
 
     Returns
     -------
@@ -75,16 +96,20 @@ def check_series(series) -> list:
         low, high = limits(ch.key)
         with np.errstate(invalid='ignore'):
             bad = ~np.isfinite(col) | (col < low) | (col > high)
+        early = _before_start(series, ch.key, starts_s)
+        bad &= ~early
         n_bad = int(bad.sum())
         if n_bad:
             k = int(np.flatnonzero(bad)[0])
             reason = check_value(ch.key, float(col[k]))
-            out.append(ChannelReport(topic='/' + ch.topic, n_bad=n_bad, n_total=len(col),
+            out.append(ChannelReport(topic='/' + ch.topic, n_bad=n_bad,
+                                     n_total=int((~early).sum()),
                                      example=f'{reason} at {series.t_s[k]:.1f} s'))
     return out
 
 
-def screen_series(series, source: str, *, max_bad_fraction: float = 0.5, warn=None):
+def screen_series(series, source: str, *, max_bad_fraction: float = 0.5, warn=None,
+                  starts_s=None):
     """Mask implausible samples as NaN; refuse a series whose channel is mostly implausible.
 
     Parameters
@@ -97,6 +122,9 @@ def screen_series(series, source: str, *, max_bad_fraction: float = 0.5, warn=No
         A channel with a larger share of implausible samples is an error [-].
     warn : callable or None
         Called with one line per channel that has some implausible samples.
+    starts_s : mapping or None
+        See :func:`check_series`: samples before a channel's first message
+        are not counted (nor its share of implausible samples).
 
     Returns
     -------
@@ -112,7 +140,7 @@ def screen_series(series, source: str, *, max_bad_fraction: float = 0.5, warn=No
     from packoff_monitor.errors import DataError
     from packoff_monitor.rig import RigSeries
 
-    reports = check_series(series)
+    reports = check_series(series, starts_s)
     if not reports:
         return series
     for r in reports:

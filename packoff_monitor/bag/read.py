@@ -41,11 +41,45 @@ def _one_line(exc: Exception) -> str:
     return text[0] if text else type(exc).__name__
 
 
-def _open_reader(path) -> Reader:
-    """Open a bag, turning every rosbags failure into a one-line BagError."""
+def storage_path(path) -> tuple:
+    """Where rosbags opens bag ``path``, and a note when that is not the bag directory.
+
+    A rosbag2 directory is opened through its ``metadata.yaml``; a directory
+    without one that holds a single storage file (``.mcap``, ``.db3``: a bag
+    copied without its metadata, or a recorder stopped before writing it) is
+    opened through that file, which rosbags reads on its own; a bare storage
+    file is opened as it is.
+
+    Returns
+    -------
+    (Path, str or None)
+        The path to open and the one-line note (None for an ordinary bag).
+
+    Raises
+    ------
+    BagError
+        A path that does not exist, or a directory without ``metadata.yaml``
+        that holds no storage file or several (which one would be the bag?).
+    """
     p = Path(path)
     if not p.exists():
         raise BagError(f'{p}: bag not found')
+    if not p.is_dir() or (p / 'metadata.yaml').exists():
+        return p, None
+    files = sorted(f for f in p.iterdir() if f.suffix in ('.mcap', '.db3') and f.is_file())
+    if not files:
+        raise BagError(f'{p}: cannot open bag: no metadata.yaml and no .mcap or .db3 file')
+    if len(files) > 1:
+        raise BagError(f'{p}: no metadata.yaml, and {len(files)} storage files '
+                       f'({", ".join(f.name for f in files[:3])}...): restore it with '
+                       '`ros2 bag reindex`, or give each file as a BAG of its own')
+    return files[0], (f'{p}: no metadata.yaml; read the storage file {files[0].name} '
+                      'on its own (its topics and times come from the file)')
+
+
+def _open_reader(path) -> Reader:
+    """Open a bag, turning every rosbags failure into a one-line BagError."""
+    p, _ = storage_path(path)
     try:
         reader = Reader(p)
         reader.open()
@@ -137,7 +171,7 @@ def _fast_read(path: Path, topic_types: Mapping[str, str], progress) -> dict | N
     """Bulk read of the fixed-layout rig topics of an MCAP bag; None if not possible."""
     if any(m not in (FLOAT64, FLUID_PRESSURE) for m in topic_types.values()):
         return None
-    files = _mcap_files(path) if path.is_dir() else []
+    files = _mcap_files(path)
     if not files:
         return None
     times = {t: [] for t in topic_types}
@@ -155,7 +189,7 @@ def _fast_read(path: Path, topic_types: Mapping[str, str], progress) -> dict | N
     return {t: _concat(times[t], values[t]) for t in topic_types}
 
 
-def _read_damaged(path: Path, topic_types: Mapping[str, str]) -> tuple:
+def _read_damaged(path: Path, topic_types: Mapping[str, str], optional=()) -> tuple:
     """Recover what a bag that rosbags cannot open holds, up to its damage."""
     files = _mcap_files(path)
     if not files:
@@ -174,8 +208,11 @@ def _read_damaged(path: Path, topic_types: Mapping[str, str]) -> tuple:
     if not starts:
         raise BagError(f'{path}: bag is damaged before its first complete chunk')
     data = {t: _concat(times[t], values[t]) for t in topic_types}
-    for t, d in data.items():
+    for t, d in list(data.items()):
         if len(d.log_time_ns) == 0:
+            if t in optional:
+                del data[t]
+                continue
             raise BagError(f'{path}: topic {t} is not in the intact part of the bag')
     start_ns = min(starts)
     damage = (f'{path}: bag is damaged (truncated or corrupt); read up to log time '
@@ -183,8 +220,19 @@ def _read_damaged(path: Path, topic_types: Mapping[str, str]) -> tuple:
     return data, start_ns, damage
 
 
+def missing_topics_text(path, missing, present: Mapping[str, str]) -> str:
+    """One line: the topics not in a bag, and the topics (with types) the bag holds."""
+    held = ', '.join(f'{t} [{m}]' for t, m in sorted(present.items())) or 'no topic'
+    if len(missing) == 1:
+        what = f'topic {missing[0]} is not in the bag'
+    else:
+        what = f'topics {", ".join(missing)} are not in the bag'
+    return f'{path}: {what}; the bag holds {held} (--remap FROM:=TO or --remap-file)'
+
+
 def read_channels(path, topic_types: Mapping[str, str], *,
-                  stop_on_damage: bool = False, progress=None, fast: bool = True) -> tuple:
+                  stop_on_damage: bool = False, progress=None, fast: bool = True,
+                  optional=()) -> tuple:
     """Read the values of the given topics from a bag, decoded in bulk.
 
     Parameters
@@ -202,25 +250,31 @@ def read_channels(path, topic_types: Mapping[str, str], *,
         Read an intact, indexed MCAP bag through its message index (no
         per-message work); otherwise, or if that is not possible (a truncated
         file, a writer that leaves out the index), iterate with rosbags.
+    optional : collection of str
+        Topics the bag may lack (a channel the rig does not have): left out
+        of ``data`` when absent.
 
     Returns
     -------
     data : dict
-        topic -> :class:`ChannelData`.
+        topic -> :class:`ChannelData` (an absent optional topic has no entry).
     start_ns : int
         The bag's first log time (any topic).
     damage : str or None
         The one-line damage message when ``stop_on_damage`` kept a partial read.
     """
+    storage_path(path)     # no bag at all, or no metadata and no one storage file: not damage
     try:
         present = bag_topics(path)
     except BagError:
         if not stop_on_damage or not Path(path).exists():
             raise
-        return _read_damaged(Path(path), topic_types)
+        return _read_damaged(Path(path), topic_types, optional)
+    missing = [t for t in topic_types if t not in present and t not in optional]
+    if missing:
+        raise BagError(missing_topics_text(path, missing, present))
+    topic_types = {t: m for t, m in topic_types.items() if t in present}
     for topic, msgtype in topic_types.items():
-        if topic not in present:
-            raise BagError(f'{path}: topic {topic} is not in the bag')
         if present[topic] != msgtype:
             raise BagError(f'{path}: topic {topic} has type {present[topic]}, '
                            f'expected {msgtype}')

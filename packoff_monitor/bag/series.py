@@ -18,17 +18,76 @@ from packoff_monitor.core.sampling import grid_ns, period_ns, zero_order_hold
 from packoff_monitor.rig import channels, RigSeries
 
 
+#: Channels a rig may not have (docs/interface.md, "Channels a rig may not have"): a bag
+#: without their topics is read with NaN columns, as the core treats them.
+OPTIONAL_KEYS = ('backpressure_pump_flow_m3_s', 'choke_flow_m3_s')
+
+
+@dataclass(frozen=True)
+class ChannelStats:
+    """What a bag holds of one channel, as logged (for the review's inputs summary).
+
+    ``first_s`` and ``last_s`` count from the bag's first message; ``rate_hz``
+    is 1 / the median interval between messages; a gap is an interval longer
+    than :data:`GAP_PERIODS` median intervals and at least :data:`GAP_MIN_S`.
+    An absent channel has ``messages == 0`` and NaN times.
+    """
+
+    key: str
+    topic: str
+    msgtype: str
+    messages: int
+    first_s: float
+    last_s: float
+    rate_hz: float
+    gaps: int
+    longest_gap_s: float
+
+    @property
+    def absent(self) -> bool:
+        """Tell whether the bag lacks this channel's topic."""
+        return self.messages == 0
+
+
+#: A gap is an interval longer than this many median intervals ...
+GAP_PERIODS = 5.0
+#: ... and at least this long, s.
+GAP_MIN_S = 1.0
+
+
+def channel_stats(key, topic, msgtype, log_time_ns, start_ns) -> ChannelStats:
+    """Summarise one channel's log times (ns); see :class:`ChannelStats`."""
+    t = np.asarray(log_time_ns, dtype=np.int64)
+    if len(t) == 0:
+        return ChannelStats(key, topic, msgtype, 0, np.nan, np.nan, np.nan, 0, np.nan)
+    d = np.diff(t) * 1e-9
+    med = float(np.median(d)) if len(d) else np.nan
+    rate = 1.0 / med if med > 0 else np.nan
+    big = d > max(GAP_MIN_S, GAP_PERIODS * med) if len(d) and med > 0 else np.zeros(0, bool)
+    return ChannelStats(key, topic, msgtype, len(t), (int(t[0]) - start_ns) * 1e-9,
+                        (int(t[-1]) - start_ns) * 1e-9, rate, int(big.sum()),
+                        float(d[big].max()) if big.any() else 0.0)
+
+
 @dataclass(frozen=True)
 class BagSeries:
-    """A bag's rig channels sampled on the pipeline's grid."""
+    """A bag's rig channels sampled on the pipeline's grid, and what the bag held of each."""
 
     series: RigSeries
     damage: str | None   # None, or where a damaged bag stopped
+    channels: tuple = ()   # ChannelStats, in channels() order
+    note: str | None = None   # how the bag was opened, when not through metadata.yaml
+
+    @property
+    def absent(self) -> tuple:
+        """Keys of the channels the bag lacks."""
+        return tuple(c.key for c in self.channels if c.absent)
 
 
 def read_rig_series(path, n_annulus: int, *, sample_rate_hz: float = 10.0,
                     remap: Mapping[str, str] | None = None,
-                    stop_on_damage: bool = False, progress=None) -> RigSeries | BagSeries:
+                    stop_on_damage: bool = False, progress=None,
+                    optional=()) -> RigSeries | BagSeries:
     """Sample a bag's rig channels by zero-order hold (docs/interface.md, "Sampling").
 
     Parameters
@@ -46,6 +105,9 @@ def read_rig_series(path, n_annulus: int, *, sample_rate_hz: float = 10.0,
         of a truncated bag, instead of raising :class:`BagError`.
     progress : callable or None
         See :func:`packoff_monitor.bag.read.read_channels`.
+    optional : collection of str
+        Channel keys (of :data:`OPTIONAL_KEYS`) whose topic the bag may lack:
+        their column is NaN throughout.
 
     Returns
     -------
@@ -54,23 +116,33 @@ def read_rig_series(path, n_annulus: int, *, sample_rate_hz: float = 10.0,
         the bag's first message; the grid ends at the last log time of the
         rig channels.
     """
+    from packoff_monitor.bag.read import storage_path
+
     period = period_ns(sample_rate_hz)
     remap = {absolute(k): absolute(v) for k, v in (remap or {}).items()}
     chans = channels(n_annulus)
     topics = [remap.get(absolute(c.topic), absolute(c.topic)) for c in chans]
+    opt = {t for t, c in zip(topics, chans) if c.key in optional}
     data, start_ns, damage = read_channels(
         path, {t: c.msgtype for t, c in zip(topics, chans)}, stop_on_damage=stop_on_damage,
-        progress=progress)
+        progress=progress, optional=opt)
     for t in topics:
-        if len(data[t].log_time_ns) == 0:
+        if t in data and len(data[t].log_time_ns) == 0:
+            if t in opt:
+                del data[t]
+                continue
             raise BagError(f'{path}: topic {t} has no messages')
-    last = [int(data[t].log_time_ns[-1]) for t in topics]
+    present = [t for t in topics if t in data]
+    last = [int(data[t].log_time_ns[-1]) for t in present]
     # A damaged bag ends where its first channel ends: no channel is held past the damage.
     end_ns = min(last) if damage else max(last)
     grid = grid_ns(start_ns, period_ns=period, end_ns=end_ns)
     matrix = np.column_stack([zero_order_hold(data[t].log_time_ns, data[t].values, grid)
-                              for t in topics])
+                              if t in data else np.full(len(grid), np.nan) for t in topics])
     series = RigSeries(t_s=(grid - start_ns) * 1e-9, matrix=matrix, start_ns=start_ns)
     if stop_on_damage:
-        return BagSeries(series, damage)
+        stats = tuple(channel_stats(c.key, t, c.msgtype,
+                                    data[t].log_time_ns if t in data else (), start_ns)
+                      for t, c in zip(topics, chans))
+        return BagSeries(series, damage, stats, storage_path(path)[1])
     return series

@@ -133,7 +133,8 @@ def diagnostic_array(stamp_ns: int, statuses) -> object:
 
 
 def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
-                        alarms, locations, diagnostics, compress: bool = True) -> Path:
+                        alarms, locations, diagnostics, compress: bool = True,
+                        single_file: bool = False) -> Path:
     """Write the output topics of a review as a rosbag2 MCAP bag.
 
     The topics are those of docs/interface.md, "Output topics".
@@ -158,7 +159,31 @@ def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
         ``/diagnostics`` messages.
     compress : bool
         zstd chunk compression.
+    single_file : bool
+        Write ``path`` as one MCAP file (what ``review`` writes as
+        ``diagnosis.mcap``) instead of a bag directory: the bag is written
+        beside it and its one storage file moved into place. The file holds
+        the rosbag2 metadata record, schemas and QoS of a ``ros2 bag record``
+        MCAP, so rosbags' ``Reader``, the ``mcap`` library and ``ros2 bag
+        play FILE.mcap`` read it as they are. An existing ``path`` is replaced.
     """
+    path = Path(path)
+    if single_file:
+        import shutil
+
+        tmp = path.with_name(f'.{path.name}.partial')
+        for old in (tmp, path):
+            if old.is_dir():
+                shutil.rmtree(old)
+            elif old.exists():
+                old.unlink()
+        write_diagnosis_bag(tmp, start_ns=start_ns, t_s=t_s, labels=labels, values=values,
+                            magnitude=magnitude, alarms=alarms, locations=locations,
+                            diagnostics=diagnostics, compress=compress)
+        (storage,) = tmp.glob('*.mcap')
+        storage.replace(path)
+        shutil.rmtree(tmp)
+        return path
     stamps = start_ns + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
     prefix = multiarray_prefix(labels)
     vals = np.ascontiguousarray(values, dtype='<f8')

@@ -16,9 +16,16 @@ What a sensor cannot do, per channel of the sampled rows:
   ``spike_sigma`` × 1.4826 × MAD (at least ``spike_floor``) from their median
   is masked. The window holds *raw* plausible values, spikes included, so a
   real step (a pump start) is accepted once it fills half the window
-  (``spike_window // 2`` samples = 1 s at 10 Hz); a ramp widens the MAD and
-  passes. A single-sample spike of a few tens of bar left in would move θ̂ by
-  several per cent for seconds and raise a false alarm.
+  (``spike_window // 2`` values = 1.5 s of a 10 Hz topic); a ramp widens the
+  MAD and passes. A single-sample spike of a few tens of bar left in would
+  move θ̂ by several per cent for seconds and raise a false alarm. The test
+  runs at each topic's own rate: a sample that repeats the value before it
+  exactly (the zero-order hold of a topic slower than the pipeline, e.g. a
+  pressure logged at 1 Hz sampled at 10 Hz) is not a new reading; it takes
+  the verdict of the reading it repeats and does not enter the window. The
+  window so holds the topic's last ``spike_window`` readings whatever its
+  rate; without this, a 1 Hz pressure's window held three readings, its MAD
+  was 0 and every ordinary step of its noise was held out as a spike.
 * **Frozen** (pressures only): the same value ``frozen_s`` in a row. Every
   pressure transmitter has noise well above its resolution, so an exactly
   repeated value is a stuck transmitter or a topic that stopped (the node's
@@ -169,6 +176,8 @@ class InputScreen:
         w = self.config.spike_window
         self._hist = [deque(maxlen=w) for _ in range(n)]
         self._last = [math.nan] * n
+        self._spike_last = [math.nan] * n      # the last reading spike-tested
+        self._spike_reason = [OK] * n          # ... and its verdict
         self._repeat = [0] * n
         self._bad_run = [0] * n
         self._good_run = [0] * n
@@ -216,14 +225,19 @@ class InputScreen:
                         reason = FROZEN
                 self._last[j] = v
                 if reason == OK and j in spike_cols:
-                    hist = self._hist[j]
-                    if len(hist) == cfg.spike_window:
-                        win = np.fromiter(hist, float, len(hist))
-                        med = float(np.partition(win, half)[half])
-                        mad = float(np.partition(np.abs(win - med), half)[half])
-                        if abs(v - med) > max(thr_k * mad, self._floor[j]):
-                            reason = SPIKE
-                    hist.append(v)
+                    if v == self._spike_last[j]:
+                        reason = self._spike_reason[j]   # the same reading, held
+                    else:
+                        hist = self._hist[j]
+                        if len(hist) == cfg.spike_window:
+                            win = np.fromiter(hist, float, len(hist))
+                            med = float(np.partition(win, half)[half])
+                            mad = float(np.partition(np.abs(win - med), half)[half])
+                            if abs(v - med) > max(thr_k * mad, self._floor[j]):
+                                reason = SPIKE
+                        hist.append(v)
+                        self._spike_last[j] = v
+                        self._spike_reason[j] = reason
             if reason != OK:
                 x[j] = math.nan
             reasons[j] = reason
@@ -338,25 +352,38 @@ class InputScreen:
         cfg = self.config
         w = cfg.spike_window
         half = w // 2
-        keep = gidx[reasons[gidx, j] == OK]        # not frozen: they enter the window
+        keep = gidx[reasons[gidx, j] == OK]        # not frozen: tested
         if not len(keep):
             return
+        vals = col[keep]
+        # A new reading differs from the one before; a repeat is the same reading, held.
+        new = vals != np.concatenate([[self._spike_last[j]], vals[:-1]])
+        fresh = keep[new]
         hist = np.fromiter(self._hist[j], float, len(self._hist[j]))
-        seq = np.concatenate([hist, col[keep]])
+        seq = np.concatenate([hist, vals[new]])
         h0 = len(hist)
         thr_k = cfg.spike_sigma * 1.4826
+        spike = np.zeros(len(fresh), dtype=bool)
         # Value p = h0 + q of seq is tested against seq[p - w:p] once p >= w.
         first = max(0, w - h0)
         chunk = 1 << 15
-        for a in range(first, len(keep), chunk):
-            b = min(len(keep), a + chunk)
+        for a in range(first, len(fresh), chunk):
+            b = min(len(fresh), a + chunk)
             p = np.arange(a, b) + h0
             win = np.lib.stride_tricks.sliding_window_view(seq[p[0] - w:p[-1]], w)
             med = np.partition(win, half, axis=1)[:, half]
             mad = np.partition(np.abs(win - med[:, None]), half, axis=1)[:, half]
-            bad = np.abs(seq[p] - med) > np.maximum(thr_k * mad, self._floor[j])
-            reasons[keep[a:b][bad], j] = SPIKE
+            spike[a:b] = np.abs(seq[p] - med) > np.maximum(thr_k * mad, self._floor[j])
+        # Each sample takes the verdict of the reading it holds (before the first new
+        # one in this call: the verdict carried over).
+        owner = np.cumsum(new) - 1
+        verdict = np.where(owner >= 0, spike[np.maximum(owner, 0)],
+                           self._spike_reason[j] == SPIKE)
+        reasons[keep[verdict], j] = SPIKE
         self._hist[j].extend(seq[-w:].tolist())
+        if new.any():
+            self._spike_last[j] = float(vals[new][-1])
+            self._spike_reason[j] = SPIKE if spike[-1] else OK
 
     def _out_batch(self, t_s, i, bad, reasons_col) -> list:
         """Transitions (sample index, event) of annulus sensor ``i + 1``; advance its state."""
