@@ -1,12 +1,17 @@
 """The review figure (``report.png``): what a reviewer looks at first.
 
-One tall figure, time in minutes on a shared axis, top to bottom:
-measured and estimated pressures; flows; the isolation estimates Θ_D; the
-localisation estimates Θ_I; g of the detection test against its Weibull and
-χ² thresholds; g of the location test likewise; the isolated incident and
-segment over time; the pack-off magnitude against the simulator's truth
-when the bag has it. True incidents (from the simulator's sidecar) are
-shaded grey in every panel; confirmed alarms are marked red.
+One tall figure, time in minutes on a shared axis, top to bottom: the
+answer first, a timeline of the confirmed alarms (incident, segment and its
+depths, peak magnitude, UTC clock time) with the review's warnings; the
+friction pressure drops as deviations from what the calibrated model
+expects at the measured flow (so that a 2 bar pack-off stands out in its
+segment); then the method's internals: measured and estimated pressures;
+flows; the isolation estimates Θ_D; the localisation estimates Θ_I; g of
+the detection test against its Weibull and χ² thresholds; g of the
+location test likewise; the isolated incident and segment over time; the
+pack-off magnitude against the simulator's truth when the bag has it. True
+incidents (from the simulator's sidecar) are shaded grey in every panel,
+the baseline interval green; confirmed alarms are marked red.
 
 Field units (bar, L/min) are used for the axes only.
 """
@@ -68,6 +73,15 @@ class ReportData:
     truth : sequence of TruthSpan
     truth_magnitude : (ndarray, ndarray) or None
         Times (s) and noise-free pack-off pressure drop (Pa).
+    alarms : sequence of AlarmSpan
+        Confirmed alarms for the timeline.
+    deviations_pa : dict of str to ndarray, or None
+        Friction pressure drop per term minus the model's expectation, Pa.
+    baseline_span_s : (float, float) or None
+        The baseline interval of this bag, s (shaded); None when the
+        baseline came from elsewhere.
+    notes : sequence of str
+        Warnings of the review, one line each (shown under the timeline).
     """
 
     title: str
@@ -88,6 +102,47 @@ class ReportData:
     magnitude_pa: np.ndarray
     truth: Sequence = ()
     truth_magnitude: tuple | None = None
+    alarms: Sequence = ()
+    deviations_pa: dict | None = None
+    baseline_span_s: tuple | None = None
+    notes: Sequence = ()
+
+
+@dataclass(frozen=True)
+class AlarmSpan:
+    """A confirmed alarm on the timeline: raised at ``start_s``, cleared at ``end_s``."""
+
+    incident: str
+    start_s: float
+    end_s: float
+    label: str
+    cleared: bool = True
+
+
+_INCIDENT_COLOURS = {'pack_off': 'C3', 'lost_circulation': 'C0', 'drillstring_washout': 'C1',
+                     'gas_influx': 'C4', 'bit_nozzle_plugging': 'C5'}
+
+
+def _timeline(ax, data, t_end_min) -> None:
+    """Draw the alarms as bars, one row each, labelled; the review's warnings below."""
+    n = max(1, len(data.alarms))
+    for k, a in enumerate(data.alarms):
+        y = n - k
+        colour = _INCIDENT_COLOURS.get(a.incident, 'C7')
+        ax.barh(y, (a.end_s - a.start_s) / 60.0, left=a.start_s / 60.0, height=0.6,
+                color=colour, alpha=0.8 if a.cleared else 0.45)
+        ax.text(a.start_s / 60.0, y + 0.38, a.label + ('' if a.cleared else ' (not cleared)'),
+                fontsize=8, va='bottom', color='k')
+    if not data.alarms:
+        ax.text(0.5, 0.5, 'no confirmed alarm', transform=ax.transAxes, ha='center',
+                va='center', fontsize=10)
+    ax.set_ylim(0.2, n + 1.1)
+    ax.set_yticks([])
+    ax.set_title('Alarms: incident, segment (depths), peak magnitude, raised at (UTC)',
+                 fontsize=9, loc='left')
+    for k, line in enumerate(list(data.notes)[:4]):
+        ax.text(0.005, 0.02 + 0.1 * k, ('warning: ' + line)[:170], transform=ax.transAxes,
+                fontsize=7, color='C1', va='bottom')
 
 
 def _thin(n: int) -> slice:
@@ -113,9 +168,19 @@ def plot_report(path, data: ReportData) -> None:
     t_min = np.asarray(data.t_s) / 60.0
     s = _thin(len(t_min))
     tt = t_min[s]
-    fig, axes = plt.subplots(8, 1, figsize=(13, 22), sharex=True,
-                             gridspec_kw={'height_ratios': [1.3, 1, 1.1, 1.1, 1.1, 1.1, 0.8, 1]})
-    (ax_p, ax_q, ax_td, ax_ti, ax_gd, ax_gi, ax_iso, ax_mag) = axes
+    fig, axes = plt.subplots(10, 1, figsize=(13, 27), sharex=True,
+                             gridspec_kw={'height_ratios': [1.0, 1.2, 1.3, 1, 1.1, 1.1, 1.1,
+                                                            1.1, 0.8, 1]})
+    (ax_al, ax_dev, ax_p, ax_q, ax_td, ax_ti, ax_gd, ax_gi, ax_iso, ax_mag) = axes
+    _timeline(ax_al, data, t_min[-1] if len(t_min) else 0.0)
+    for name, dev in (data.deviations_pa or {}).items():
+        ax_dev.plot(tt, bar(np.asarray(dev)[s]), lw=0.8, label=name)
+    ax_dev.axhline(0.0, color='k', lw=0.6)
+    ax_dev.set_ylabel('deviation [bar]')
+    if data.deviations_pa:
+        ax_dev.legend(fontsize=7, ncol=4, loc='upper left')
+    ax_dev.set_title('Friction pressure drops minus what the calibrated model expects at the '
+                     'measured flow', fontsize=9, loc='left')
 
     for name, p in data.pressures_pa.items():
         ax_p.plot(tt, bar(np.asarray(p)[s]), lw=0.7, label=name)
@@ -200,6 +265,12 @@ def plot_report(path, data: ReportData) -> None:
         ax.grid(alpha=0.3)
         for span in data.truth:
             ax.axvspan(span.start_s / 60.0, span.end_s / 60.0, color='0.6', alpha=0.25, lw=0)
+        if data.baseline_span_s is not None:
+            a, b = data.baseline_span_s
+            ax.axvspan(a / 60.0, b / 60.0, color='C2', alpha=0.08, lw=0)
+    if data.baseline_span_s is not None:
+        a, b = data.baseline_span_s
+        ax_al.text((a + b) / 120.0, 0.3, 'baseline', ha='center', fontsize=7, color='C2')
     for span in data.truth:
         label = span.incident + (f' (seg {span.segment})' if span.segment else '')
         ax_p.text(span.start_s / 60.0, ax_p.get_ylim()[0], label, fontsize=7, va='bottom',

@@ -53,11 +53,13 @@ def test_events_follow_the_spec(reviewed):
     events = [json.loads(line) for line in lines]
     times = [e['t_s'] for e in events]
     assert times == sorted(times)
-    for e in events:
-        assert set(e) == SPEC_EVENT_KEYS
+    assert events[0]['event'] == 'review' and events[0]['baseline']['check'] == 'ok'
+    for e in events[1:]:
+        assert set(e) >= SPEC_EVENT_KEYS | {'utc', 'peak_magnitude_pa', 'peak_t_s'}
         assert e['event'] in ('raised', 'cleared')
         assert e['onset_s'] <= e['t_s']
     assert 'paper_packoff' in proc.stdout and 'alarms' in proc.stdout  # summary table
+    assert (out.parent / 'summary.json').is_file() and (out.parent / 'summary.csv').is_file()
 
 
 def test_paper_packoff_acceptance(reviewed):
@@ -101,6 +103,12 @@ def test_report_and_diagnosis_bag(reviewed):
     out, _ = reviewed
     png = out / 'report.png'
     assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and png.stat().st_size > 100_000
+    assert (out / 'diagnosis.mcap').is_file()     # one MCAP file, not a bag directory
+    from mcap.reader import make_reader
+    with open(out / 'diagnosis.mcap', 'rb') as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary.statistics.message_count > 0
+    assert {s.name for s in summary.schemas.values()} >= {'std_msgs/msg/Float64'}
     topics = bag_topics(out / 'diagnosis.mcap')
     assert topics == {'/packoff/estimates': 'std_msgs/msg/Float64MultiArray',
                       '/packoff/alarm': 'diagnostic_msgs/msg/DiagnosticArray',

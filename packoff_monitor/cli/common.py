@@ -8,10 +8,61 @@ from packoff_monitor.errors import PackoffError
 
 
 def add_remap_argument(parser) -> None:
-    """Add ``--remap FROM:=TO`` (repeatable), as ``ros2 run ... -r`` spells it."""
+    """Add ``--remap FROM:=TO`` (repeatable, as ``ros2 run ... -r``) and ``--remap-file``."""
     parser.add_argument('--remap', action='append', default=[], metavar='FROM:=TO',
                         help='read topic TO of the bag where the default topic FROM is '
                              'expected, e.g. rig/pump_flow:=/well7/mud_pump_flow')
+    parser.add_argument('--remap-file', metavar='FILE',
+                        help='YAML mapping of default topics to the topics of the bag '
+                             '(FROM: TO, one a line); --remap entries override it')
+
+
+def load_remaps(items, path, n_annulus: int) -> dict:
+    """Return the remapping of ``--remap-file`` and ``--remap`` (which wins), FROM checked.
+
+    Every FROM must be an input topic of a well with ``n_annulus`` annulus
+    sensors (relative or absolute, docs/interface.md "Input topics"): a typo
+    would otherwise leave the default topic in force without a word.
+
+    Raises
+    ------
+    PackoffError
+        One line naming the file (and key) or the ``--remap`` item.
+    """
+    from packoff_monitor.rig import channels
+
+    out = {}
+    if path:
+        import yaml
+
+        p = os.fspath(path)
+        try:
+            with open(p, encoding='utf-8') as fh:
+                raw = yaml.safe_load(fh)
+        except FileNotFoundError:
+            raise PackoffError(f'{p}: remap file not found (--remap-file)') from None
+        except (OSError, yaml.YAMLError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise PackoffError(f'{p}: cannot read the remap file ({first})') from None
+        if not isinstance(raw, dict):
+            raise PackoffError(f'{p}: a remap file is a mapping of FROM: TO topics')
+        for k, v in raw.items():
+            if not isinstance(k, str) or not isinstance(v, str) or not k or not v:
+                raise PackoffError(f'{p}: key {k!r}: expected a topic name FROM: a topic '
+                                   'name TO')
+            out[k] = v
+        where = {k: f'{p}: key {k!r}' for k in out}
+    else:
+        where = {}
+    cli = parse_remaps(items)
+    out.update(cli)
+    where.update({k: f'--remap {k}:={v}' for k, v in cli.items()})
+    known = [c.topic for c in channels(n_annulus)]
+    for k in out:
+        if k.lstrip('/') not in known:
+            raise PackoffError(f'{where[k]}: {k} is not an input topic of this well; '
+                               f'FROM is one of {", ".join(known)}')
+    return out
 
 
 def parse_remaps(items) -> dict:
