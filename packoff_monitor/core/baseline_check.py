@@ -17,11 +17,18 @@ plugging reported instead of pack-offs). So the check asks the detector
 itself: **learned on either half of the interval, would it confirm an alarm
 on the other half?** The halves are learned and tested with the detector's
 statistic (eq. 7-8), its Weibull thresholds (eq. 14) and its confirmation
-rule (``confirm_samples`` in a row above h), so that the check refuses
-exactly the intervals the detector would be misled by: a change within the
-interval (an incident, or an operating step the estimates follow) makes one
-half's μ0 wrong for the other; a quiet interval gives halves that agree,
-since both are drawn from the one fault-free distribution. A change that
+rule (``confirm_samples`` in a row), so that the check refuses the
+intervals the detector would be misled by: a change within the interval (an
+incident, or an operating step the estimates follow) makes one half's μ0
+wrong for the other; a quiet interval gives halves that agree, since both
+are drawn from the one fault-free distribution. The level asked for is
+g ≥ :data:`CHANGE_FACTOR` × h held for ``confirm_samples``, not g ≥ h: the
+threshold fitted on one short half is itself uncertain. Measured on the
+simulated paper well (calibration from bags/calibration_sweep): over 12
+fault-free intervals of 7-9 min, the level g held for 10 s on the other
+half reached at most 1.23 h; intervals over a pack-off's onset or release
+reached 40-8000 h (120 h for 300-700 s of test_review_baseline.py's bag, 690 h
+for 3000-4500 s and 7800 h for 2000-2800 s of bags/paper_packoff). A change that
 lasts the whole interval (a bag that starts inside a pack-off) leaves the
 halves in agreement; that case is caught by the calibration: fault-free
 estimates of a calibrated well have θ̂ ≈ 1, and an interval whose mean θ̂
@@ -51,6 +58,8 @@ MIN_S = 300.0
 SHORT_S = 2100.0
 #: Largest relative difference of the mean pump flow between the halves [-].
 FLOW_CHANGE = 0.10
+#: g held for the confirmation time at this many h on the other half is a change [-].
+CHANGE_FACTOR = 2.0
 #: Largest distance of a mean θ̂ from 1 (a calibrated, fault-free well) [-].
 THETA_TOLERANCE = 0.25
 
@@ -69,8 +78,9 @@ class BaselineVerdict:
         Every finding, one line each (the reason is the worst of them).
     start_s, end_s : float
         The interval judged, s.
-    longest_run_s : float
-        Longest run of g above h of one half's statistics on the other, s.
+    held_over_h : float
+        The highest level, in units of h, that g of one half's statistics
+        held on the other for ``confirm_samples`` [-].
     """
 
     level: str
@@ -78,7 +88,7 @@ class BaselineVerdict:
     warnings: tuple = ()
     start_s: float = float('nan')
     end_s: float = float('nan')
-    longest_run_s: float = 0.0
+    held_over_h: float = 0.0
 
     @property
     def usable(self) -> bool:
@@ -95,25 +105,24 @@ def _selection(estimates, start_s, end_s, cols) -> np.ndarray:
     return sel
 
 
-def _longest_run(above) -> int:
-    """Longest run of True in a boolean array."""
-    if not len(above) or not above.any():
-        return 0
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], above.astype(np.int8), [0]])))
-    return int((edges[1::2] - edges[::2]).max())
+def _held(ratio, n: int) -> float:
+    """Return the highest level ``ratio`` stays at or above for ``n`` samples in a row."""
+    if len(ratio) < n:
+        return 0.0
+    return float(np.lib.stride_tricks.sliding_window_view(ratio, n).min(axis=1).max())
 
 
 def _cross_run(train, test, cols, config) -> tuple:
-    """Longest run above h (samples) and which test, of ``train``'s statistics on ``test``."""
+    """Level (× h) g of ``train``'s statistics holds on ``test`` for confirm_samples; test."""
     b = baseline_from_values(train, cols, config, 0.0, 1.0)
     m = config.window_samples
-    worst = (0, 'Θ_D')
+    worst = (0.0, 'Θ_D')
     for name, idx, mu, s, h in (('Θ_D', cols.theta_d, b.mu0_d, b.s_d, b.h_d),
                                 ('Θ_I', cols.theta_i, b.mu0_i, b.s_i, b.h_i)):
         g = glrt_batch(test[:, idx], mu, inv_cov(s), m)[m - 1:]
-        run = _longest_run(g > h)
-        if run > worst[0]:
-            worst = (run, name)
+        level = _held(np.nan_to_num(g / h), max(1, config.confirm_samples))
+        if level > worst[0]:
+            worst = (level, name)
     return worst
 
 
@@ -153,16 +162,14 @@ def check_baseline(estimates, start_s: float, end_s: float,
     found = []   # (level, line)
     half = len(vals) // 2
     a, b = vals[:half], vals[half:]
-    run_ab, test_ab = _cross_run(a, b, cols, config)
-    run_ba, test_ba = _cross_run(b, a, cols, config)
-    run, test = max((run_ab, test_ab), (run_ba, test_ba))
+    held, test = max(_cross_run(a, b, cols, config), _cross_run(b, a, cols, config))
     mid = float(t[half])
-    if run >= config.confirm_samples:
-        found.append(('refuse', f'{where} holds a change: the statistics of one half '
-                      f'(split at {mid:.0f} s) hold g({test}) above h for {run * dt:.0f} s '
-                      f'on the other, where the detector confirms after '
-                      f'{config.confirm_samples * dt:.0f} s (an incident or an operating '
-                      'step in the interval; pick a quiet one, or --baseline auto)'))
+    if held >= CHANGE_FACTOR:
+        found.append(('refuse', f'{where} holds a change: learned on one half (split at '
+                      f'{mid:.0f} s), g({test}) stays at {held:.3g} h or more for '
+                      f'{config.confirm_samples * dt:.0f} s on the other, where the '
+                      'detector would confirm an alarm (an incident or an operating step '
+                      'in the interval; pick a quiet one, or --baseline auto)'))
     q_a, q_b = float(np.mean(a[:, cols.q_p])), float(np.mean(b[:, cols.q_p]))
     if abs(q_a - q_b) > FLOW_CHANGE * max(abs(q_a), abs(q_b), 1e-9):
         found.append(('warn', f'{where}: the pump flow changes from {q_a * 6e4:.0f} to '
@@ -186,11 +193,11 @@ def check_baseline(estimates, start_s: float, end_s: float,
     level = found[0][0] if found else 'ok'
     return BaselineVerdict(level, found[0][1] if found else 'ok',
                            tuple(line for _, line in found), start_s=float(t[0]),
-                           end_s=float(t[-1]), longest_run_s=run * dt)
+                           end_s=float(t[-1]), held_over_h=held)
 
 
-def quiet_stretches(estimates, *, block_s: float = 60.0, k_sigma: float = 6.0,
-                    settle_s: float = 120.0, min_s: float = MIN_S) -> list:
+def quiet_stretches(estimates, *, block_s: float = 30.0, k_sigma: float = 6.0,
+                    settle_s: float = 60.0, min_s: float = MIN_S) -> list:
     """Candidate baselines: the longest stretches over which the estimates stay level.
 
     The estimates (valid, all sensors in use) are cut into blocks of
