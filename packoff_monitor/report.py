@@ -131,8 +131,10 @@ def _timeline(ax, data, t_end_min) -> None:
         colour = _INCIDENT_COLOURS.get(a.incident, 'C7')
         ax.barh(y, (a.end_s - a.start_s) / 60.0, left=a.start_s / 60.0, height=0.6,
                 color=colour, alpha=0.8 if a.cleared else 0.45)
-        ax.text(a.start_s / 60.0, y + 0.38, a.label + ('' if a.cleared else ' (not cleared)'),
-                fontsize=8, va='bottom', color='k')
+        right = a.start_s / 60.0 > 0.55 * t_end_min
+        ax.text(a.end_s / 60.0 if right else a.start_s / 60.0, y + 0.38,
+                a.label + ('' if a.cleared else ' (not cleared)'), fontsize=8, va='bottom',
+                color='k', ha='right' if right else 'left')
     if not data.alarms:
         ax.text(0.5, 0.5, 'no confirmed alarm', transform=ax.transAxes, ha='center',
                 va='center', fontsize=10)
@@ -143,6 +145,16 @@ def _timeline(ax, data, t_end_min) -> None:
     for k, line in enumerate(list(data.notes)[:4]):
         ax.text(0.005, 0.02 + 0.1 * k, ('warning: ' + line)[:170], transform=ax.transAxes,
                 fontsize=7, color='C1', va='bottom')
+
+
+def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving mean over ``n`` samples (NaN where the window holds a NaN)."""
+    if len(x) < n:
+        return x
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    out = np.full(len(x), np.nan)
+    out[n // 2:len(x) - n // 2] = (c[n:] - c[:-n]) / n
+    return out
 
 
 def _thin(n: int) -> slice:
@@ -174,13 +186,14 @@ def plot_report(path, data: ReportData) -> None:
     (ax_al, ax_dev, ax_p, ax_q, ax_td, ax_ti, ax_gd, ax_gi, ax_iso, ax_mag) = axes
     _timeline(ax_al, data, t_min[-1] if len(t_min) else 0.0)
     for name, dev in (data.deviations_pa or {}).items():
-        ax_dev.plot(tt, bar(np.asarray(dev)[s]), lw=0.8, label=name)
+        ax_dev.plot(tt, bar(_moving_mean(np.asarray(dev, dtype=float), 51)[s]), lw=0.8,
+                    label=name)
     ax_dev.axhline(0.0, color='k', lw=0.6)
     ax_dev.set_ylabel('deviation [bar]')
     if data.deviations_pa:
         ax_dev.legend(fontsize=7, ncol=4, loc='upper left')
     ax_dev.set_title('Friction pressure drops minus what the calibrated model expects at the '
-                     'measured flow', fontsize=9, loc='left')
+                     'measured flow (5 s mean)', fontsize=9, loc='left')
 
     for name, p in data.pressures_pa.items():
         ax_p.plot(tt, bar(np.asarray(p)[s]), lw=0.7, label=name)
@@ -270,7 +283,8 @@ def plot_report(path, data: ReportData) -> None:
             ax.axvspan(a / 60.0, b / 60.0, color='C2', alpha=0.08, lw=0)
     if data.baseline_span_s is not None:
         a, b = data.baseline_span_s
-        ax_al.text((a + b) / 120.0, 0.3, 'baseline', ha='center', fontsize=7, color='C2')
+        ax_al.text((a + b) / 120.0, 0.97, 'baseline', ha='center', va='top', fontsize=7,
+                   color='C2', transform=ax_al.get_xaxis_transform())
     for span in data.truth:
         label = span.incident + (f' (seg {span.segment})' if span.segment else '')
         ax_p.text(span.start_s / 60.0, ax_p.get_ylim()[0], label, fontsize=7, va='bottom',

@@ -56,8 +56,9 @@ def test_check_refuses_an_interval_that_holds_a_change(estimates):
     over = check_baseline(estimates, 300.0, 700.0)
     assert over.level == 'refuse' and 'holds a change' in over.reason, over
     assert over.held_over_h >= 10.0 and '\n' not in over.reason
-    short = check_baseline(estimates, 60.0, 200.0)
-    assert short.level == 'refuse' and 'shorter than the 5 min' in short.reason
+    short = check_baseline(estimates, 60.0, 230.0)
+    assert short.level == 'refuse' and 'shorter than the 3 min' in short.reason
+    assert short.warnings == (short.reason,)
 
 
 def test_auto_picks_the_quiet_stretch_before_the_packoff(estimates):

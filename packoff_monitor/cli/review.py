@@ -172,15 +172,20 @@ def main(argv=None) -> int:
         if args.jobs > 1 and args.dask:
             raise PackoffError('--jobs and --dask: give one of them')
         well = load_well(args.well)
+        cal_warnings = []
         model = HydraulicsModel(well, Calibration.load(args.calibration, well=well,
-                                                       warn=_warn))
+                                                       warn=cal_warnings.append))
+        for w in cal_warnings:
+            _warn(w)
         remap = load_remaps(args.remap, args.remap_file, well.n_annulus)
         opts = ReviewOptions(
             well_path=str(args.well), calibration_path=str(args.calibration), baseline=spec,
             baseline_check=args.baseline_check, sample_rate_hz=args.sample_rate,
             remap=tuple(remap.items()), plot=not args.no_plot, write_bag=not args.no_bag,
+            calibration_warnings=tuple(cal_warnings),
             progress=not args.quiet and args.jobs == 1 and not args.dask)
         b, origin, b_warnings = given_baseline(args, well, model, opts)
+        said = set(cal_warnings) | set(b_warnings)     # printed once, here
         if b is not None:
             for w in b_warnings:
                 _warn(w)
@@ -195,7 +200,8 @@ def main(argv=None) -> int:
         def report(r):
             if r.ok:
                 for w in r.warnings:
-                    _warn(w)
+                    if w not in said:
+                        _warn(w)
                 print(f'{r.output}: {sum(1 for e in r.events if e["event"] != "review")} '
                       f'event(s), {r.seconds:.1f} s -> {Path(args.out) / r.output}')
             else:

@@ -35,13 +35,16 @@ estimates of a calibrated well have θ̂ ≈ 1, and an interval whose mean θ̂
 lies :data:`THETA_TOLERANCE` away from 1 is warned of (a calibration that
 does not fit, or an incident throughout).
 
-Length: shorter than ``min_s`` is refused (:data:`MIN_S`: 5 min, 30 GLRT
+A disagreement between halves whose pump flow differs by more than
+:data:`FLOW_CHANGE` is warned of, not refused: the step is then an operating
+step the reviewer can see (a flow sweep, a pump rate change), and the
+statistics mix two operating points; at a steady flow it is an incident.
+
+Length: shorter than ``min_s`` is refused (:data:`MIN_S`: 3 min, 18 GLRT
 windows of 10 s: too few independent windows to fit the Weibull tail);
 shorter than ``short_s`` is warned of (:data:`SHORT_S`: 35 min, the paper's
 5-40 min; bench/bench_baseline.py measures g_I above h_I on 1e-3 of later
 fault-free samples against the 1e-6 asked for with 35 min, fewer with more).
-A pump flow that differs by more than :data:`FLOW_CHANGE` between the halves
-is warned of: the statistics then mix two operating points.
 """
 
 from dataclasses import dataclass
@@ -53,7 +56,7 @@ from packoff_monitor.core.glrt import glrt_batch
 from packoff_monitor.core.segments import inv_cov
 
 #: Shortest baseline accepted, s.
-MIN_S = 300.0
+MIN_S = 180.0
 #: Shorter baselines are used with a warning, s.
 SHORT_S = 2100.0
 #: Largest relative difference of the mean pump flow between the halves [-].
@@ -156,22 +159,26 @@ def check_baseline(estimates, start_s: float, end_s: float,
     where = f'baseline {start_s:g}-{end_s:g} s'
     m = config.window_samples
     if span < min_s or len(vals) < 10 * m:
-        return BaselineVerdict('refuse', f'{where} holds {span / 60:.1f} min of valid '
-                               f'estimates, shorter than the {min_s / 60:g} min a baseline '
-                               'needs', start_s=start_s, end_s=end_s)
+        why = (f'{where} holds {span / 60:.1f} min of valid estimates, shorter than the '
+               f'{min_s / 60:g} min a baseline needs')
+        return BaselineVerdict('refuse', why, (why,), start_s=start_s, end_s=end_s)
     found = []   # (level, line)
     half = len(vals) // 2
     a, b = vals[:half], vals[half:]
     held, test = max(_cross_run(a, b, cols, config), _cross_run(b, a, cols, config))
     mid = float(t[half])
-    if held >= CHANGE_FACTOR:
-        found.append(('refuse', f'{where} holds a change: learned on one half (split at '
-                      f'{mid:.0f} s), g({test}) stays at {held:.3g} h or more for '
-                      f'{config.confirm_samples * dt:.0f} s on the other, where the '
-                      'detector would confirm an alarm (an incident or an operating step '
-                      'in the interval; pick a quiet one, or --baseline auto)'))
     q_a, q_b = float(np.mean(a[:, cols.q_p])), float(np.mean(b[:, cols.q_p]))
-    if abs(q_a - q_b) > FLOW_CHANGE * max(abs(q_a), abs(q_b), 1e-9):
+    flow_step = abs(q_a - q_b) > FLOW_CHANGE * max(abs(q_a), abs(q_b), 1e-9)
+    if held >= CHANGE_FACTOR:
+        found.append(('warn' if flow_step else 'refuse',
+                      f'{where} holds a change: learned on one half (split at {mid:.0f} s), '
+                      f'g({test}) stays at {held:.3g} h or more for '
+                      f'{config.confirm_samples * dt:.0f} s on the other, where the detector '
+                      'would confirm an alarm ('
+                      + ('with the pump flow step' if flow_step else
+                         'an incident at a steady flow; pick a quiet interval, or '
+                         '--baseline auto') + ')'))
+    if flow_step:
         found.append(('warn', f'{where}: the pump flow changes from {q_a * 6e4:.0f} to '
                       f'{q_b * 6e4:.0f} L/min between its halves: the statistics mix two '
                       'operating points'))
@@ -183,7 +190,7 @@ def check_baseline(estimates, start_s: float, end_s: float,
         found.append(('warn', f'{where}: mean {", ".join(names)} = '
                       f'{", ".join(f"{theta[k]:.2f}" for k in far)}, far from the 1 of a '
                       'calibrated fault-free well (an incident throughout the interval, '
-                      'or a calibration that does not fit)'))
+                      'or a calibration made for other conditions)'))
     if span < short_s:
         found.append(('warn', f'{where} holds {span / 60:.1f} min of valid estimates, '
                       f'shorter than {short_s / 60:g} min: thresholds fitted on few '

@@ -88,7 +88,7 @@ def learn_from(estimates, spec: str, model, config, bag, check: str = 'refuse') 
         One line naming the bag: the interval is not in the bag, holds a
         change (``check == 'refuse'``), or no quiet stretch passes the check.
     """
-    from packoff_monitor.core.baseline_check import check_baseline, quiet_stretches
+    from packoff_monitor.core.baseline_check import check_baseline, MIN_S, quiet_stretches
 
     t_end = float(estimates.t_s[-1]) if len(estimates.t_s) else 0.0
     if spec == 'auto':
@@ -100,7 +100,8 @@ def learn_from(estimates, spec: str, model, config, bag, check: str = 'refuse') 
                 return baseline, verdict, 'auto'
             tried.append(f'{a:.0f}-{b:.0f} s')
         raise PackoffError(
-            f'{bag}: --baseline auto: no quiet stretch of at least 5 min that passes the '
+            f'{bag}: --baseline auto: no quiet stretch of at least {MIN_S / 60:g} min that '
+            'passes the '
             f'check ({"tried " + ", ".join(tried[:3]) if tried else "none found"}); use '
             '--baseline-file (the baseline of the rig detector) or --baseline-bag (a '
             'fault-free bag of the well)')

@@ -54,6 +54,9 @@ class ReviewOptions:
     remap : tuple of (str, str)
         Default topic -> the bag's topic.
     plot, write_bag, progress : bool
+    baseline_warnings, calibration_warnings : tuple of str
+        What the caller was warned of when it loaded the given baseline and the
+        calibration (printed once by the caller; kept in every bag's outputs).
     """
 
     well_path: str
@@ -63,6 +66,7 @@ class ReviewOptions:
     baseline_from: str | None = None
     baseline_check: str = 'refuse'
     baseline_warnings: tuple = ()
+    calibration_warnings: tuple = ()
     sample_rate_hz: float = 10.0
     remap: tuple = ()
     plot: bool = True
@@ -182,8 +186,8 @@ def _review(bag, out_root: Path, output: str, opts: ReviewOptions, t0: float) ->
     from packoff_monitor.review.inputs import channel_rows
     from packoff_monitor.review.summary import event_records
 
-    warnings = []
-    well, model = _model(opts, warnings.append)
+    warnings = list(opts.calibration_warnings)
+    well, model = _model(opts, lambda line: None)      # the caller has warned of these
     bag = Path(bag)
     rate = opts.sample_rate_hz
     e = read_and_estimate(bag, well, model, opts, warnings, output)
