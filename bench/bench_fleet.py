@@ -24,6 +24,7 @@ double the single process.
 """
 
 import argparse
+import os
 from pathlib import Path
 import shutil
 import subprocess
@@ -105,7 +106,9 @@ def main(argv=None) -> int:
         for label, dt, _ in rows:
             print(f'{label:<24}{dt:>9.1f}{60.0 * len(bags) / dt:>10.2f}'
                   f'{rows[0][1] / dt:>13.2f}')
-        print(f'same events in all three: {same}')
+        print(f'same events in all three: {same}; {os.cpu_count()} cores, load average '
+              f'{os.getloadavg()[0]:.1f} at the end (other work on the machine slows the '
+              'parallel runs)')
         return 0 if same else 1
     finally:
         if not args.keep:

@@ -56,6 +56,9 @@ def test_check_refuses_an_interval_that_holds_a_change(estimates):
     over = check_baseline(estimates, 300.0, 700.0)
     assert over.level == 'refuse' and 'holds a change' in over.reason, over
     assert over.held_over_h >= 10.0 and '\n' not in over.reason
+    inside = check_baseline(estimates, 545.0, 720.0, min_s=60.0)   # a bag starting in it
+    assert inside.level in ('warn', 'refuse') and any(
+        'theta_a2' in w and 'far from the 1' in w for w in inside.warnings), inside
     short = check_baseline(estimates, 60.0, 230.0)
     assert short.level == 'refuse' and 'shorter than the 3 min' in short.reason
     assert short.warnings == (short.reason,)
@@ -183,12 +186,11 @@ def test_report_timeline_and_deviations(calibration, bags, model, tmp_path):
     assert abs(np.median(dev[name][hold]) - 3.0e5) < 0.6e5, np.median(dev[name][hold])
     for k, v in dev.items():
         assert abs(np.median(v[quiet])) < 0.3e5, (k, np.median(v[quiet]))
-    r = _review(bags[0], tmp_path, calibration, baseline='60:420')
-    (span,) = alarm_spans(r.events, r.duration_s)
-    assert span.incident == 'pack_off' and 'seg 2 (1980-1230 m)' in span.label
-    assert 'peak +3.' in span.label and span.label.endswith('Z')
     from packoff_monitor.review.job import review_one, ReviewOptions
     opts = ReviewOptions(well_path=str(WELL), calibration_path=str(calibration),
                          baseline='60:420', plot=True, write_bag=False)
-    review_one(str(bags[0]), str(tmp_path), 'plotted', opts)
+    r = review_one(str(bags[0]), str(tmp_path), 'plotted', opts)
+    (span,) = alarm_spans(r.events, r.duration_s)
+    assert span.incident == 'pack_off' and 'seg 2 (1980-1230 m)' in span.label
+    assert 'peak +3.' in span.label and span.label.endswith('Z')
     assert (tmp_path / 'plotted' / 'report.png').stat().st_size > 100_000

@@ -93,6 +93,8 @@ def given_baseline(args, well, model, opts) -> tuple:
         return b, f'file:{path}', ()
     if args.baseline_bag:
         warnings = []
+        if not Path(args.baseline_bag).exists():
+            raise PackoffError(f'{args.baseline_bag}: bag not found (--baseline-bag)')
         e = read_and_estimate(args.baseline_bag, well, model, opts, warnings, 'baseline bag')
         b, verdict, source = learn_from(e.estimates, args.baseline or 'auto', model, config,
                                         args.baseline_bag, opts.baseline_check)
@@ -124,7 +126,7 @@ def run_jobs(bags, names, out, opts, *, jobs: int = 1, dask: str | None = None,
             raise PackoffError('--dask: the distributed package is not installed '
                                '(pip install -r requirements.txt -c constraints.txt)') from None
         try:
-            client = Client(dask, timeout=30)
+            client = Client(dask, timeout=10)
         except (OSError, TimeoutError, ValueError) as exc:
             raise PackoffError(f'--dask {dask}: cannot reach the scheduler ({exc})') from None
         try:
