@@ -5,7 +5,8 @@ read by every test: two bags both named ``incident`` (day1/, day2/), a bag
 that lacks the pump pressure (fails, the rest go on), and a folder ``rig7/``
 holding a bag of a rig without a back-pressure pump or a choke flow meter,
 whose annulus sensor 2 is logged at 1 Hz, whose choke opening starts 30 s
-late, and whose ``metadata.yaml`` is gone (the bare ``.mcap`` is read). All
+late, whose pump flow has a 5 s gap, and whose ``metadata.yaml`` is gone (the
+bare ``.mcap`` is read). All
 bags are real MCAP bags made from one 12 min simulated run of the paper well
 with a 3 bar pack-off in segment 2 at 480 s.
 """
@@ -29,6 +30,7 @@ WELL = REPO / 'bags' / 'paper_well.yaml'
 BASELINE = '60:420'
 PA2 = 8          # column of annulus sensor 2 (packoff_monitor.rig.channels)
 UC = 6           # choke opening
+QP = 3           # pump flow
 ABSENT = (4, 5)  # back-pressure pump flow, choke flow
 
 
@@ -49,13 +51,14 @@ def simulated(duration_s=720.0, packoff=True, seed=13):
 
 
 def write_like_a_rig(path, series, *, skip=(), every=None, starts_s=None,
-                     rename=None) -> Path:
+                     rename=None, gaps_s=None) -> Path:
     """Write ``series`` as a bag whose topics leave out ``skip``, some at a lower rate or late.
 
     ``every``: column -> write one sample in that many; ``starts_s``: column -> first
-    time; ``rename``: column -> the rig's own topic name.
+    time; ``rename``: column -> the rig's own topic name; ``gaps_s``: column -> (from,
+    to) with no message.
     """
-    every, starts_s = every or {}, starts_s or {}
+    every, starts_s, gaps_s = every or {}, starts_s or {}, gaps_s or {}
     chans = [c._replace(topic=(rename or {}).get(j, c.topic))
              for j, c in enumerate(channels(series.n_annulus))]
     stamp = series.start_ns + np.round(np.asarray(series.t_s) * 1e9).astype(np.int64)
@@ -67,6 +70,8 @@ def write_like_a_rig(path, series, *, skip=(), every=None, starts_s=None,
         for j in cols:
             k = np.arange(len(stamp))
             sel = (k % every.get(j, 1) == 0) & (series.t_s >= starts_s.get(j, 0.0))
+            if j in gaps_s:
+                sel &= ~((series.t_s >= gaps_s[j][0]) & (series.t_s < gaps_s[j][1]))
             keep[j] = sel
         enc = {j: encode_values(chans[j].msgtype, stamp, series.matrix[:, j]) for j in cols}
         for k, t_ns in enumerate(stamp.tolist()):
@@ -91,7 +96,7 @@ def fleet(calibration, run, tmp_path_factory):
     shutil.copytree(root / 'bags' / 'day1' / 'incident', root / 'bags' / 'day2' / 'incident')
     write_like_a_rig(root / 'bags' / 'broken', s, skip=(0,))
     rig7 = write_like_a_rig(root / 'bags' / 'rig7' / 'a', s, skip=ABSENT, every={PA2: 10},
-                            starts_s={UC: 30.0})
+                            starts_s={UC: 30.0}, gaps_s={QP: (200.0, 205.0)})
     (rig7 / 'metadata.yaml').unlink()
     out = root / 'out'
     proc = run_tool('review', root / 'bags', '--well', WELL, '--calibration', calibration,
@@ -186,6 +191,8 @@ def test_bag_without_metadata_late_topic_and_slow_pressure(fleet):
     pa2 = inputs['/rig/downhole/annulus_pressure_2']
     assert abs(pa2['rate_hz'] - 1.0) < 1e-6
     assert pa2['screened_samples']['spike'] == 0, pa2
+    qp = inputs['/rig/pump_flow']
+    assert qp['gaps'] == 1 and abs(qp['longest_gap_s'] - 5.1) < 1e-6, qp
     raised = [e for e in events(out, 'a') if e['event'] == 'raised']
     assert [(e['incident'], e['segment']) for e in raised] == [('pack_off', 2)], raised
 
