@@ -16,9 +16,16 @@ What a sensor cannot do, per channel of the sampled rows:
   ``spike_sigma`` × 1.4826 × MAD (at least ``spike_floor``) from their median
   is masked. The window holds *raw* plausible values, spikes included, so a
   real step (a pump start) is accepted once it fills half the window
-  (``spike_window // 2`` samples = 1 s at 10 Hz); a ramp widens the MAD and
-  passes. A single-sample spike of a few tens of bar left in would move θ̂ by
-  several per cent for seconds and raise a false alarm.
+  (``spike_window // 2`` values = 1.5 s of a 10 Hz topic); a ramp widens the
+  MAD and passes. A single-sample spike of a few tens of bar left in would
+  move θ̂ by several per cent for seconds and raise a false alarm. The test
+  runs at each topic's own rate: a sample that repeats the value before it
+  exactly (the zero-order hold of a topic slower than the pipeline, e.g. a
+  pressure logged at 1 Hz sampled at 10 Hz) is not a new reading; it takes
+  the verdict of the reading it repeats and does not enter the window. The
+  window so holds the topic's last ``spike_window`` readings whatever its
+  rate; without this, a 1 Hz pressure's window held three readings, its MAD
+  was 0 and every ordinary step of its noise was held out as a spike.
 * **Frozen** (pressures only): the same value ``frozen_s`` in a row. Every
   pressure transmitter has noise well above its resolution, so an exactly
   repeated value is a stuck transmitter or a topic that stopped (the node's
@@ -168,6 +175,8 @@ class InputScreen:
         k = len(self._spike_cols)
         self._hist = np.full((k, w), np.nan)          # last w accepted values, right-aligned
         self._n_hist = np.zeros(k, dtype=np.int64)
+        self._spike_last = np.full(k, np.nan)          # the last reading spike-tested
+        self._spike_was = np.zeros(k, dtype=bool)      # ... and whether it was a spike
         self._last = np.full(n, np.nan)                # last plausible value
         self._repeat = np.zeros(n, dtype=np.int64)     # exact repeats ending there
         self._bad_run = np.zeros(self.n_annulus, dtype=np.int64)
@@ -277,35 +286,56 @@ class InputScreen:
         self.frozen[cols] = state[-1]
 
     def _spike_test(self, m, good, reasons) -> None:
-        """Hampel test of each accepted value against its channel's ``spike_window`` last ones."""
+        """Hampel test of each new reading against its channel's ``spike_window`` last ones.
+
+        A sample repeating the accepted value before it is the same reading,
+        held (a topic slower than the pipeline): it takes that reading's
+        verdict and does not enter the window.
+        """
         cfg = self.config
         cols = self._spike_cols
         w = cfg.spike_window
         half = w // 2
-        k = len(cols)
-        acc = good[:, cols] & (reasons[:, cols] == OK)   # not frozen: they enter the window
-        count = acc.cumsum(axis=0)
-        total = count[-1] if len(acc) else np.zeros(k, dtype=np.int64)
-        # Each channel's sequence: its last w accepted values, then this block's.
-        seq = np.full((k, w + len(m)), np.nan)
+        n, k = len(m), len(cols)
+        kk = np.arange(k)
+        v = m[:, cols]
+        acc = good[:, cols] & (reasons[:, cols] == OK)   # not frozen: they are tested
+        rows = np.arange(n)[:, None]
+        last_at = np.maximum.accumulate(np.where(acc, rows, -1), axis=0)
+        prev_at = np.empty_like(last_at)
+        prev_at[0] = -1
+        prev_at[1:] = last_at[:-1]
+        prev = np.where(prev_at >= 0, v[np.maximum(prev_at, 0), kk], self._spike_last)
+        new = acc & (v != prev)
+        count = new.cumsum(axis=0)
+        total = count[-1] if n else np.zeros(k, dtype=np.int64)
+        # Each channel's sequence of readings: its last w, then this block's new ones.
+        seq = np.full((k, w + n), np.nan)
         seq[:, :w] = self._hist
-        ii, cc = np.nonzero(acc)
-        q = count[ii, cc] - 1                              # place in this block's values
-        seq[cc, w + q] = m[ii, cols[cc]]
+        ii, cc = np.nonzero(new)
+        q = count[ii, cc] - 1                              # place among this block's readings
+        seq[cc, w + q] = v[ii, cc]
+        spike = np.zeros((k, n + 1), dtype=bool)           # [channel, reading + 1]; 0: carried
+        spike[:, 0] = self._spike_was
         test = self._n_hist[cc] + q >= w                   # a full window before it
-        ii, cc, q = ii[test], cc[test], q[test]
-        if len(q):
-            win = seq[cc[:, None], q[:, None] + np.arange(w)]
-            win.partition(half, axis=1)                       # (a fresh array: in place)
+        tc, tq = cc[test], q[test]
+        if len(tq):
+            win = seq[tc[:, None], tq[:, None] + np.arange(w)]
+            win.partition(half, axis=1)                    # (a fresh array: in place)
             med = win[:, half]
             dev = np.abs(win - med[:, None])
             dev.partition(half, axis=1)
-            mad = dev[:, half]
-            thr = np.maximum(cfg.spike_sigma * 1.4826 * mad, self._floor[cols[cc]])
-            bad = np.abs(seq[cc, w + q] - med) > thr
-            reasons[ii[bad], cols[cc[bad]]] = SPIKE
-        self._hist = seq[np.arange(k)[:, None], total[:, None] + np.arange(w)]
+            thr = np.maximum(cfg.spike_sigma * 1.4826 * dev[:, half], self._floor[cols[tc]])
+            spike[tc, tq + 1] = np.abs(seq[tc, w + tq] - med) > thr
+        # Every accepted sample takes the verdict of the reading it holds.
+        ai, ac = np.nonzero(acc)
+        held = spike[ac, count[ai, ac]]
+        reasons[ai[held], cols[ac[held]]] = SPIKE
+        self._hist = seq[kk[:, None], total[:, None] + np.arange(w)]
         self._n_hist = np.minimum(self._n_hist + total, w)
+        got = total > 0
+        self._spike_last[got] = seq[got, w + total[got] - 1]
+        self._spike_was = spike[kk, total]
 
     def _out_of_use(self, t_s, reasons, out, events) -> None:
         """Set annulus sensors out of use (``out_after_s`` masked) and back (``back_after_s``)."""
