@@ -210,3 +210,25 @@ def test_acknowledge_requests_are_logged_with_their_time(model, packoff, baselin
     acks = [r for r in _log(log) if r['event'] == 'acknowledged']
     assert [(r['accepted'], r['t_s']) for r in acks] == [(False, 99.9), (True, 249.9)]
     assert acks[1]['incident'] == 'pack_off' and acks[1]['logged_ros_time_s'] == 7.0
+
+
+def test_learning_on_start_over_an_incident_is_refused(model, packoff, tmp_path):
+    """Without a baseline no alarm can void it: the review's check refuses the interval.
+
+    60-260 s holds the pack-off that starts at 150 s; before the check the rig took
+    it as fault-free and never raised the pack-off.
+    """
+    s = DetectorSession(model, DetectorConfig(), SessionSettings(
+        learn_on_start=True, learn_interval_s=(60.0, 260.0),
+        baseline_file=tmp_path / 'baseline.yaml'))
+    _feed(s, packoff)
+    assert s.detector.baseline is None
+    assert s.baseline_error.startswith('baseline refused: ')
+    assert s.baseline_status()[0] == 'error'
+    assert not (tmp_path / 'baseline.yaml').exists()
+    # the same session with a fault-free interval learns and uses it
+    ok = DetectorSession(model, DetectorConfig(), SessionSettings(
+        learn_on_start=True, learn_interval_s=(20.0, 140.0)))
+    outs = _feed(ok, packoff)
+    assert ok.detector.baseline is not None and ok.baseline_error == ''
+    assert [(o.event, o.incident) for o in outs if o.event] == [('raised', 'pack_off')]

@@ -306,6 +306,27 @@ class Detector:
         self.set_baseline(base)
         return base
 
+    def learning_estimates(self) -> EstimateSeries:
+        """Return the estimates collected since :meth:`start_learning` with all sensors in use."""
+        if self._learning is None:
+            raise DataError('no baseline learning in progress')
+        mask = self.columns.sensors_out
+        rows = [r for r in self._learning.rows if r[1][mask] == 0]
+        n = len(rows)
+        vals = (np.array([r[1] for r in rows]) if n
+                else np.zeros((0, len(self.columns.labels))))
+        return EstimateSeries(np.array([r[0] for r in rows], dtype=float), vals,
+                              self.columns.labels, np.ones(n, dtype=bool))
+
+    @property
+    def learning_alarm_s(self):
+        """First time an alarm was active while learning (None: none, or not learning)."""
+        return None if self._learning is None else self._learning.alarm_s
+
+    def cancel_learning(self) -> None:
+        """Stop collecting without learning; the baseline in use stays."""
+        self._learning = None
+
     def _note_learning_alarm(self, t_s: float) -> None:
         """Remember the first alarm active while learning (it voids the new baseline)."""
         if self._learning is not None and self._learning.alarm_s is None:

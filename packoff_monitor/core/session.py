@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 from packoff_monitor.alarm import alarm_key, append_event_log, event_record
 from packoff_monitor.core.baseline import Baseline, learn_baseline
+from packoff_monitor.core.baseline_check import check_baseline
 from packoff_monitor.core.detector import Detector, DetectorOutput, idle_output
 from packoff_monitor.core.observer import Estimate, EstimateSeries
 from packoff_monitor.errors import DataError, PackoffError
@@ -262,6 +263,7 @@ class DetectorSession:
                                 np.array([e.values for e in kept]), self.detector.columns.labels,
                                 np.array([e.valid for e in kept], dtype=bool))
         try:
+            self._check(series, self.first_t_s + a, end)
             baseline = learn_baseline(series, self.first_t_s + a, end, self.config,
                                       model=self.model)
         except PackoffError as exc:
@@ -303,12 +305,35 @@ class DetectorSession:
         self.learn_until_s = None
         start = self._learn_start
         try:
+            if self.detector.learning_alarm_s is None:   # else stop_learning says why
+                self._check(self.detector.learning_estimates(), start, math.inf)
             baseline = self.detector.stop_learning()
         except PackoffError as exc:
+            self.detector.cancel_learning()
             self.baseline_error = str(exc)
             self._log('error', f'baseline not learned: {exc}')
             return
         self._use_baseline(baseline, f'learned from t = {start:.0f} s (packoff/learn_baseline)')
+
+    def _check(self, estimates, start_s: float, end_s: float) -> None:
+        """Check an interval learned on the rig as the review does; DataError if refused.
+
+        :func:`packoff_monitor.core.baseline_check.check_baseline` (each half's
+        statistics on the other half stay quiet) guards learning on start and
+        ``packoff/learn_baseline`` as it guards ``review``. An interval too
+        short for two halves of five windows each is not checked (the
+        detector's own minimum still applies); a warning is logged and kept
+        for the health report.
+        """
+        m = self.config.window_samples
+        valid = int(np.count_nonzero(estimates.valid))
+        if valid < 10 * m:
+            return
+        verdict = check_baseline(estimates, start_s, end_s, self.config, min_s=0.0)
+        if not verdict.usable:
+            raise DataError(f'baseline refused: {verdict.reason}; the baseline in use stays')
+        if verdict.level == 'warn':
+            self._log('warning', f'baseline: {verdict.reason}')
 
     @property
     def learning(self) -> bool:

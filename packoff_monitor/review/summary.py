@@ -50,16 +50,20 @@ def alarm_records(events, run, start_ns: int) -> list:
     plus ``utc`` / ``onset_utc``, ``alarm_id`` (1, 2, ... per raised alarm)
     and, on every event of an alarm, its ``peak_magnitude_pa`` (largest F̂_po
     from its onset until it cleared, or the bag ended; null for an incident
-    other than a pack-off), ``peak_t_s`` and ``peak_utc``.
+    other than a pack-off), ``peak_t_s`` and ``peak_utc``. An alarm raised on
+    top of a standing one is cleared with it (one ``cleared`` ends both).
     """
     from packoff_monitor.alarm import event_record
 
     records, active = [], None
+    standing = []            # alarms raised since the last clear (one raised on top of another)
+    cleared_at = {}          # alarm_id -> t_s of the clear that ended it
     for e in events:
         rec = event_record(e)
         if rec['event'] == 'raised':
             active = rec
             rec['alarm_id'] = sum(1 for r in records if r['event'] == 'raised') + 1
+            standing.append(rec['alarm_id'])
         elif active is not None:
             for key in ('incident', 'segment', 'segment_top_m', 'segment_bottom_m',
                         'onset_s'):
@@ -67,7 +71,8 @@ def alarm_records(events, run, start_ns: int) -> list:
                     rec[key] = active[key]
             rec['alarm_id'] = active['alarm_id']
             if rec['event'] == 'cleared':
-                active = None
+                cleared_at.update((a, rec['t_s']) for a in standing)
+                active, standing = None, []
         records.append(rec)
     t_end = float(run.t_s[-1]) if len(run.t_s) else 0.0
     for rec in records:
@@ -75,7 +80,7 @@ def alarm_records(events, run, start_ns: int) -> list:
         rec['onset_utc'] = utc(start_ns, rec['onset_s'])
     for rec in (r for r in records if r['event'] == 'raised'):
         own = [r for r in records if r.get('alarm_id') == rec['alarm_id']]
-        cleared = [r['t_s'] for r in own if r['event'] == 'cleared']
+        cleared = [cleared_at[rec['alarm_id']]] if rec['alarm_id'] in cleared_at else []
         end = cleared[0] if cleared else t_end
         peak, peak_t = (_peak(run, rec['onset_s'], end)
                         if any(r['incident'] == 'pack_off' for r in own) else (None, None))
