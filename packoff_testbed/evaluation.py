@@ -381,19 +381,23 @@ class Alarm:
 
 
 def alarms_from_events(events) -> list:
-    """Pair the detector's ``raised`` / ``cleared`` events into :class:`Alarm` records."""
-    out, active = [], None
+    """Pair the detector's ``raised`` / ``cleared`` events into :class:`Alarm` records.
+
+    A ``raised`` while an alarm stands (a further incident detected on top of
+    it) is an alarm of its own; one ``cleared`` ends every alarm standing.
+    ``reclassified`` events do not change the record (the call at the raise
+    is scored).
+    """
+    out, standing = [], []
     for e in events:
         if e.event == 'raised':
-            active = e
-        elif e.event == 'cleared' and active is not None:
-            out.append(Alarm(active.t_s, active.onset_s, e.t_s, active.incident,
-                             active.segment))
-            active = None
-    if active is not None:
-        out.append(Alarm(active.t_s, active.onset_s, math.inf, active.incident,
-                         active.segment))
-    return out
+            standing.append(e)
+        elif e.event == 'cleared' and standing:
+            out.extend(Alarm(a.t_s, a.onset_s, e.t_s, a.incident, a.segment)
+                       for a in standing)
+            standing = []
+    out.extend(Alarm(a.t_s, a.onset_s, math.inf, a.incident, a.segment) for a in standing)
+    return sorted(out, key=lambda a: a.raised_s)
 
 
 def alarms_from_statistic(t_s, stat, threshold, holding, *, confirm_n=CONFIRM_S,

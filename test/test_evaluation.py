@@ -119,3 +119,24 @@ def test_report_written(suite, tmp_path):
         assert name in text
     assert (tmp_path / 'evaluation_delay.png').stat().st_size > 1000
     assert math.isfinite(summary['glrt']['median_delay_s'])
+
+
+def test_an_alarm_raised_on_top_of_another_is_scored_as_its_own():
+    """raised A, raised B on top, reclassified, cleared: two alarms, both ended by the clear."""
+    from dataclasses import replace
+
+    from packoff_monitor.core.outputs import idle_output
+
+    base = idle_output('x', 0.0)
+
+    def event(kind, t, incident, segment=None):
+        return replace(base, t_s=t, onset_s=t - 10.0, event=kind, incident=incident,
+                       segment=segment)
+
+    events = [event('raised', 100.0, 'pack_off', 1), event('raised', 300.0, 'gas_influx'),
+              event('reclassified', 320.0, 'lost_circulation'),
+              event('cleared', 500.0, 'none'), event('raised', 700.0, 'drillstring_washout')]
+    alarms = ev.alarms_from_events(events)
+    assert [(a.raised_s, a.incident, a.segment, a.cleared_s) for a in alarms] == [
+        (100.0, 'pack_off', 1, 500.0), (300.0, 'gas_influx', None, 500.0),
+        (700.0, 'drillstring_washout', None, math.inf)]
