@@ -122,7 +122,7 @@ def test_report_written(suite, tmp_path):
 
 
 def test_an_alarm_raised_on_top_of_another_is_scored_as_its_own():
-    """raised A, raised B on top, reclassified, cleared: two alarms, both ended by the clear."""
+    """Raised A, B raised on top, reclassified, cleared: two alarms, both ended by the clear."""
     from dataclasses import replace
 
     from packoff_monitor.core.outputs import idle_output
