@@ -255,3 +255,30 @@ def test_dask_local_cluster_runs_the_same_jobs(calibration, fleet, tmp_path):
     local = [e for e in events(out, 'day1/incident') if e['event'] != 'review']
     assert ours == local
     assert 'pump_pressure' in results[1].error
+
+
+def test_an_alarm_raised_on_top_of_another_is_cleared_with_it():
+    """events.jsonl: raised A, B raised on top, cleared: both alarms cleared, each its peak."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from packoff_monitor.core.outputs import idle_output
+    from packoff_monitor.review.summary import alarm_records
+
+    base = idle_output('x', 0.0)
+
+    def event(kind, t, incident, segment=None):
+        return replace(base, t_s=t, onset_s=t - 10.0, event=kind, incident=incident,
+                       segment=segment)
+
+    t = np.arange(0.0, 1000.0, 1.0)
+    mag = np.where((t > 90) & (t < 600), 1.0e5 + 10.0 * t, np.nan)
+    run = SimpleNamespace(t_s=t, magnitude_pa=mag)
+    recs = alarm_records([event('raised', 100.0, 'pack_off', 1),
+                          event('raised', 300.0, 'pack_off', 3),
+                          event('cleared', 600.0, 'pack_off', 3)], run, 0)
+    raised = [r for r in recs if r['event'] == 'raised']
+    assert [r['alarm_id'] for r in raised] == [1, 2]
+    assert all(r['cleared'] for r in raised)
+    # each alarm's peak up to the clear that ended both
+    assert [r['peak_t_s'] for r in raised] == [599.0, 599.0]
