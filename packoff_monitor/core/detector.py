@@ -487,7 +487,8 @@ class Detector:
         dd, di = f.delta_d[j].copy(), f.delta_i[j].copy()
         anc = self._anchor
         if easing_only and anc is not None:
-            back_d, back_i = self._back(dd - anc.delta_d, di - anc.delta_i)
+            back_d, back_i = self._back((dd - anc.delta_d) / self._isolator.sd_d,
+                                        (di - anc.delta_i) / self._sd_i)
             dd = np.where(back_d, dd, anc.delta_d)
             di = np.where(back_i, di, anc.delta_i)
         self._anchor = _Anchor(dd, di, dd / self._isolator.sd_d, di / self._sd_i,
@@ -495,11 +496,10 @@ class Detector:
         self._anchor_due = None
         self._confirm.anchored = True
 
-    def _back(self, dd, di) -> tuple:
-        """Components of a shift since the anchor that go back towards μ0 (see _on_top)."""
+    def _back(self, z_d, z_i) -> tuple:
+        """Components of a shift since the anchor (in window-mean σ) going back towards μ0."""
         anc = self._anchor
         sig = self.config.significance_sigma
-        z_d, z_i = dd / self._isolator.sd_d, di / self._sd_i
         return ((z_d * anc.z_d < 0) & (np.abs(z_d) <= np.abs(anc.z_d) + sig),
                 (z_i * anc.z_i < 0) & (np.abs(z_i) <= np.abs(anc.z_i) + sig))
 
@@ -524,13 +524,15 @@ class Detector:
         as a shift from a quiet state is, with twice its significance. A shift
         that is only easing moves the anchor (``easing``).
         """
+        if not f.above[j]:
+            return OnTop(False, 'none', False, None, False)
         anc = self._anchor
         m = self.baseline.window_samples
         cfg = self.config
         dd = f.delta_d[j] - anc.delta_d
         di = f.delta_i[j] - anc.delta_i
-        sig = cfg.significance_sigma
-        back_d, back_i = self._back(dd, di)
+        z_d, z_i = dd / self._isolator.sd_d, di / self._sd_i
+        back_d, back_i = self._back(z_d, z_i)
         new_d, new_i = np.where(back_d, 0.0, dd), np.where(back_i, 0.0, di)
         use_i = bool(f.use_i[j])
         frac_d = cfg.on_top_fraction * math.hypot(*anc.z_d)
@@ -544,13 +546,10 @@ class Detector:
                     or (use_i and 0.5 * m * x_i @ s_i @ x_i > h_i
                         and math.hypot(*(x_i / self._sd_i)) > frac_i))
 
-        if not f.above[j]:
-            return OnTop(False, 'none', False, None, False)
         # Twice the significance of a quiet state: after a large change the
         # estimates leave the fault-free noise model (θ̂_b moves by 3-7 σ while a
         # pack-off near the bit builds up or releases, on the paper bag).
-        sig_top = 2.0 * sig
-        z_d, z_i = dd / self._isolator.sd_d, di / self._sd_i
+        sig_top = 2.0 * cfg.significance_sigma
         easing = (math.hypot(*z_d[back_d]) > max(sig_top, frac_d)
                   or math.hypot(*z_i[back_i]) > max(sig_top, frac_i))
         if easing or not above(new_d, new_i):
