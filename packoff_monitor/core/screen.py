@@ -250,16 +250,9 @@ class InputScreen:
     def _frozen_test(self, t_s, m, good, reasons, events) -> None:
         """Pressures repeating exactly ``frozen_s``: FROZEN (runs count plausible values only)."""
         cols = self._frozen_cols
-        n = len(m)
         g, v = good[:, cols], m[:, cols]
-        rows = np.arange(n)[:, None]
         # The previous plausible value of each sample (the carried one before the block).
-        last_at = np.maximum.accumulate(np.where(g, rows, -1), axis=0)
-        prev_at = np.empty_like(last_at)
-        prev_at[0] = -1
-        prev_at[1:] = last_at[:-1]
-        prev = np.where(prev_at >= 0, v[np.maximum(prev_at, 0), self._frozen_idx],
-                        self._last[cols])
+        prev, last_at = _previous(v, g, self._last[cols])
         same = g & (v == prev)
         # Repeats ending at each plausible sample, continuing the carried count.
         count = g.cumsum(axis=0)
@@ -300,12 +293,7 @@ class InputScreen:
         kk = np.arange(k)
         v = m[:, cols]
         acc = good[:, cols] & (reasons[:, cols] == OK)   # not frozen: they are tested
-        rows = np.arange(n)[:, None]
-        last_at = np.maximum.accumulate(np.where(acc, rows, -1), axis=0)
-        prev_at = np.empty_like(last_at)
-        prev_at[0] = -1
-        prev_at[1:] = last_at[:-1]
-        prev = np.where(prev_at >= 0, v[np.maximum(prev_at, 0), kk], self._spike_last)
+        prev, _ = _previous(v, acc, self._spike_last)
         new = acc & (v != prev)
         count = new.cumsum(axis=0)
         total = count[-1] if n else np.zeros(k, dtype=np.int64)
@@ -389,6 +377,22 @@ class InputScreen:
                                _out_text(self.n_annulus, i + 1, topic, REASONS[int(reason)]))
         return SensorEvent(float(t_s), j, topic, 'in',
                            f'annulus sensor {i + 1} ({topic}) back in use')
+
+
+def _previous(v, ok, carried) -> tuple:
+    """Per column of ``v``: the value at the last ``ok`` row before each row, and that row.
+
+    Returns ``(prev, last_at)``: ``prev`` is ``carried`` (one per column) before
+    the first ``ok`` row of the block; ``last_at`` the last ``ok`` row at or
+    before each row (-1 before any).
+    """
+    rows = np.arange(len(v))[:, None]
+    last_at = np.maximum.accumulate(np.where(ok, rows, -1), axis=0)
+    prev_at = np.empty_like(last_at)
+    prev_at[0] = -1
+    prev_at[1:] = last_at[:-1]
+    cols = np.arange(v.shape[1])
+    return np.where(prev_at >= 0, v[np.maximum(prev_at, 0), cols], carried), last_at
 
 
 def _out_text(n_annulus: int, sensor: int, topic: str, reason: str) -> str:
