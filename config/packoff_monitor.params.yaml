@@ -55,10 +55,13 @@
     detect_on_location: true        # also raise on the location test
     change_lookback_s: 10.0         # s
     flow_change_m3_s: 8.333333333333333e-05    # m3/s (5 L/min): a known flow change
+    flow_change_fraction: 0.005     # [-], ... or this fraction of the flow, if more
     choke_change_pct: 2.0           # %, a known choke move
     settle_s: 90.0                  # s, confirmation held after a known change
     flow_correction: true
-    rereference_after_change: false
+    rereference: calibrated         # mu0 after a change: calibrated | none
+    rereference_settle_s: 300.0     # s, mu0 follows until this long after a hold
+    rereference_spread: 2.0         # [-], bound in calibration spreads
     significance_sigma: 3.0         # [-]
     magnitude_time_constant_s: 10.0 # s, low-pass of the pack-off magnitude
     # --- detector: baseline (mu0, S, thresholds) ----------------------------------------

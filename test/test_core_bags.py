@@ -203,10 +203,15 @@ def test_an_incident_while_an_alarm_stands_is_raised(model, second, expected):
 
 
 def test_a_standing_alarm_says_when_it_is_steady(model):
-    """An alarm with no further change for steady_after_s says so in its message."""
+    """An alarm with no further change for steady_after_s says so in its message.
+
+    The simulated pack-off's estimates still wander by a few per cent for
+    minutes after its ramp (taken as growth, which restarts the count), so
+    the message is looked for 10 min after the last such move could be.
+    """
     config = DetectorConfig(steady_after_s=300.0)
     raw = {'description': 'standing pack-off', 'well': 'paper_well.yaml',
-           'duration_s': 1200.0, 'sample_rate_hz': 10.0, 'seed': 24,
+           'duration_s': 1700.0, 'sample_rate_hz': 10.0, 'seed': 24,
            'noise': {'relative_std': 0.001, 'reference_s': [100.0, 600.0]},
            'pump_flow_l_min': 1000.0, 'backpressure_pump_flow_l_min': 0.0,
            'choke': {'opening_pct': 50.0}, 'incidents': [STANDING]}
@@ -215,6 +220,6 @@ def test_a_standing_alarm_says_when_it_is_steady(model):
                  heartbeat_samples=10)
     msgs = {round(o.t_s): o.message for o in d.run.outputs if o.level == 'error'}
     early = [m for t, m in msgs.items() if t < 1000]
-    late = [m for t, m in msgs.items() if t > 1150]
+    late = [m for t, m in msgs.items() if t > 1650]
     assert early and not any('steady for' in m for m in early)
     assert late and all('steady for' in m and 're-learn the baseline' in m for m in late)

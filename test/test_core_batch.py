@@ -196,11 +196,12 @@ def test_observer_run_then_update(model, bag):
 def _detector_state(det):
     """Return the detector's memory as comparable plain values."""
     g_d, g_i = det._glrt_d, det._glrt_i
-    c, h, r = det._confirm, det._holds, det._ref_state
+    c, h, r, st = det._confirm, det._holds, det._ref_state, det._settle_state
     return {'run': c.run, 'onset': c.onset_s, 'counts': dict(c.counts),
             'seg_counts': dict(c.seg_counts), 'active': c.active, 'quiet': c.quiet,
             'restore': c.restore_pending, 'holding': h.holding, 'hold_until': h.hold_until_s,
-            'raw_n': h.n_raw, 'mean_n': h.n_means, 'dev_n': det._dev.count,
+            'raw_n': h.n_raw, 'mean_n': h.n_means,
+            'settle': (st.active, st.last_end_s, tuple(r.offset_d), tuple(r.offset_i)),
             'glrt': (g_d._i, g_d._n, g_i._i, g_i._n),
             'corr_q': r.corr_q_m3_s, 'q_level': r.q_level_m3_s, 'mag': det._mag,
             'last': (det._last.level, det._last.incident, det._last.segment,
@@ -214,11 +215,11 @@ def _same_state(a, b):
     assert sa == sb
     np.testing.assert_allclose(a._glrt_d._sum, b._glrt_d._sum, rtol=RTOL)
     np.testing.assert_allclose(a._glrt_i._buf, b._glrt_i._buf, rtol=RTOL)
-    np.testing.assert_allclose(a._dev.rows, b._dev.rows, rtol=RTOL, atol=1e-12)
     np.testing.assert_array_equal(a._holds.raw, b._holds.raw)
     np.testing.assert_array_equal(a._holds.means, b._holds.means)
     np.testing.assert_array_equal(a._holds.raw_sum, b._holds.raw_sum)
-    pa, pb = a._dev.pre_change, b._dev.pre_change
+    np.testing.assert_array_equal(a._holds.reference, b._holds.reference)
+    pa, pb = a._settle_state.mean, b._settle_state.mean
     assert (pa is None) == (pb is None)
     if pa is not None:
         np.testing.assert_allclose(pa, pb, rtol=RTOL, atol=1e-12)
@@ -318,7 +319,7 @@ def test_detector_chunks_equal_one_pass(model, bag, cuts):
 @pytest.mark.parametrize('config', [
     DetectorConfig(detect_on_location=False),
     DetectorConfig(flow_correction=False, confirm_samples=30, clear_samples=100),
-    DetectorConfig(rereference_after_change=True),
+    DetectorConfig(rereference='none'),
     DetectorConfig(covariance='window'),
 ])
 def test_detector_run_equals_update_other_tunings(model, bag, config):

@@ -11,7 +11,7 @@ from packoff_monitor.core.detector import Detector
 from packoff_monitor.core.detector_config import DEFAULT_DIRECTIONS, DetectorConfig, INCIDENTS
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import (AdaptiveObserver, Estimate, estimate_labels,
-                                           EstimateSeries)
+                                           EstimateSeries, ObserverConfig)
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.core.synthetic import (example_calibration, paper_well,
                                             synthetic_series)
@@ -22,6 +22,12 @@ SEED = 1234
 L_MIN = 1.0e-3 / 60.0
 Q0 = 1000 * L_MIN
 DT = 0.1
+
+#: The synthetic series satisfy eq. (1e-1h) at q_b = q_p at every sample: pressures
+#: that step without the volume a real well would need to compress. The observer's
+#: local flows (``local_flow``) read such steps as storage, so they are off here; the
+#: simulator's bags (test_core_bags) run the default observer.
+SYNTHETIC = ObserverConfig(local_flow=False)
 
 
 @pytest.fixture(scope='module')
@@ -47,7 +53,7 @@ def quiet(model):
     """1200 s fault-free at 1000 L/min: estimates and baseline (100-900 s)."""
     t = np.arange(0.0, 1200.0, DT)
     s = synthetic_series(model, t, Q0, np.ones(7), seed=SEED)
-    est = AdaptiveObserver(model).run(s)
+    est = AdaptiveObserver(model, SYNTHETIC).run(s)
     return est, learn_baseline(est, 100.0, 900.0)
 
 
@@ -75,7 +81,7 @@ def test_packoff_detected_localised_and_sized(model, quiet, segment):
     t = np.arange(0.0, 1330.0, DT)
     th, env = _packoff_theta(model, t, segment, 1000.0, 1.0e5, hold_s=60.0)
     s = synthetic_series(model, t, Q0, th, seed=SEED + segment)
-    run = Detector(model, DetectorConfig(), b).run(AdaptiveObserver(model).run(s))
+    run = Detector(model, DetectorConfig(), b).run(AdaptiveObserver(model, SYNTHETIC).run(s))
     raised = [e for e in run.events if e.event == 'raised']
     assert len(raised) == 1
     e = raised[0]
@@ -129,7 +135,7 @@ def test_stream_batch_and_chunks_agree(model, quiet):
     _, b = quiet
     t = np.arange(0.0, 1100.0, DT)
     th, _ = _packoff_theta(model, t, 2, 950.0, 1.0e5, hold_s=10.0)
-    est = AdaptiveObserver(model).run(synthetic_series(model, t, Q0, th, seed=SEED))
+    est = AdaptiveObserver(model, SYNTHETIC).run(synthetic_series(model, t, Q0, th, seed=SEED))
     one = Detector(model, DetectorConfig(), b).run(est)
     det = Detector(model, DetectorConfig(), b)
     parts = [det.run(est.between(a, c)) for a, c in ((0, 5000), (5000, 9333), (9333, len(t)))]
@@ -227,7 +233,7 @@ def test_flow_step_is_not_an_alarm_and_incident_after_it_is(model):
             extra, _ = _packoff_theta(base, t, 2, start, 1.0e5, q=1100 * L_MIN, hold_s=150.0)
             th_run = th_run + (extra - 1.0)
         s = synthetic_series(base, t, q, th_run, seed=SEED + 7)
-        d = diagnose(s, fitted, baseline_interval_s=(100.0, 850.0))
+        d = diagnose(s, fitted, SYNTHETIC, baseline_interval_s=(100.0, 850.0))
         raised = [e for e in d.events if e.event == 'raised']
         assert len(raised) == expect, [(e.t_s, e.incident) for e in raised]
         if expect:
@@ -238,12 +244,14 @@ def test_flow_step_is_not_an_alarm_and_incident_after_it_is(model):
 def _iid_estimates(n, seed, q_m3_s=Q0, u_pct=50.0):
     """IID Gaussian estimates around θ = 1, Δq̂ = 0 (σ_θ = 0.01, σ_Δq = 1e-5 m³/s)."""
     rng = np.random.default_rng(seed)
-    v = np.zeros((n, 14))
+    labels = estimate_labels(4)
+    col = labels.index
+    v = np.zeros((n, len(labels)))
     v[:, :7] = 1.0 + 0.01 * rng.standard_normal((n, 7))
-    v[:, 7] = 1e-5 * rng.standard_normal(n)
-    v[:, 11] = q_m3_s
-    v[:, 12] = u_pct
-    return EstimateSeries(np.arange(n) * DT, v, estimate_labels(4))
+    v[:, col('delta_q_m3_s')] = 1e-5 * rng.standard_normal(n)
+    v[:, col('q_p_m3_s')] = q_m3_s
+    v[:, col('u_c_pct')] = u_pct
+    return EstimateSeries(np.arange(n) * DT, v, labels)
 
 
 def test_no_chattering_one_alarm_for_an_interrupted_packoff(model):
@@ -266,7 +274,7 @@ def test_hold_keeps_an_active_alarm_and_blocks_a_new_one(model):
     est = _iid_estimates(8000, SEED + 21)
     b = learn_baseline(est, 0.0, 200.0)
     t = est.t_s
-    q = est.values[:, 11]
+    q = est.column('q_p_m3_s')
     q[t >= 500] = 1100 * L_MIN                     # known step at 500 s
     shift = (t >= 300) & (t < 560)                 # incident active across the step
     est.values[shift, 1] += 0.05                   # θ̂_b: bit nozzle plugging
@@ -277,7 +285,7 @@ def test_hold_keeps_an_active_alarm_and_blocks_a_new_one(model):
     assert [e.event for e in run.events] == ['raised', 'cleared']
     # the same step without an incident: holding, nothing raised
     est2 = _iid_estimates(8000, SEED + 22)
-    est2.values[t >= 500, 11] = 1100 * L_MIN
+    est2.column('q_p_m3_s')[t >= 500] = 1100 * L_MIN
     est2.values[(t >= 500) & (t < 520), 0] += 0.2  # transient of θ̂_d during the step
     run2 = Detector(model, DetectorConfig(), b).run(est2)
     assert run2.events == [] and run2.holding[k[1]] and not run2.holding[k[2]]

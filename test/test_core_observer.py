@@ -24,7 +24,7 @@ def test_labels_fixed_order():
     """The order others code against."""
     assert estimate_labels(2) == ('theta_d', 'theta_b', 'theta_a', 'theta_a1', 'theta_a2',
                                   'delta_q_m3_s', 'p_p_hat_pa', 'p_c_hat_pa', 'q_b_hat_m3_s',
-                                  'q_p_m3_s', 'u_c_pct', 'sensors_out')
+                                  'q_p_m3_s', 'u_c_pct', 'q_bpp_m3_s', 'sensors_out')
 
 
 def test_converges_to_true_theta(model):
@@ -47,12 +47,18 @@ def test_converges_to_true_theta(model):
 
 
 def test_tracks_theta_with_time_constant(model):
-    """A step of θ_b is followed with the configured time constant (63 % after τ)."""
+    """A step of θ_b is followed with the configured time constant (63 % after τ).
+
+    The synthetic pressures step without the volume a real drillstring would
+    need to compress, so the local flows (``local_flow``) would read a storage
+    transient that is not there: the law is tested at q_b := q_p.
+    """
     t = np.arange(0.0, 200.0, 0.1)
     theta = np.ones((len(t), 7))
     theta[t >= 50.0, 1] = 1.2
     s = synthetic_series(model, t, 1000 * L_MIN, theta, noise_rel=0.0)
-    obs = AdaptiveObserver(model, ObserverConfig(theta_time_constant_s=20.0))  # τ = 20 s
+    obs = AdaptiveObserver(model, ObserverConfig(theta_time_constant_s=20.0,   # τ = 20 s
+                                                 local_flow=False))
     est = obs.run(s)
     k = np.searchsorted(t, 70.0)
     assert est.values[k, 1] == pytest.approx(1.0 + 0.2 * (1 - np.exp(-1)), abs=0.005)

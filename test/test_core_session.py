@@ -10,7 +10,7 @@ import numpy as np
 from packoff_monitor.core.baseline import Baseline, learn_baseline
 from packoff_monitor.core.detector import Detector, DetectorConfig
 from packoff_monitor.core.hydraulics import HydraulicsModel
-from packoff_monitor.core.observer import AdaptiveObserver
+from packoff_monitor.core.observer import AdaptiveObserver, ObserverConfig
 from packoff_monitor.core.session import DetectorSession, SessionSettings
 from packoff_monitor.core.synthetic import example_calibration, paper_well, synthetic_series
 import pytest
@@ -19,6 +19,12 @@ SEED = 4321
 L_MIN = 1.0e-3 / 60.0
 Q0 = 1000 * L_MIN
 START = 1.7e9            # the observer run's start time, s since the epoch
+
+#: The synthetic series satisfy eq. (1e-1h) at q_b = q_p at every sample: pressures
+#: that step without the volume a real well would need to compress. The observer's
+#: local flows (``local_flow``) read such steps as storage, so they are off here; the
+#: simulator's bags (test_core_bags) run the default observer.
+SYNTHETIC = ObserverConfig(local_flow=False)
 
 
 @pytest.fixture(scope='module')
@@ -40,7 +46,7 @@ def packoff(model):
     f = model.friction_pa(Q0)
     th[:, 4] += 2.0e5 * env / f[4]
     th[:, 2] += 2.0e5 * env / f[2]
-    return AdaptiveObserver(model).run(synthetic_series(model, t, Q0, th, seed=SEED))
+    return AdaptiveObserver(model, SYNTHETIC).run(synthetic_series(model, t, Q0, th, seed=SEED))
 
 
 @pytest.fixture(scope='module')

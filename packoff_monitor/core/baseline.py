@@ -39,7 +39,7 @@ class Baseline:
     weibull_d, weibull_i : tuple of float
         (α_0 shape, β_0 scale) of g under H0.
     h_d, h_i : float
-        Weibull thresholds, eq. (14) [-].
+        Weibull thresholds, eq. (14), at least the χ² ones [-].
     chi2_d, chi2_i : float
         ``chi2.isf(p_fa, r) / 2``, the IID threshold for comparison [-].
     p_fa : float
@@ -179,7 +179,8 @@ def _degraded_variants(xi, m, config, weights) -> dict:
             fit = fit_weibull(g)
             out[mask] = {'mu0_i': mu.tolist(), 's_i': s.tolist(),
                          'weibull_i': [float(fit.shape), float(fit.scale)],
-                         'h_i': float(fit.threshold(config.p_fa)),
+                         'h_i': max(float(fit.threshold(config.p_fa)),
+                                    chi2_threshold(config.p_fa, xr.shape[1])),
                          'window_sd_i': window_sd(xr, m).tolist()}
     return out
 
@@ -219,7 +220,10 @@ def learn_baseline(estimates: EstimateSeries, start_s: float, end_s: float,
     paper's Sec. 5.1); h = β_0 (-ln P_FA)^(1/α_0) (eq. 14). Because the
     estimates are filtered (not IID), g is far from χ²_r/2 under H0 and the
     Weibull thresholds are the ones used; the χ² values are kept for
-    comparison.
+    comparison. h is never below the χ² value (departure): a Weibull fit
+    whose tail falls faster than the χ² law's (h_D = 12 against 16.7 on a
+    3000 L/min water well of the random suite) promises a P_FA that IID
+    noise alone would not keep.
     """
     try:
         cols = EstimateColumns.from_labels(estimates.labels)
@@ -258,7 +262,8 @@ def baseline_from_values(vals, cols: EstimateColumns, config: DetectorConfig, st
     w_d, w_i = fit_weibull(g_d), fit_weibull(g_i)
     return Baseline(mu0_d=mu_d, s_d=s_d, mu0_i=mu_i, s_i=s_i,
                     weibull_d=(w_d.shape, w_d.scale), weibull_i=(w_i.shape, w_i.scale),
-                    h_d=w_d.threshold(config.p_fa), h_i=w_i.threshold(config.p_fa),
+                    h_d=max(w_d.threshold(config.p_fa), chi2_threshold(config.p_fa, xd.shape[1])),
+                    h_i=max(w_i.threshold(config.p_fa), chi2_threshold(config.p_fa, xi.shape[1])),
                     chi2_d=chi2_threshold(config.p_fa, xd.shape[1]),
                     chi2_i=chi2_threshold(config.p_fa, xi.shape[1]), p_fa=config.p_fa,
                     window_samples=m, start_s=start_s, end_s=end_s,

@@ -181,6 +181,9 @@ class Confirmation:
         if changing:
             self.run = 0            # a run that began with the move does not count
             self.top_run = 0
+            # The votes belong to the run (a new run starts them afresh); dropped with
+            # it, so that a sample skipped at rest (Detector.run) leaves what a step would.
+            self.counts, self.seg_counts = {}, {}
         if hold_end:
             self.run = 0
             self.top_run = 0
@@ -211,6 +214,7 @@ class Confirmation:
                     self.seg_counts[segment] = self.seg_counts.get(segment, 0) + 1
         elif not above:
             self.run = 0
+            self.counts, self.seg_counts = {}, {}
         act = self.active
         if act is None:
             if self.run >= self.confirm:

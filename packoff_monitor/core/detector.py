@@ -37,7 +37,7 @@ from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.core.isolation import Isolator, localize_many
 from packoff_monitor.core.observer import Estimate, EstimateSeries
 from packoff_monitor.core.outputs import DetectorOutput, DetectorRun, idle_output
-from packoff_monitor.core.reference import FlowReference
+from packoff_monitor.core.reference import FlowReference, marginal_g, Settling
 from packoff_monitor.core.segments import (inv_cov, location_statistics, segment_weights,
                                            SegmentTopology)
 from packoff_monitor.errors import DataError
@@ -104,15 +104,6 @@ class _Anchor:
 
 
 @dataclass(slots=True)
-class _Deviations:
-    """Recent shifts of the full windows, for ``rereference_after_change``."""
-
-    rows: np.ndarray            # the last ≤ L shifts [Θ_D, Θ_I], oldest first
-    count: int = 0              # shifts so far
-    pre_change: object = None   # the shift L samples before the change that began a hold
-
-
-@dataclass(slots=True)
 class _Learning:
     """Estimates collected since :meth:`Detector.start_learning`."""
 
@@ -153,11 +144,13 @@ class Detector:
     with ``magnitude_time_constant_s``. The paper writes q̂_b²; f_a(q) is the
     friction of eq. (2) that θ_a scales, so it is used (they differ by k_a1).
 
-    *Re-reference (``rereference_after_change``, off by default; not in the
-    paper).* At the end of a hold μ0 (never S or h) is moved so that the
-    deviation from μ0 equals the deviation just before the change: an
-    incident developing before the change stays visible. One that steps in
-    entirely inside the hold is absorbed (documented limitation).
+    *Re-reference after a change (``rereference``; not in the paper).* From
+    the start of a hold until ``rereference_settle_s`` after its end, μ0
+    (never S or h) follows the estimates by as much as the calibration could
+    be wrong for the flow move, no further
+    (:class:`~packoff_monitor.core.reference.Settling`): an operating point
+    the sweep did not predict is absorbed, an incident larger than that
+    uncertainty stays visible by the rest.
 
     *Sensors out of use.* With annulus sensors out the observer merges their
     segments (:mod:`packoff_monitor.core.segments`); g_I is computed on the
@@ -206,7 +199,8 @@ class Detector:
         self._ref_state = self._reference.new_state()
         self._glrt_d = MovingGlrt(inv_cov(b.s_d), b.window_samples, b.mu0_d)
         self._glrt_i = MovingGlrt(self._location.s_inv, b.window_samples, b.mu0_i)
-        self._dev = _Deviations(np.zeros((0, 4 + len(b.mu0_i))))
+        self._settling = Settling(self.model, cfg, b)
+        self._settle_state = self._settling.new_state()
 
     def _apply_sensors_out(self, sensors_out: int, t_s: float) -> None:
         """Monitor with the annulus sensors in ``sensors_out`` out of use, from ``t_s`` on.
@@ -348,38 +342,12 @@ class Detector:
         return int(localize_many(np.asarray(delta_i, dtype=float)[None], self._location.s_inv,
                                  self._topology.deepest)[0])
 
-    def _pieces(self, holds: Holds, n: int) -> list:
-        """Index ranges processed with one μ0 offset: a hold's end is a piece of its own."""
-        if not self.config.rereference_after_change:
+    def _pieces(self, settling, n: int) -> list:
+        """Index ranges processed with one μ0 offset: settling ends start a piece."""
+        if settling is None:
             return [(0, n)]
-        ends = np.flatnonzero(holds.hold_end).tolist()
-        cuts = sorted({0, n} | set(ends) | {e + 1 for e in ends if e + 1 < n})
+        cuts = sorted({0, n} | set(Settling.cuts(settling, self._settle_state)))
         return list(zip(cuts[:-1], cuts[1:]))
-
-    def _rereference(self, a, z, holds, full, delta_d, delta_i, mu_d, mu_i):
-        """Re-reference μ0 at a hold's end and keep the recent shifts (see the class Notes)."""
-        dev = self._dev
-        lb = self._hold_rule.lookback_samples
-        if holds.hold_end[a]:
-            if full[0]:
-                pre = dev.pre_change if dev.pre_change is not None else np.zeros(
-                    dev.rows.shape[1])
-                shift_d, shift_i = delta_d[0] - pre[:4], delta_i[0] - pre[4:]
-                self._ref_state.offset_d += shift_d
-                self._ref_state.offset_i += shift_i
-                mu_d, mu_i = mu_d + shift_d, mu_i + shift_i
-                delta_d, delta_i = delta_d - shift_d, delta_i - shift_i
-            dev.pre_change = None
-        new = np.hstack([delta_d, delta_i])[full]
-        rows = np.vstack([dev.rows, new])
-        kept = len(dev.rows)
-        for c in np.flatnonzero(holds.changing[a:z] & ~holds.prev_holding[a:z]).tolist():
-            before = int(np.count_nonzero(full[:c]))
-            if dev.count + before >= lb:
-                dev.pre_change = rows[kept + before - lb].copy()
-        dev.rows = rows[-lb:]
-        dev.count += len(new)
-        return delta_d, delta_i, mu_d, mu_i
 
     def features(self, t_s, values) -> Features:
         """Per-sample features of n good samples; advances the carried state.
@@ -404,22 +372,45 @@ class Detector:
         q_p = values[:, cols.q_p]
         u_c = values[:, cols.u_c]
         u_c = np.where(np.isfinite(u_c), u_c, 0.0)
-        holds = self._hold_rule.apply(t_s, q_p, u_c, self._holds)
+        q_bpp = values[:, cols.q_bpp]
+        q_bpp = np.where(np.isfinite(q_bpp), q_bpp, 0.0)
+        holds = self._hold_rule.apply(t_s, q_p, u_c, self._holds, q_bpp)
         gl_d, gl_i = self._glrt_d, self._glrt_i
         m = gl_d.window
+        settle, st = self._settling, self._settle_state
+        settling = settle.settling(t_s, holds, st) if settle.enabled else None
+        rs = self._ref_state
         parts = []
-        for a, z in self._pieces(holds, n):
-            mu_d, mu_i = self._reference.mu(q_p[a:z], self._ref_state, self._location)
+        for a, z in self._pieces(settling, n):
+            if settle.enabled and st.active and not settling[a]:
+                settle.keep(st, rs)
+            mu_d, mu_i, levels = self._reference.mu(q_p[a:z], self._ref_state,
+                                                    self._location)
             sums_d, counts_d = gl_d.push_many(x_d[a:z])
             sums_i, counts_i = gl_i.push_many(x_i[a:z])
             full = counts_d >= m
             delta_d = sums_d / counts_d[:, None] + gl_d.ref - mu_d
             delta_i = sums_i / counts_i[:, None] + gl_i.ref - mu_i
-            if cfg.rereference_after_change:
-                delta_d, delta_i, mu_d, mu_i = self._rereference(
-                    a, z, holds, full, delta_d, delta_i, mu_d, mu_i)
+            beyond = None
+            if settle.enabled:
+                adj, beyond = settle.adjust(settling[a:z], full, np.hstack([delta_d, delta_i]),
+                                            np.concatenate([rs.offset_d, rs.offset_i]),
+                                            np.asarray(levels), st)
+                if adj.any():
+                    mu_d = mu_d + adj[:, :4]
+                    mu_i = mu_i + adj[:, 4:]
+                    delta_d = delta_d - adj[:, :4]
+                    delta_i = delta_i - adj[:, 4:]
             g_d = np.where(full, g_many(sums_d, m, gl_d.ref, mu_d, gl_d.s_inv), 0.0)
             g_i = np.where(counts_i >= m, g_many(sums_i, m, gl_i.ref, mu_i, gl_i.s_inv), 0.0)
+            if beyond is not None:
+                # Settling: the components within their bound are unknown (Settling).
+                part = settling[a:z] & full
+                if part.any():
+                    j = np.flatnonzero(part)
+                    g_d[j] = marginal_g(delta_d[j], beyond[j, :4], gl_d.s_inv, m)
+                    g_i[j] = np.where(counts_i[j] >= m, marginal_g(
+                        delta_i[j], beyond[j, 4:], gl_i.s_inv, m), 0.0)
             mu_a = mu_d[..., 2]
             parts.append((g_d, g_i, full, delta_d, delta_i,
                           np.full(z - a, mu_a) if np.ndim(mu_a) == 0 else mu_a))

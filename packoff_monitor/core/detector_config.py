@@ -75,6 +75,10 @@ class DetectorConfig:
         A known operational change: the 1 s mean pump flow moved by more
         than this within ``change_lookback_s``, m³/s (5 L/min; the 1 s mean
         of q_p has ~0.3 L/min of noise at 0.1 %).
+    flow_change_fraction : float
+        ... or by this fraction of the flow, if more [-] (a flow meter's noise
+        is relative: at 3000 L/min the 1 s means of a 0.1 % meter differ by
+        1.6 L/min (1 σ) 10 s apart, and 5 L/min would hold on noise).
     choke_change_pct : float
         ... or the choke opening moved by more than this, %.
     settle_s : float
@@ -82,9 +86,16 @@ class DetectorConfig:
     flow_correction : bool
         Move μ0 of the friction parameters with the pump flow by the
         calibration's predicted drift (:meth:`HydraulicsModel.expected_theta`).
-    rereference_after_change : bool
-        At the end of a hold, re-reference μ0 (not S, not h) so that the
-        deviation from μ0 is what it was before the change.
+    rereference : str
+        After a known change, μ0 (not S, not h) follows the estimates:
+        ``'calibrated'``, by as much as the calibration could be wrong at the
+        flow (:class:`~packoff_monitor.core.reference.Settling`); ``'none'``,
+        never (the paper).
+    rereference_settle_s : float
+        μ0 follows from the start of a hold until this long after its end, s
+        (the mud column of a deep well settles over minutes).
+    rereference_spread : float
+        The bound is this many times the calibration's spread [-].
     significance_sigma : float
         A component of the mean shift counts as changed when it exceeds this
         many fault-free standard deviations (plausibility of an incident).
@@ -121,10 +132,13 @@ class DetectorConfig:
     detect_on_location: bool = True
     change_lookback_s: float = 10.0
     flow_change_m3_s: float = 1.0e-3 * 5.0 / 60.0
+    flow_change_fraction: float = 0.005
     choke_change_pct: float = 2.0
     settle_s: float = 90.0
     flow_correction: bool = True
-    rereference_after_change: bool = False
+    rereference: str = 'calibrated'
+    rereference_settle_s: float = 300.0
+    rereference_spread: float = 2.0
     significance_sigma: float = 3.0
     magnitude_time_constant_s: float = 10.0
     anchor_after_s: float = 30.0
@@ -146,9 +160,9 @@ class EstimateColumns:
         Columns of Θ_D (:data:`THETA_D_LABELS`).
     theta_i : ndarray of int, shape (N_a,)
         Columns of Θ_I (``theta_a1..theta_aN``).
-    q_p, u_c, sensors_out : int
-        Columns of the pump flow (m³/s), the choke opening (%) and the mask
-        of annulus sensors out of use.
+    q_p, u_c, q_bpp, sensors_out : int
+        Columns of the pump flow (m³/s), the choke opening (%), the
+        back-pressure pump flow (m³/s) and the mask of annulus sensors out of use.
     """
 
     labels: tuple
@@ -156,6 +170,7 @@ class EstimateColumns:
     theta_i: np.ndarray
     q_p: int
     u_c: int
+    q_bpp: int
     sensors_out: int
 
     @classmethod
@@ -167,6 +182,7 @@ class EstimateColumns:
                    theta_i=np.array([labels.index(f'theta_a{i + 1}')
                                      for i in range(n_annulus)]),
                    q_p=labels.index('q_p_m3_s'), u_c=labels.index('u_c_pct'),
+                   q_bpp=labels.index('q_bpp_m3_s'),
                    sensors_out=labels.index('sensors_out'))
 
     @classmethod

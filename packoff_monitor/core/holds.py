@@ -2,10 +2,21 @@
 
 θ̂ moves with the flow even without an incident: eq. (2) is only a fit of a
 Reynolds-dependent friction, and the q_b = q_p assumption and the observer
-lag make every pump or choke move a transient. When the 1 s mean of q_p or
-u_c moved by more than ``flow_change_m3_s`` / ``choke_change_pct`` within
-``change_lookback_s``, confirmation is held until ``settle_s`` after the
-inputs stop moving (departure from the paper, which has no such rule).
+lag make every pump or choke move a transient. Confirmation is held until
+``settle_s`` after the inputs stop moving (departure from the paper, which
+has no such rule). The inputs count as moving when the 1 s mean of q_p or
+u_c, or of the back-pressure pump flow q_bpp (switched on or off before and
+after a connection on an MPD rig, or to hold the back-pressure),
+
+* moved by more than ``flow_change_m3_s`` (or ``flow_change_fraction`` of the
+  flow, if more) / ``choke_change_pct`` within
+  ``change_lookback_s`` (a step or a fast ramp), or
+* is further than that from the level where the rule last saw it move (the
+  *reference*, set at every such sample): a move counts by how far it went,
+  not by how fast, so a choke opened 4 % over a minute, or a controller
+  walking the choke in small steps, holds as a step of the same size does.
+  Small motion around a level (a controller holding a set point) never
+  reaches the limit and holds nothing.
 
 :class:`HoldRule` is the one implementation: :meth:`HoldRule.apply` takes n
 samples and the carried :class:`HoldState` (like ``scipy.signal.lfilter``
@@ -26,13 +37,13 @@ class HoldState:
 
     Attributes
     ----------
-    raw : ndarray, shape (k, 2)
-        The last k = 1 s of (q_p m³/s, u_c %), oldest first.
-    raw_sum : ndarray, shape (2,)
+    raw : ndarray, shape (k, 3)
+        The last k = 1 s of (q_p m³/s, u_c %, q_bpp m³/s), oldest first.
+    raw_sum : ndarray, shape (3,)
         Their running sum.
     n_raw : int
         Samples in ``raw`` so far (≤ k).
-    means : ndarray, shape (L, 2)
+    means : ndarray, shape (L, 3)
         The last L = ``change_lookback_s`` of 1 s means, oldest first.
     n_means : int
         Means in ``means`` so far (≤ L).
@@ -40,6 +51,8 @@ class HoldState:
         Confirmation is held before this time, s.
     holding : bool
         Whether the last sample was held.
+    reference : ndarray, shape (3,)
+        Where the inputs last moved (1 s means; NaN before the first sample).
     """
 
     raw: np.ndarray
@@ -49,6 +62,7 @@ class HoldState:
     n_means: int
     hold_until_s: float = -math.inf
     holding: bool = False
+    reference: np.ndarray = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,7 +72,7 @@ class Holds:
     Attributes
     ----------
     changing : ndarray of bool, shape (n,)
-        The inputs moved more than the rule's limits (a hold (re)starts).
+        The inputs moved more than the rule's limits, fast or far (a hold (re)starts).
     holding : ndarray of bool, shape (n,)
         Confirmation is held.
     hold_end : ndarray of bool, shape (n,)
@@ -87,15 +101,53 @@ class HoldRule:
         dt = 1.0 / config.sample_rate_hz
         self.mean_samples = max(1, int(round(1.0 / dt)))
         self.lookback_samples = max(1, int(round(config.change_lookback_s / dt)))
-        self.limits = np.array([config.flow_change_m3_s, config.choke_change_pct], dtype=float)
+        self.limits = np.array([config.flow_change_m3_s, config.choke_change_pct,
+                                config.flow_change_m3_s], dtype=float)
+        # The flow limits grow with the flow: the noise of a flow meter is relative.
+        self.relative = np.array([config.flow_change_fraction, 0.0,
+                                  config.flow_change_fraction], dtype=float)
         self.settle_s = float(config.settle_s)
 
     def new_state(self) -> HoldState:
         """State before the first sample."""
-        return HoldState(np.zeros((self.mean_samples, 2)), np.zeros(2), 0,
-                         np.zeros((self.lookback_samples, 2)), 0)
+        return HoldState(np.zeros((self.mean_samples, 3)), np.zeros(3), 0,
+                         np.zeros((self.lookback_samples, 3)), 0,
+                         reference=np.full(3, math.nan))
 
-    def apply(self, t_s, q_p_m3_s, u_c_pct, state: HoldState) -> Holds:
+    def _far(self, now: np.ndarray, state: HoldState, lim: np.ndarray) -> np.ndarray:
+        """Find the samples whose 1 s means are further than the limits from the reference.
+
+        The reference moves to each such sample's means (a recursion, run
+        from one such sample to the next: a search per move, not a loop
+        over samples). Advances ``state.reference``.
+        """
+        n = len(now)
+        far = np.zeros(n, dtype=bool)
+        ref = state.reference
+        i = 0
+        if n and not np.isfinite(ref).all():
+            ref = now[0].copy()
+            i = 1
+        while i < n:
+            # Look a little ahead first: during a ramp the next move is close.
+            step = 16
+            hit = -1
+            while i < n:
+                z = min(n, i + step)
+                out = (np.abs(now[i:z] - ref) > lim[i:z]).any(axis=1)
+                if out.any():
+                    hit = i + int(out.argmax())
+                    break
+                i, step = z, step * 4
+            if hit < 0:
+                break
+            far[hit] = True
+            ref = now[hit].copy()
+            i = hit + 1
+        state.reference = ref
+        return far
+
+    def apply(self, t_s, q_p_m3_s, u_c_pct, state: HoldState, q_bpp_m3_s=0.0) -> Holds:
         """Return the holds of n samples; advance ``state`` as n calls with one sample each would.
 
         Parameters
@@ -104,11 +156,14 @@ class HoldRule:
             Times (s), pump flow (m³/s) and choke opening (%, finite).
         state : HoldState
             Carried state, updated in place.
+        q_bpp_m3_s : ndarray, shape (n,), or float
+            Back-pressure pump flow (m³/s, finite; 0 on a rig without one).
         """
         n = len(q_p_m3_s)
-        x = np.empty((n, 2))
+        x = np.empty((n, 3))
         x[:, 0] = q_p_m3_s
         x[:, 1] = u_c_pct
+        x[:, 2] = q_bpp_m3_s
         k, lb = self.mean_samples, self.lookback_samples
         # 1 s running means: the same additions, in the same order, for any n (the
         # branches depend on the carried state only, never on n).
@@ -129,12 +184,27 @@ class HoldRule:
             moved[:] = 0.0
         elif state.n_means < lb:
             moved[:lb - state.n_means] = 0.0
+        # The distance rule compares a 10 s mean (ten 1 s means a second apart, summed
+        # in a fixed order: the same floats for any n) with the reference: the noise
+        # of a 1 s mean would walk a reference reset at every trigger (at 3000 L/min
+        # and 0.1 % noise it is 1 L/min, a fifth of the limit). Until the means
+        # reach that far back, there is no distance test.
+        terms = max(1, min(10, lb // k))
+        js = lb + np.arange(n)
+        avg = mext[js].copy()
+        for i in range(1, terms):
+            avg += mext[js - i * k]
+        avg /= terms
+        ready = max(0, min(n, (terms - 1) * k - state.n_means))
+        far = np.zeros(n, dtype=bool)
+        lim = np.maximum(self.limits, self.relative * np.abs(now))
+        far[ready:] = self._far(avg[ready:], state, lim[ready:])
         state.raw = ext[-k:]
         state.raw_sum = sums[-1]
         state.n_raw = min(state.n_raw + n, k)
         state.means = mext[-lb:]
         state.n_means = min(state.n_means + n, lb)
-        changing = (moved > self.limits).any(axis=1)
+        changing = (moved > lim).any(axis=1) | far
         t = np.asarray(t_s, dtype=float)
         if changing.any():
             last = np.maximum.accumulate(np.where(changing, np.arange(n), -1))
@@ -149,7 +219,7 @@ class HoldRule:
         return Holds(changing, holding, prev & ~holding, prev)
 
 
-def known_change_hold(t_s, q_p_m3_s, u_c_pct, config) -> np.ndarray:
+def known_change_hold(t_s, q_p_m3_s, u_c_pct, config, q_bpp_m3_s=None) -> np.ndarray:
     """Return where the detector's hold rule holds confirmation on a whole series.
 
     Parameters
@@ -157,6 +227,8 @@ def known_change_hold(t_s, q_p_m3_s, u_c_pct, config) -> np.ndarray:
     t_s, q_p_m3_s, u_c_pct : ndarray, shape (n,)
         Times (s) at ``config.sample_rate_hz``, pump flow (m³/s) and choke
         opening (%); NaN counts as 0, as in the detector.
+    q_bpp_m3_s : ndarray, shape (n,), or None
+        Back-pressure pump flow (m³/s; None or NaN: 0).
     config : DetectorConfig
         The detector's tuning (its sample rate may be that of the series,
         e.g. 1 Hz for 1 s means).
@@ -170,4 +242,5 @@ def known_change_hold(t_s, q_p_m3_s, u_c_pct, config) -> np.ndarray:
     u = np.nan_to_num(np.asarray(u_c_pct, dtype=float))
     if len(q) == 0:
         return np.zeros(0, dtype=bool)
-    return rule.apply(t_s, q, u, rule.new_state()).holding
+    b = 0.0 if q_bpp_m3_s is None else np.nan_to_num(np.asarray(q_bpp_m3_s, dtype=float))
+    return rule.apply(t_s, q, u, rule.new_state(), b).holding

@@ -108,6 +108,12 @@ class Calibration:
         Eq. (2) is only a fit: this is the part of the real friction it
         misses, used to predict how θ̂ drifts with flow (see
         :meth:`HydraulicsModel.expected_theta`).
+    flow_difference_m3_s : tuple of float, shape (L,) or ()
+        Mean q_c - q_bpp - q_p at each flow level, m³/s: the flow difference a
+        fault-free well shows at that rate (flow meters' rate-dependent
+        offsets; the mud expanding from the pump's pressure to the choke's,
+        which a volume balance reads as a gain). Empty in calibrations
+        written before it was recorded (taken as 0).
     well_name : str
         The well the sweep was run on.
     compressible_hydrostatics : bool
@@ -127,6 +133,7 @@ class Calibration:
     residual_rms_pa: dict = field(default_factory=dict)
     flow_levels_m3_s: tuple = ()
     residual_pa: dict = field(default_factory=dict)
+    flow_difference_m3_s: tuple = ()
     well_name: str = ''
     compressible_hydrostatics: bool = True
     well_fingerprint: str = ''
@@ -205,6 +212,7 @@ class Calibration:
                 'residual_rms_pa': {k: float(v) for k, v in self.residual_rms_pa.items()},
                 'flow_levels_m3_s': [float(v) for v in self.flow_levels_m3_s],
                 'residual_pa': {k: [float(x) for x in v] for k, v in self.residual_pa.items()},
+                'flow_difference_m3_s': [float(v) for v in self.flow_difference_m3_s],
             },
         }
 
@@ -265,6 +273,7 @@ class Calibration:
             levels = tuple(float(yaml_float(v)) for v in fit.get('flow_levels_m3_s') or [])
             resid = {k: tuple(float(yaml_float(x)) for x in v)
                      for k, v in (fit.get('residual_pa') or {}).items()}
+            dq = tuple(float(yaml_float(v)) for v in fit.get('flow_difference_m3_s') or [])
         except (TypeError, ValueError, AttributeError):
             raise CalibrationError(f'{source}: key fit holds a value that is not a '
                                    'number') from None
@@ -272,6 +281,9 @@ class Calibration:
             if len(v) != len(levels):
                 raise CalibrationError(f'{source}: key fit.residual_pa.{k} must have one '
                                        'value per fit.flow_levels_m3_s')
+        if dq and (len(dq) != len(levels) or not all(math.isfinite(v) for v in dq)):
+            raise CalibrationError(f'{source}: key fit.flow_difference_m3_s must have one '
+                                   'finite value per fit.flow_levels_m3_s')
         name = raw.get('well_name', '')
         fingerprint = raw.get('well_fingerprint', '')
         geometry = raw.get('well_geometry', {})
@@ -284,7 +296,7 @@ class Calibration:
                     for k, v in geometry.items()}
         return cls(k1_pa=k1, k2_pa_s2_m6=k2, choke=ChokeCharacteristic(u, g), r_squared=r2,
                    residual_rms_pa=rms, flow_levels_m3_s=levels, residual_pa=resid,
-                   well_name=name,
+                   flow_difference_m3_s=dq, well_name=name,
                    compressible_hydrostatics=bool(raw.get('compressible_hydrostatics', True)),
                    well_fingerprint=fingerprint, well_geometry=geometry)
 
@@ -363,6 +375,12 @@ class HydraulicsModel:
         self._levels = levels
         self._resid = np.array([calibration.residual_pa.get(t, np.zeros(len(levels)))
                                 for t in self.terms]).reshape(len(self.terms), len(levels))
+        dq = np.asarray(calibration.flow_difference_m3_s, dtype=float)
+        self._dq = dq if len(dq) == len(levels) else np.zeros(len(levels))
+        at_levels = np.column_stack([[self.expected_theta(q) for q in levels]
+                                     if len(levels) else np.zeros((0, len(self.terms))),
+                                     self._dq]).reshape(len(levels), len(self.terms) + 1)
+        self._spread = _leave_one_out(levels, at_levels)
 
     def _regressand_map(self):
         """Write y = A @ row + c (eq. 1e-1h; compressible heads are linear in p too)."""
@@ -478,6 +496,48 @@ class HydraulicsModel:
         r = np.array([np.interp(flow_m3_s, self._levels, row) for row in self._resid])
         with np.errstate(divide='ignore', invalid='ignore'):
             out = 1.0 + np.where(np.abs(f) > 0, r / f, 0.0)
+        return out
+
+    def expected_delta_q(self, flow_m3_s) -> float:
+        """Δq̂ the observer shows at steady flow q without any incident, m³/s.
+
+        The sweep's fault-free flow difference (:attr:`Calibration.flow_difference_m3_s`)
+        interpolated linearly between its levels, held outside them; 0 without one.
+        """
+        if len(self._levels) == 0:
+            return 0.0
+        return float(np.interp(flow_m3_s, self._levels, self._dq))
+
+    @property
+    def flow_range_m3_s(self) -> tuple:
+        """Lowest and highest flow level of the calibration sweep, m³/s ((nan, nan): none)."""
+        if len(self._levels) == 0:
+            return (math.nan, math.nan)
+        return (float(self._levels[0]), float(self._levels[-1]))
+
+    def calibration_spread(self, flow_m3_s) -> np.ndarray:
+        """How far the calibrated flow dependence may be off at steady flow q.
+
+        Returns
+        -------
+        ndarray, shape (n_terms + 1,)
+            Per θ term [-], then Δq̂ (m³/s): the leave-one-level-out error of
+            :meth:`expected_theta` / :meth:`expected_delta_q` (each sweep level
+            predicted from its neighbours: interpolated inside, held at the
+            ends), interpolated between the levels; beyond the sweep it grows
+            by the end level's error per level spacing further out (what
+            holding the end level would miss). Zeros without a sweep.
+        """
+        lv = self._levels
+        n = len(self.terms) + 1
+        if len(lv) < 2:
+            return np.zeros(n)
+        q = float(flow_m3_s)
+        out = np.array([np.interp(q, lv, col) for col in self._spread.T])
+        if q > lv[-1]:
+            out = self._spread[-1] * (1.0 + (q - lv[-1]) / (lv[-1] - lv[-2]))
+        elif q < lv[0]:
+            out = self._spread[0] * (1.0 + (lv[0] - q) / (lv[1] - lv[0]))
         return out
 
 
@@ -612,7 +672,8 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
             if len(block) == 0:
                 continue
         rows_q.append(float(block[:, _COL['pump_flow_m3_s']].mean()))
-        rows_y.append(model.measured_friction_pa(block).mean(axis=0))
+        rows_y.append(np.append(model.measured_friction_pa(block).mean(axis=0),
+                                _flow_difference(block)))
         rows.append(block)
     # Merge levels at the same flow (a sweep up and down visits each twice).
     order = np.argsort(rows_q)
@@ -630,6 +691,7 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
                                ' s)')
     q = np.array([np.mean(v) for v in q_l])
     y = np.array([np.mean(v, axis=0) for v in y_l])
+    y, dq = y[:, :-1], y[:, -1]
     a_mat = np.column_stack([q * q, np.ones_like(q)])
     coef, *_ = np.linalg.lstsq(a_mat, y, rcond=None)
     fit = a_mat @ coef
@@ -660,7 +722,36 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
         residual_rms_pa={t: float(rms[j]) for j, t in enumerate(model_terms)},
         flow_levels_m3_s=tuple(float(v) for v in q),
         residual_pa={t: tuple(float(v) for v in resid[:, j]) for j, t in enumerate(model_terms)},
-        well_name=well.name, compressible_hydrostatics=compressible)
+        flow_difference_m3_s=tuple(float(v) for v in dq), well_name=well.name,
+        compressible_hydrostatics=compressible)
+
+
+def _flow_difference(block) -> float:
+    """Mean q_c - q_bpp - q_p of a steady level's rows, m³/s (0 without a choke flow meter)."""
+    q_c = block[:, _COL['choke_flow_m3_s']]
+    if not np.isfinite(q_c).any():
+        return 0.0
+    q_b = np.nan_to_num(block[:, _COL['backpressure_pump_flow_m3_s']])
+    d = q_c - q_b - block[:, _COL['pump_flow_m3_s']]
+    return float(np.nanmean(d))
+
+
+def _leave_one_out(levels, values) -> np.ndarray:
+    """Error of predicting each level's values from its neighbours, shape of ``values``.
+
+    Inside: linear interpolation between the two neighbours; at the ends:
+    the neighbour's value held (what ``np.interp`` does beyond the sweep).
+    """
+    n = len(levels)
+    err = np.zeros_like(values)
+    if n < 2:
+        return err
+    err[0] = np.abs(values[0] - values[1])
+    err[-1] = np.abs(values[-1] - values[-2])
+    for k in range(1, n - 1):
+        w = (levels[k] - levels[k - 1]) / (levels[k + 1] - levels[k - 1])
+        err[k] = np.abs(values[k] - (values[k - 1] + w * (values[k + 1] - values[k - 1])))
+    return err
 
 
 def sample_matrix(sample: RigSample) -> np.ndarray:

@@ -33,14 +33,14 @@ def estimate_labels(n_annulus: int) -> tuple:
 
     ``theta_d, theta_b, theta_a, theta_a1..theta_aN`` [-], ``delta_q_m3_s``,
     ``p_p_hat_pa``, ``p_c_hat_pa``, ``q_b_hat_m3_s``, then the inputs
-    ``q_p_m3_s`` and ``u_c_pct`` (%), and ``sensors_out``: the annulus sensors
+    ``q_p_m3_s``, ``u_c_pct`` (%) and ``q_bpp_m3_s``, and ``sensors_out``: the annulus sensors
     out of use (bit ``i - 1`` for sensor ``i``, :mod:`packoff_monitor.core.screen`),
     whose segments the estimate merges.
     """
     return (('theta_d', 'theta_b', 'theta_a')
             + tuple(f'theta_a{i + 1}' for i in range(n_annulus))
             + ('delta_q_m3_s', 'p_p_hat_pa', 'p_c_hat_pa', 'q_b_hat_m3_s', 'q_p_m3_s',
-               'u_c_pct', 'sensors_out'))
+               'u_c_pct', 'q_bpp_m3_s', 'sensors_out'))
 
 
 @dataclass(frozen=True)
@@ -74,6 +74,14 @@ class ObserverConfig:
         Compressibility term of Δq̂: ``'well'`` (drillstring and annulus,
         from all pressure sensors) or ``'choke'`` (annulus from p_c only, as
         eq. 1b).
+    local_flow : bool
+        Evaluate each friction term at the flow through its own part of the
+        path: the pump flow less what the mud stores between the pump and
+        there (from the pressures, low-passed with ``flow_time_constant_s``),
+        instead of q_b := q_p everywhere (the paper). Equal to q_p at steady
+        flow; during a choke or pump move the upper annulus carries less (or
+        more) than the pump delivers for tens of seconds, which q_p read as a
+        change of friction.
     """
 
     sample_rate_hz: float = 10.0
@@ -86,6 +94,7 @@ class ObserverConfig:
     warmup_s: float = 60.0
     momentum_gain_1_s: float = 0.0
     storage: str = 'well'
+    local_flow: bool = True
 
 
 @dataclass(frozen=True)
@@ -160,6 +169,10 @@ class ObserverState:
         Low-passed stored volume Σ (V/β) p̄, m³ (up to a constant).
     delta_q_m3_s : float
         Last Δq̂, m³/s.
+    path_storage_lp_m3 : ndarray or None
+        Low-passed volume stored in the drillstring and in each annulus
+        segment, (V/β) p̄, shape (1 + N_a,), m³ (``local_flow``; None before
+        the first good sample).
     sensors_out : int
         Annulus sensors out of use (:meth:`AdaptiveObserver.set_sensors_out`).
     """
@@ -171,6 +184,7 @@ class ObserverState:
     storage_lp_m3: float = math.nan
     delta_q_m3_s: float = 0.0
     sensors_out: int = 0
+    path_storage_lp_m3: object = None
 
 
 @dataclass(frozen=True)
@@ -253,7 +267,8 @@ class AdaptiveObserver:
         self._n_terms = n_terms
         # (estimate column, sample column) of the inputs the estimate repeats.
         self._inputs = ((lab['q_p_m3_s'], self._col['pump_flow_m3_s']),
-                        (lab['u_c_pct'], self._col['choke_opening_pct']))
+                        (lab['u_c_pct'], self._col['choke_opening_pct']),
+                        (lab['q_bpp_m3_s'], self._col['backpressure_pump_flow_m3_s']))
         # Columns of θ̂, Δq̂, x̂ in the estimate: what a bad sample holds.
         self._held_cols = np.array([lab[name] for name in self.labels[:n_terms]]
                                    + [lab['delta_q_m3_s'], lab['p_p_hat_pa'],
@@ -284,6 +299,28 @@ class AdaptiveObserver:
             w[along[i]] += 0.5 * self._ca * frac
             w[along[i + 1]] += 0.5 * self._ca * frac
         self._w_store = w
+        # Stored volume of each part of the path, (V/β) p̄: the drillstring, then
+        # annulus segment i between sensor i and the next one up (or the choke).
+        parts = np.zeros((1 + n_a, self._width))
+        parts[0, self._col['pump_pressure_pa']] = 0.5 * self._cd
+        parts[0, self._col['drillstring_pressure_pa']] = 0.5 * self._cd
+        for i in range(n_a):
+            frac = (self._depths[i] - self._depths[i + 1]) / model.well.vertical_depth_m
+            parts[1 + i, along[i]] += 0.5 * self._ca * frac
+            parts[1 + i, along[i + 1]] += 0.5 * self._ca * frac
+        self._w_parts = parts
+        # Flow through each friction term as the pump flow less the storage rate of
+        # the parts upstream of it: term d at mid-drillstring, b at the bit, a at
+        # mid-annulus, a_i at mid-segment i (segment 1 deepest), shape (n_terms, 1 + N_a).
+        up = np.zeros((self._n_terms, 1 + n_a))
+        up[0, 0] = 0.5
+        up[1, 0] = 1.0
+        up[2, 0], up[2, 1:] = 1.0, 0.5
+        for i in range(n_a):
+            up[3 + i, 0] = 1.0
+            up[3 + i, 1:1 + i] = 1.0
+            up[3 + i, 1 + i] = 0.5
+        self._upstream = up
         self._lin, self._lin_offset = self._linear_rows()
         self._layouts = {}
         self.reset()
@@ -304,7 +341,10 @@ class AdaptiveObserver:
         obs = cls(model, config)
         obs._state = replace(state, theta=np.array(state.theta, dtype=float),
                              x_hat=np.array(state.x_hat, dtype=float),
-                             sensors_out=int(state.sensors_out))
+                             sensors_out=int(state.sensors_out),
+                             path_storage_lp_m3=(None if state.path_storage_lp_m3 is None
+                                                 else np.array(state.path_storage_lp_m3,
+                                                               dtype=float)))
         return obs
 
     @property
@@ -442,8 +482,27 @@ class AdaptiveObserver:
         # stored volume Σ (V/β) p̄, the measured parts u_p, u_c, u_q of eq. (3a), and
         # p_p, p_c, q_p (where x̂ restarts).
         lin = np.matmul(self._lin, clean[:, :, None])[:, :, 0] + self._lin_offset
-        # Friction at q_b := q_p (the paper's assumption: bit flow is not measured).
-        f = (q_p * q_p)[:, None] * model.k2_pa_s2_m6
+        if self.config.local_flow:
+            # Departure (``local_flow``): friction at the flow through each term, the
+            # pump flow less d/dt LP((V/β) p̄) of the parts upstream of it (the bit flow
+            # is not measured; q_b := q_p of the paper holds only at steady flow).
+            stored = lin[:, nt + 8:]
+            lp0 = state.path_storage_lp_m3
+            if lp0 is None:
+                lp0 = stored[0]
+            a_lp = self._a_lp
+            lp = first_order(np.full_like(stored, 1.0 - a_lp), a_lp * stored,
+                             np.asarray(lp0, dtype=float))
+            rate = np.diff(np.vstack([np.asarray(lp0, dtype=float)[None], lp]), axis=0)
+            rate /= self._dt
+            q_loc = q_p[:, None] - np.matmul(self._upstream, rate[:, :, None])[:, :, 0]
+            f = q_loc * q_loc * model.k2_pa_s2_m6
+            path_lp = lp[-1].copy()
+            lin = lin[:, :nt + 8]
+        else:
+            # Friction at q_b := q_p (the paper's assumption: bit flow is not measured).
+            f = (q_p * q_p)[:, None] * model.k2_pa_s2_m6
+            path_lp = None
         f += model.k1_pa
         # Parameter law (eq. 3b-3c), departure: each friction term is a scalar linear
         # regression y_j = θ_j f_j(q_b) (eq. 1e-1h), and the output-error law
@@ -480,7 +539,7 @@ class AdaptiveObserver:
             theta[:, :3] += (cfg.momentum_gain_1_s * self._dt * (f[:, :3] / self._f_nom[:3])
                              * imbalance_pa[:, None] / float(np.sum(self._f_nom[:3])))
         after = ObserverState(theta[-1].copy(), x_hat, state.n_good + len(g), flow_lp,
-                              storage_lp, float(xdq[-1, 0]), state.sensors_out)
+                              storage_lp, float(xdq[-1, 0]), state.sensors_out, path_lp)
         return after, np.concatenate([theta, xdq], axis=1)
 
     def _scan(self, state: ObserverState, fric: np.ndarray, lin: np.ndarray):
@@ -560,7 +619,10 @@ class AdaptiveObserver:
         rows[3, [qbpp, qc, pc]] = 1.0 / self._ca, -1.0 / self._ca, k
         rows[4, [pp, pc, qp]] = 1.0 / self._m, -1.0 / self._m, k
         rows[5, pp] = rows[6, pc] = rows[7, qp] = 1.0
-        return np.vstack([y_matrix, rows]), np.concatenate([y_offset, np.zeros(8)])
+        if not cfg.local_flow:
+            return np.vstack([y_matrix, rows]), np.concatenate([y_offset, np.zeros(8)])
+        return (np.vstack([y_matrix, rows, self._w_parts]),
+                np.concatenate([y_offset, np.zeros(8 + len(self._w_parts))]))
 
     # ---------------------------------------------------------------- callers
     def update(self, sample: RigSample, sensors_out: int = 0) -> Estimate:

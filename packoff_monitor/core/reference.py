@@ -1,11 +1,26 @@
-"""μ0 in use: the baseline's mean, moved with the pump flow by the calibrated drift.
+"""μ0 in use: the baseline's mean, moved with the pump flow, re-referenced after a change.
 
 The paper keeps μ0 fixed. θ̂ of the friction terms drifts with the flow
-(eq. 2 is only a fit), so with ``flow_correction`` μ0 of θ_d, θ_b, θ_a and
-θ_a1..θ_aN follows :meth:`HydraulicsModel.expected_theta` at a low-passed
-pump flow (time constant M samples) relative to the baseline's mean flow
-(departure from the paper). :class:`FlowReference` is the one implementation,
-over n samples with carried state; the detector's streaming path is n = 1.
+(eq. 2 is only a fit), and a fault-free well shows a flow difference that
+depends on the rate, so with ``flow_correction`` μ0 of θ_d, θ_b, θ_a,
+θ_a1..θ_aN and Δq̂ follows :meth:`HydraulicsModel.expected_theta` and
+:meth:`HydraulicsModel.expected_delta_q` at a low-passed pump flow (time
+constant M samples) relative to the baseline's mean flow (departure from the
+paper). :class:`FlowReference` is the one implementation, over n samples with
+carried state; the detector's streaming path is n = 1.
+
+That prediction is only as good as the calibration sweep: between its levels
+it interpolates, beyond them it holds the end level, and on a mud whose
+annulus flow turns from laminar to turbulent within the operating range θ̂
+moves by several per cent between two levels (tens of the window mean's
+fault-free σ). :class:`Settling` re-references μ0 after each known change
+(``rereference``, departure from the paper): from the start of a hold until
+``rereference_settle_s`` after its end, μ0 follows the estimates by as much as
+the calibration could be wrong for that flow move
+(:meth:`HydraulicsModel.calibration_spread`, times ``rereference_spread``)
+and no further; what remains at the end is kept as an offset. A change larger
+than the calibration's uncertainty - an incident during or right after the
+operation - stays visible by the part that exceeds it.
 """
 
 from dataclasses import dataclass
@@ -27,7 +42,7 @@ class ReferenceState:
     corr_d, corr_i : ndarray or None
         Correction of μ0 of Θ_D (shape (4,)) and Θ_I (shape (N_a,)).
     offset_d, offset_i : ndarray
-        Re-reference offsets (``rereference_after_change``).
+        Re-reference offsets (:class:`Settling`).
     """
 
     q_level_m3_s: float
@@ -59,6 +74,7 @@ class FlowReference:
         self.mu0_d = np.asarray(baseline.mu0_d, dtype=float)
         self.mu0_i = np.asarray(baseline.mu0_i, dtype=float)
         self.theta_ref = model.expected_theta(baseline.flow_ref_m3_s)
+        self.delta_q_ref = model.expected_delta_q(baseline.flow_ref_m3_s)
 
     def new_state(self) -> ReferenceState:
         """State before the first sample."""
@@ -67,7 +83,8 @@ class FlowReference:
 
     def _correction(self, q_level):
         corr = self.model.expected_theta(q_level) - self.theta_ref
-        return np.concatenate([corr[:3], [0.0]]), corr[3:]
+        dq = self.model.expected_delta_q(q_level) - self.delta_q_ref
+        return np.concatenate([corr[:3], [dq]]), corr[3:]
 
     def mu(self, q_p_m3_s, state: ReferenceState, location) -> tuple:
         """μ0 of n samples; advances ``state`` as n calls with one sample each would.
@@ -86,6 +103,8 @@ class FlowReference:
         mu_d : ndarray, shape (4,) or (n, 4)
         mu_i : ndarray, shape (N_a,) or (n, N_a)
             One row per sample, or one for all when the correction is constant.
+        levels : list of float, length n
+            The low-passed pump flow at each sample, m³/s.
         """
         ql = state.q_level_m3_s
         if not math.isfinite(ql):
@@ -96,7 +115,7 @@ class FlowReference:
         base_d = self.mu0_d + state.offset_d
         base_i = location.project(self.mu0_i + state.offset_i)
         if not self.enabled:
-            return base_d, base_i
+            return base_d, base_i, levels
         thr = self.threshold_m3_s
         table = [(state.corr_d, state.corr_i)]
         which = []
@@ -109,9 +128,201 @@ class FlowReference:
         state.corr_q_m3_s = cq
         state.corr_d, state.corr_i = table[-1]
         if len(table) == 1:
-            return base_d + state.corr_d, base_i + location.project(state.corr_i)
+            return base_d + state.corr_d, base_i + location.project(state.corr_i), levels
         if table[0][0] is None:
             table[0] = table[1]                 # never indexed: the first level computes one
         mu_d = base_d + np.array([c[0] for c in table])[which]
         mu_i = base_i + np.array([location.project(c[1]) for c in table])[which]
-        return mu_d, mu_i
+        return mu_d, mu_i, levels
+
+
+@dataclass(slots=True)
+class SettleState:
+    """What :class:`Settling` carries between calls.
+
+    Attributes
+    ----------
+    active : bool
+        The last sample was settling.
+    last_end_s : float
+        Time of the last hold's end, s.
+    mean : ndarray or None
+        The shift from the calibrated μ0, low-passed over the settling so far.
+    bound : ndarray or None
+        The bound at the last settling sample.
+    """
+
+    active: bool = False
+    last_end_s: float = -math.inf
+    mean: object = None
+    bound: object = None
+
+
+class Settling:
+    """Re-reference μ0 after a known change, within what the calibration could be wrong.
+
+    Parameters
+    ----------
+    model : HydraulicsModel
+        ``calibration_spread`` and the sweep's levels.
+    config : DetectorConfig
+        ``rereference`` (``'none'`` or ``'calibrated'``), ``rereference_settle_s``,
+        ``rereference_spread``, ``sample_rate_hz``.
+    baseline : Baseline
+        The flow μ0 was learned at.
+    n_d : int
+        Components of Θ_D in a row (the rest are Θ_I).
+
+    Notes
+    -----
+    A sample is *settling* while confirmation is held and for
+    ``rereference_settle_s`` after the hold's end. There, with e the shift
+    of the window mean from μ0 as the calibration predicts it (the baseline's
+    μ0 moved by the calibrated drift, without any offset), μ0 moves by
+    clip(e, -b, b) per component, b = ``rereference_spread`` × the larger
+    calibration spread at the baseline's flow and at the current one, scaled
+    by how far the flow is from the baseline's in sweep level spacings (at
+    most 1): at the baseline's flow the calibration is exact by construction,
+    so nothing is absorbed there. The components within their bound are then
+    unknown, not zero: the detector tests the others with their marginal
+    covariance (:func:`marginal_g`), since testing a shift of θ̂_d alone
+    against an S in which it moves with θ̂_a would read 3 σ as g of several
+    hundred. When settling ends, clip(m, -b, b) stays as μ0's offset until
+    the next change, m the shift low-passed over the settling samples (time
+    constant :data:`FOLLOW_TIME_CONSTANT_S`), so that one window's noise is
+    not kept. The offset is always taken against the baseline's μ0, never
+    added to the previous one, so the noise of many changes does not
+    accumulate. Element-wise in the samples (the low-pass a first-order
+    recursion per component): the same floats for any n.
+    """
+
+    #: Time constant of the low-pass of the shift kept when settling ends, s.
+    FOLLOW_TIME_CONSTANT_S = 30.0
+
+    def __init__(self, model, config, baseline, n_d: int = 4):
+        self.mode = config.rereference
+        if self.mode not in ('none', 'calibrated'):
+            raise ValueError(f"rereference must be 'none' or 'calibrated', got {self.mode!r}")
+        self.model = model
+        self.settle_s = float(config.rereference_settle_s)
+        self.kappa = float(config.rereference_spread)
+        self.n_d = int(n_d)
+        self.a_follow = 1.0 - math.exp(
+            -1.0 / (config.sample_rate_hz * self.FOLLOW_TIME_CONSTANT_S))
+        lo, hi = model.flow_range_m3_s
+        n_lv = len(model.calibration.flow_levels_m3_s)
+        self.spacing = (hi - lo) / (n_lv - 1) if n_lv > 1 else math.nan
+        self.q_ref = float(baseline.flow_ref_m3_s)
+        self.spread_ref = model.calibration_spread(self.q_ref)
+        self._cache = {}
+
+    @property
+    def enabled(self) -> bool:
+        """Tell whether μ0 is re-referenced at all."""
+        return self.mode != 'none'
+
+    def new_state(self) -> SettleState:
+        """State before the first sample."""
+        return SettleState()
+
+    def settling(self, t_s, holds, state: SettleState) -> np.ndarray:
+        """Which of n samples settle; advances ``state.last_end_s``."""
+        t = np.asarray(t_s, dtype=float)
+        ends = np.where(holds.hold_end, t, -math.inf)
+        last = np.maximum.accumulate(np.concatenate(([state.last_end_s], ends)))[1:]
+        state.last_end_s = float(last[-1])
+        return holds.holding | (t < last + self.settle_s)
+
+    @staticmethod
+    def cuts(settling, state: SettleState) -> list:
+        """Sample indices where settling ends (the offset changes there)."""
+        prev = np.concatenate(([state.active], settling[:-1]))
+        return np.flatnonzero(prev & ~settling).tolist()
+
+    def keep(self, state: SettleState, ref_state: ReferenceState) -> None:
+        """Settling has ended: its last adjustment becomes μ0's offset."""
+        if state.mean is not None:
+            o = np.clip(state.mean, -state.bound, state.bound)
+            ref_state.offset_d = o[:self.n_d].copy()
+            ref_state.offset_i = o[self.n_d:].copy()
+        state.active, state.mean, state.bound = False, None, None
+
+    def bound(self, q_m3_s: float, r: int) -> np.ndarray:
+        """Return b at flow level q, shape (r,): what the calibration could be wrong by there."""
+        key = round(float(q_m3_s), 9)
+        b = self._cache.get(key)
+        if b is not None and len(b) == r:
+            return b
+        model = self.model
+        n_t = len(model.terms)
+        s = np.maximum(self.spread_ref, model.calibration_spread(q_m3_s))
+        moved = (min(1.0, abs(q_m3_s - self.q_ref) / self.spacing) if self.spacing > 0
+                 else 0.0)
+        b = np.empty(r)
+        # Θ_D = [θ_d, θ_b, θ_a, Δq̂], Θ_I = θ_a1..θ_aN (terms 3..).
+        b[:self.n_d] = (s[0], s[1], s[2], s[n_t])
+        b[self.n_d:] = s[3:n_t][:r - self.n_d]
+        b *= self.kappa * moved
+        if len(self._cache) > 4096:
+            self._cache.clear()
+        self._cache[key] = b
+        return b
+
+    def adjust(self, settling, full, shifts, offset, levels, state: SettleState) -> tuple:
+        """Return the adjustment of μ0 of n samples (all with one offset), and where it is short.
+
+        ``settling``, ``full`` (bool, (n,)); ``shifts`` (n, r): the samples'
+        shifts from μ0 in use, which holds ``offset`` (r,); ``levels`` (n,):
+        the low-passed pump flow. Returns ``(adj, beyond)``: what to add to μ0
+        in use (and to take from the shifts), shape (n, r), and the components
+        whose shift exceeds the bound (bool (n, r); none outside settling).
+        Advances ``state``.
+        """
+        n, r = shifts.shape
+        adj = np.zeros((n, r))
+        beyond = np.zeros((n, r), dtype=bool)
+        use = settling & full
+        if use.any():
+            idx = np.flatnonzero(use)
+            e = shifts[idx] + offset
+            b = np.array([self.bound(q, r) for q in np.asarray(levels)[idx].tolist()])
+            adj[idx] = np.clip(e, -b, b) - offset
+            beyond[idx] = np.abs(e) > b
+            m0 = state.mean if state.mean is not None else e[0]
+            m = _first_order(np.full_like(e, 1.0 - self.a_follow), self.a_follow * e,
+                             np.asarray(m0, dtype=float))
+            state.mean, state.bound = m[-1].copy(), b[-1].copy()
+        state.active = bool(settling[-1])
+        return adj, beyond
+
+
+def marginal_g(delta, beyond, s_inv, window: int) -> np.ndarray:
+    """Return g of n shifts (n, r) over only their ``beyond`` components, the others free.
+
+    With the components A within their bound unknown, the GLR of the rest U
+    is (M/2) d_Uᵀ (S_UU)⁻¹ d_U, (S_UU)⁻¹ = P_UU - P_UA P_AA⁻¹ P_AU the Schur
+    complement of P = S⁻¹ (the quadratic form minimised over d_A); 0 when
+    every component is within its bound.
+    """
+    p = np.asarray(s_inv, dtype=float)
+    n, r = delta.shape
+    g = np.zeros(n)
+    if n == 0:
+        return g
+    codes = beyond.astype(np.int64) @ (1 << np.arange(r, dtype=np.int64))
+    for code in np.unique(codes).tolist():
+        if code == 0:
+            continue
+        rows = np.flatnonzero(codes == code)
+        u = np.array([(code >> j) & 1 for j in range(r)], dtype=bool)
+        k = p[np.ix_(u, u)]
+        if not u.all():
+            k = k - p[np.ix_(u, ~u)] @ np.linalg.pinv(p[np.ix_(~u, ~u)]) @ p[np.ix_(~u, u)]
+        d = delta[rows][:, u]
+        g[rows] = 0.5 * window * np.einsum('ij,jk,ik->i', d, k, d)
+    return g
+
+
+def _first_order(c, d, y0):
+    from packoff_monitor.core.observer import first_order
+    return first_order(c, d, y0)

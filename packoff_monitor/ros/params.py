@@ -38,6 +38,8 @@ class ParamSpec:
     #: Applied by ``ros2 param set`` at run time; otherwise a set is refused with
     #: :data:`READ_AT_START`.
     runtime: bool = False
+    #: The values a string parameter may take (None: any).
+    choices: tuple = None
 
 
 #: Why ``ros2 param set`` refuses a parameter that is not ``runtime``.
@@ -143,6 +145,8 @@ DETECTOR = COMMON + (
     ParamSpec('flow_change_m3_s', _DET.flow_change_m3_s,
               'a pump flow change larger than this is a known operational change, m3/s',
               0.0, 1.0),
+    ParamSpec('flow_change_fraction', _DET.flow_change_fraction,
+              '... or larger than this fraction of the flow, if more [-]', 0.0, 1.0),
     ParamSpec('choke_change_pct', _DET.choke_change_pct,
               'a choke opening change larger than this is a known operational change, %',
               0.0, 100.0),
@@ -151,8 +155,15 @@ DETECTOR = COMMON + (
               0.0, 86400.0),
     ParamSpec('flow_correction', _DET.flow_correction,
               'move mu0 of the friction parameters with the pump flow (calibrated drift)'),
-    ParamSpec('rereference_after_change', _DET.rereference_after_change,
-              're-reference mu0 at the end of a hold after an operational change'),
+    ParamSpec('rereference', _DET.rereference,
+              'after an operational change mu0 follows the estimates: calibrated (by as much '
+              'as the calibration could be wrong at the flow) or none',
+              choices=('calibrated', 'none')),
+    ParamSpec('rereference_settle_s', _DET.rereference_settle_s,
+              'mu0 follows from the start of a hold until this long after its end, s',
+              0.0, 86400.0),
+    ParamSpec('rereference_spread', _DET.rereference_spread,
+              'the bound of rereference=calibrated in calibration spreads [-]', 0.0, 100.0),
     ParamSpec('significance_sigma', _DET.significance_sigma,
               'a mean shift counts as changed beyond this many fault-free std [-]',
               0.0, 1000.0),
@@ -226,6 +237,9 @@ def _check_override(spec: ParamSpec, param: Parameter) -> None:
         ok = isinstance(value, str)
     if not ok:
         raise ConfigError(f'parameter {spec.name!r} must be {_type_name(d)}, got {value!r}')
+    if spec.choices is not None and value not in spec.choices:
+        raise ConfigError(f'parameter {spec.name!r} must be one of '
+                          f'{", ".join(spec.choices)}, got {value!r}')
     if spec.low is not None and not isinstance(d, bool):
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f'parameter {spec.name!r} must be finite, got {value!r}')

@@ -1,0 +1,84 @@
+"""The known-change hold: a move holds by how far the inputs went, not how fast."""
+
+import numpy as np
+from packoff_monitor.core.detector_config import DetectorConfig
+from packoff_monitor.core.holds import HoldRule, known_change_hold
+import pytest
+
+CFG = DetectorConfig()
+RATE = CFG.sample_rate_hz
+Q = 1000.0e-3 / 60.0
+
+
+def _series(minutes, choke):
+    t = np.arange(0.0, minutes * 60.0, 1.0 / RATE)
+    rng = np.random.default_rng(5)
+    q = Q * (1.0 + 0.001 * rng.standard_normal(len(t)))
+    u = choke(t) + 0.02 * rng.standard_normal(len(t))
+    return t, q, u
+
+
+def _ramp(t0, seconds, pct):
+    return lambda t: 50.0 + pct * np.clip((t - t0) / seconds, 0.0, 1.0)
+
+
+@pytest.mark.parametrize('seconds', [1.0, 20.0, 60.0, 120.0])
+def test_a_choke_move_holds_whatever_its_speed(seconds):
+    t, q, u = _series(10.0, _ramp(120.0, seconds, 4.0))
+    hold = known_change_hold(t, q, u, CFG)
+    assert not hold[t < 120.0].any()
+    assert hold[(t > 120.0 + seconds) & (t < 120.0 + seconds + CFG.settle_s - 5.0)].all()
+    assert not hold[t > 120.0 + seconds + CFG.settle_s + 15.0].any()
+
+
+def test_a_slow_pump_ramp_holds():
+    t = np.arange(0.0, 900.0, 0.1)
+    q = Q * (1.0 + 0.2 * np.clip((t - 200.0) / 300.0, 0.0, 1.0))     # +200 L/min over 5 min
+    hold = known_change_hold(t, q, np.full(len(t), 50.0), CFG)
+    assert hold[(t > 210.0) & (t < 550.0)].all()
+    assert not hold[t > 620.0].any()
+
+
+def test_a_controller_dithering_around_its_level_holds_nothing():
+    # An MPD controller holding its set point: ±0.8 % around 50 %, periods of 30-90 s.
+    t, q, u = _series(60.0, lambda t: 50.0 + 0.5 * np.sin(t / 5.0) + 0.3 * np.sin(t / 14.0))
+    assert not known_change_hold(t, q, u, CFG).any()
+
+
+def test_a_walk_holds_each_time_it_has_gone_the_limit():
+    # 0.5 % every 30 s: never 2 % within 10 s, but 2 % every two minutes.
+    t, q, u = _series(12.0, lambda t: 50.0 + 0.5 * np.floor(t / 30.0))
+    rule = HoldRule(CFG)
+    h = rule.apply(t, q, u, rule.new_state())
+    starts = t[h.changing]
+    assert len(starts) >= 4
+    assert np.all(np.diff(starts) > 100.0) and np.all(np.diff(starts) < 150.0)
+
+
+@pytest.mark.parametrize('chunk', [1, 7, 333])
+def test_the_rule_in_chunks_equals_one_call(chunk):
+    t, q, u = _series(8.0, lambda t: 50.0 + 0.05 * t)        # a slow continuous walk
+    rule = HoldRule(CFG)
+    whole = rule.apply(t, q, u, rule.new_state())
+    state = rule.new_state()
+    parts = [rule.apply(t[i:i + chunk], q[i:i + chunk], u[i:i + chunk], state)
+             for i in range(0, len(t), chunk)]
+    for name in ('changing', 'holding', 'hold_end', 'prev_holding'):
+        assert np.array_equal(np.concatenate([getattr(p, name) for p in parts]),
+                              getattr(whole, name)), name
+
+
+def test_the_back_pressure_pump_switched_on_holds():
+    t, q, u = _series(10.0, lambda t: np.full(len(t), 50.0))
+    bpp = np.where(t >= 200.0, 400.0e-3 / 60.0, 0.0)
+    hold = known_change_hold(t, q, u, CFG, bpp)
+    assert not hold[t < 200.0].any()
+    assert hold[(t > 201.0) & (t < 200.0 + CFG.settle_s - 5.0)].all()
+    assert not known_change_hold(t, q, u, CFG).any()
+
+
+def test_meter_noise_at_a_high_rate_holds_nothing():
+    # 3000 L/min with 0.2 % noise: 1 s means 10 s apart differ by 2.7 L/min (1 σ).
+    t = np.arange(0.0, 3600.0, 0.1)
+    q = 3.0 * Q * (1.0 + 0.002 * np.random.default_rng(9).standard_normal(len(t)))
+    assert not known_change_hold(t, q, np.full(len(t), 50.0), CFG).any()
