@@ -261,6 +261,7 @@ class Updater:
 DETECTOR_BASELINE_STATUS = 'packoff_monitor/detector/baseline'
 DETECTOR_ESTIMATES_STATUS = 'packoff_monitor/detector/estimates'
 DETECTOR_SENSORS_STATUS = 'packoff_monitor/detector/sensors'
+DETECTOR_FLOW_STATUS = 'packoff_monitor/detector/flow_range'
 
 
 def baseline_status(name: str, hardware_id: str, level: str, text: str, baseline,
@@ -310,3 +311,36 @@ def sensors_status(name: str, hardware_id: str, well, sensors_out: int) -> Statu
         level, text = 'ok', 'all annulus sensors in use'
     return make_status(name, level, text, hardware_id,
                        [('annulus_sensors_out', sensors_text(sensors_out))])
+
+
+def flow_range_status(name: str, hardware_id: str, model, flow_m3_s, outside_s: float) -> Status:
+    """Return the detector's status of the pump flow against the calibrated range.
+
+    WARN while the flow lies outside the calibration sweep
+    (:meth:`~packoff_monitor.core.hydraulics.HydraulicsModel.outside_flow_range`):
+    the friction's flow dependence is extrapolated there. It is not an
+    incident by itself: μ0 is re-referenced after the change within the
+    calibration's spread (docs/method.md §5). ``outside_s`` is the time spent
+    outside since the start, s.
+    """
+    lo, hi = model.flow_range_m3_s
+    q = flow_m3_s
+    per_min = 6.0e4
+    if not math.isfinite(lo):
+        level, text = 'warn', ('the calibration holds no flow levels: the flow dependence '
+                               'of the friction is not known')
+    elif q is None or not math.isfinite(q):
+        level, text = 'ok', 'no pump flow yet'
+    elif bool(model.outside_flow_range(q)):
+        where = 'above' if q > hi else 'below'
+        level, text = 'warn', (f'pump flow {q * per_min:.0f} L/min {where} the calibrated '
+                               f'range {lo * per_min:.0f}-{hi * per_min:.0f} L/min: the '
+                               'friction is extrapolated there (not an incident by itself); '
+                               'calibrate over this rate')
+    else:
+        level, text = 'ok', (f'pump flow {q * per_min:.0f} L/min within the calibrated '
+                             f'range {lo * per_min:.0f}-{hi * per_min:.0f} L/min')
+    return make_status(name, level, text, hardware_id, [
+        ('flow_l_min', None if q is None else float(q) * per_min),
+        ('calibrated_min_l_min', lo * per_min), ('calibrated_max_l_min', hi * per_min),
+        ('outside_s', float(outside_s))])

@@ -566,7 +566,7 @@ def test_bad_values_are_named_on_diagnostics_and_raise_no_alarm(
         assert offline_values[key] == online[key], key
     online_names = {s.name: set(harness.status_values(s)) for s in rig.watcher.diagnostics}
     offline_names = {rec.name: {k for k, _ in rec.values}
-                     for _, recs in health_messages(reviewed, offline_series, 10.0, well)
+                     for _, recs in health_messages(reviewed, offline_series, 10.0, well, model)
                      for rec in recs}
     assert offline_names == online_names
     # The bag replayed again: /clock jumps back, both nodes start a new run, same verdict.

@@ -515,6 +515,24 @@ class HydraulicsModel:
             return (math.nan, math.nan)
         return (float(self._levels[0]), float(self._levels[-1]))
 
+    #: A flow within this fraction beyond the sweep's end levels counts as calibrated.
+    FLOW_RANGE_TOLERANCE = 0.02
+
+    def outside_flow_range(self, flow_m3_s) -> np.ndarray:
+        """Tell, per flow (m³/s, any shape), whether it lies outside the calibration sweep.
+
+        Outside means more than :data:`FLOW_RANGE_TOLERANCE` below its lowest
+        or above its highest level (non-finite flows are not outside; without
+        sweep levels nothing is).
+        """
+        q = np.asarray(flow_m3_s, dtype=float)
+        lo, hi = self.flow_range_m3_s
+        if not math.isfinite(lo):
+            return np.zeros(q.shape, dtype=bool)
+        tol = self.FLOW_RANGE_TOLERANCE
+        with np.errstate(invalid='ignore'):
+            return (q < lo * (1.0 - tol)) | (q > hi * (1.0 + tol))
+
     def calibration_spread(self, flow_m3_s) -> np.ndarray:
         """How far the calibrated flow dependence may be off at steady flow q.
 

@@ -137,6 +137,21 @@ class Estimated:
     cannot_tell: list     # one line per absent channel
 
 
+def outside_flow_note(model, estimates, rate_hz: float) -> str:
+    """One line when the pump flow left the calibrated range during the bag, else ''."""
+    import numpy as np
+    q = estimates.column('q_p_m3_s')
+    out = model.outside_flow_range(q) & np.asarray(estimates.valid, dtype=bool)
+    if not out.any():
+        return ''
+    lo, hi = model.flow_range_m3_s
+    far = q[out]
+    return (f'pump flow outside the calibrated range {lo * 6e4:.0f}-{hi * 6e4:.0f} L/min for '
+            f'{out.sum() / rate_hz:.0f} s ({far.min() * 6e4:.0f}-{far.max() * 6e4:.0f} L/min): '
+            'the friction is extrapolated there (not an incident by itself); calibrate over '
+            'these rates')
+
+
 def read_and_estimate(bag, well, model, opts: ReviewOptions, warnings: list,
                       label: str = '') -> Estimated:
     """Read ``bag``, screen its inputs, check it against the well, run the observer.
@@ -200,6 +215,9 @@ def _review(bag, out_root: Path, output: str, opts: ReviewOptions, t0: float) ->
     diag = Diagnosis(estimates=e.estimates, baseline=choice.baseline, run=run,
                      events=run.events, sensor_events=e.sensor_events, reasons=e.reasons)
     notes = sensor_notes(diag, series, bag)
+    flow_note = outside_flow_note(model, e.estimates, rate)
+    if flow_note:
+        warnings.append(flow_note)
     out = out_root / output
     out.mkdir(parents=True, exist_ok=True)
     absent = [c.topic for c in e.read.channels if c.absent]
@@ -213,7 +231,7 @@ def _review(bag, out_root: Path, output: str, opts: ReviewOptions, t0: float) ->
         write_report(out / 'report.png', output, well, series, diag, _truth(bag), choice,
                      records, warnings, model=model)
     if opts.write_bag:
-        write_bag(out / 'diagnosis.mcap', series, diag, well, rate, choice.source_text)
+        write_bag(out / 'diagnosis.mcap', series, diag, well, model, rate, choice.source_text)
     read = e.read
     return BagResult(
         bag=str(bag), output=output, duration_s=float(series.t_s[-1]),
@@ -268,7 +286,7 @@ def sensor_notes(diag, series, bag) -> list:
     return lines
 
 
-def write_bag(path, series, diag, well, sample_rate_hz, baseline_from=None) -> None:
+def write_bag(path, series, diag, well, model, sample_rate_hz, baseline_from=None) -> None:
     """Write ``diagnosis.mcap`` (one MCAP file): the output topics of the nodes."""
     import numpy as np
     from packoff_monitor.bag.write import write_diagnosis_bag
@@ -282,5 +300,5 @@ def write_bag(path, series, diag, well, sample_rate_hz, baseline_from=None) -> N
         path, start_ns=series.start_ns, t_s=diag.estimates.t_s, labels=diag.estimates.labels,
         values=diag.estimates.values, magnitude=(run.t_s[has], mag[has]), alarms=alarms,
         locations=locations,
-        diagnostics=health_messages(diag, series, sample_rate_hz, well, baseline_from),
+        diagnostics=health_messages(diag, series, sample_rate_hz, well, model, baseline_from),
         single_file=True)

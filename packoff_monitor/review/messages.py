@@ -28,7 +28,8 @@ def alarm_messages(run) -> tuple:
     return alarms, locations
 
 
-def health_messages(diag, series, sample_rate_hz: float, well, baseline_from=None) -> list:
+def health_messages(diag, series, sample_rate_hz: float, well, model,
+                    baseline_from=None) -> list:
     """``/diagnostics`` once a second: the statuses the observer and detector nodes publish.
 
     The same builders (:mod:`packoff_monitor.health`) and names as the nodes'.
@@ -36,12 +37,15 @@ def health_messages(diag, series, sample_rate_hz: float, well, baseline_from=Non
     samples that held a value, ``age_s`` is 0 for a present value; the held,
     late and lost counters of a live sampler are 0 offline. ``baseline_from``
     names where a baseline not learned from this bag came from (a baseline
-    file, another bag): it is then in use from the first sample.
+    file, another bag): it is then in use from the first sample. ``model``
+    (the calibrated :class:`~packoff_monitor.core.hydraulics.HydraulicsModel`)
+    gives the calibrated flow range.
     """
     from packoff_monitor.core.screen import merged_groups, OK, REASONS, sensors_text
     from packoff_monitor.health import (baseline_status, DETECTOR_BASELINE_STATUS,
                                         DETECTOR_ESTIMATES_STATUS, DETECTOR_SENSORS_STATUS,
-                                        estimates_status, input_status, input_status_name,
+                                        DETECTOR_FLOW_STATUS, estimates_status,
+                                        flow_range_status, input_status, input_status_name,
                                         InputHealth, OBSERVER_STATUS, observer_status,
                                         ObserverHealth, sensors_status)
     from packoff_monitor.rig import channels
@@ -56,6 +60,8 @@ def health_messages(diag, series, sample_rate_hz: float, well, baseline_from=Non
     valid = np.asarray(est.valid, dtype=bool)
     n_valid = np.cumsum(valid)
     masks = est.column('sensors_out').astype(int)
+    q_p = est.column('q_p_m3_s')
+    outside = np.cumsum(model.outside_flow_range(q_p))
     reasons = diag.reasons
     counted = {r: (np.cumsum(reasons == code, axis=0) if reasons is not None else None)
                for code, r in enumerate(REASONS) if code != OK}
@@ -109,5 +115,9 @@ def health_messages(diag, series, sample_rate_hz: float, well, baseline_from=Non
             rate_hz=float(per_s), expected_rate_hz=float(sample_rate_hz), age_s=0.0,
             estimates=k + 1, invalid=k + 1 - int(n_valid[k]), time_s=t))
         statuses.append(sensors_status(DETECTOR_SENSORS_STATUS, HARDWARE_ID, well, mask))
+        q = float(q_p[k])
+        statuses.append(flow_range_status(DETECTOR_FLOW_STATUS, HARDWARE_ID, model,
+                                          q if q == q else None,
+                                          float(outside[k]) / sample_rate_hz))
         out.append((t, statuses))
     return out

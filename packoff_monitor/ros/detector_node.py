@@ -48,8 +48,9 @@ from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.observer import Estimate, estimate_labels
 from packoff_monitor.core.session import DetectorSession, SessionSettings
 from packoff_monitor.health import (baseline_status, DETECTOR_BASELINE_STATUS,
-                                    DETECTOR_ESTIMATES_STATUS, DETECTOR_SENSORS_STATUS,
-                                    estimates_status, sensors_status)
+                                    DETECTOR_ESTIMATES_STATUS, DETECTOR_FLOW_STATUS,
+                                    DETECTOR_SENSORS_STATUS, estimates_status,
+                                    flow_range_status, sensors_status)
 from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, LATCHED_QOS,
                                         node_status_prefix, quiet_publisher,
                                         quiet_subscription, run_node, status_from_record,
@@ -116,6 +117,9 @@ class DetectorNode(Node):
         self._baseline_path = p['baseline_file']
         # Health of the input stream.
         self._sensors_out = 0
+        self._flow_m3_s = None          # the last estimate's pump flow
+        self._outside_n = 0             # estimates with the flow outside the calibrated range
+        self._q_col = self._labels.index('q_p_m3_s')
         self._last_rx = None
         self._count = 0
         self._count_window = 0
@@ -167,6 +171,10 @@ class DetectorNode(Node):
             self._invalid += 1
         mask = est.values[-1]
         self._sensors_out = int(mask) if mask == mask else 0
+        q = float(est.values[self._q_col])
+        if q == q:
+            self._flow_m3_s = q
+            self._outside_n += bool(self._session.model.outside_flow_range(q))
         try:
             emitted = self._session.on_estimate(est, start_time_s)
         except Exception as exc:  # noqa: B902
@@ -276,10 +284,15 @@ class DetectorNode(Node):
         return status_from_record(sensors_status(DETECTOR_SENSORS_STATUS, self._hardware_id,
                                                  self._well, self._sensors_out))
 
+    def _flow_diagnostic(self):
+        return status_from_record(flow_range_status(
+            DETECTOR_FLOW_STATUS, self._hardware_id, self._session.model, self._flow_m3_s,
+            self._outside_n / self._p['sample_rate_hz']))
+
     def _publish_diagnostics(self) -> None:
         statuses = [self._baseline_diagnostic(),
                     self._estimates_diagnostic(self._p['diagnostics_period_s']),
-                    self._sensors_diagnostic()]
+                    self._sensors_diagnostic(), self._flow_diagnostic()]
         stamp = self.get_clock().now().to_msg()
         self._diag_pub.publish(diagnostic_array(stamp, statuses, node_status_prefix(self)))
 
