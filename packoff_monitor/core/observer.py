@@ -426,6 +426,9 @@ class AdaptiveObserver:
         values = np.empty((n, len(self.labels)))
         for lab_j, col_j in self._inputs:
             values[:, lab_j] = m[:, col_j]
+        # A back-pressure pump flow not measured is 0 in the step: the value used.
+        bpp = values[:, self._lab['q_bpp_m3_s']]
+        bpp[~np.isfinite(bpp)] = 0.0
         values[:, self._lab['sensors_out']] = lay.sensors_out
         finite = np.isfinite(m)
         # (ufunc reductions and array methods, not the np.* wrappers: this runs per sample)
