@@ -95,6 +95,7 @@ class ObserverConfig:
     momentum_gain_1_s: float = 0.0
     storage: str = 'well'
     local_flow: bool = True
+    local_flow_time_constant_s: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -283,6 +284,7 @@ class AdaptiveObserver:
         tau[3:] = config.segment_time_constant_s
         self._gamma_dt = self._dt / tau
         self._a_lp = 1.0 - math.exp(-self._dt / config.flow_time_constant_s)
+        self._a_local = 1.0 - math.exp(-self._dt / config.local_flow_time_constant_s)
         self._ca = model.annulus_compliance_m3_pa
         self._cd = model.drillstring_compliance_m3_pa
         self._m = model.integrated_density_kg_m4
@@ -493,7 +495,7 @@ class AdaptiveObserver:
             lp0 = state.path_storage_lp_m3
             if lp0 is None:
                 lp0 = stored[0]
-            a_lp = self._a_lp
+            a_lp = self._a_local
             lp = first_order(np.full_like(stored, 1.0 - a_lp), a_lp * stored,
                              np.asarray(lp0, dtype=float))
             rate = np.diff(np.vstack([np.asarray(lp0, dtype=float)[None], lp]), axis=0)

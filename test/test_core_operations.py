@@ -1,0 +1,145 @@
+"""Operations the calibration did not foresee: its spread, the re-reference, the flow range."""
+
+from dataclasses import replace
+
+import numpy as np
+from packoff_monitor.core.baseline import learn_baseline
+from packoff_monitor.core.detector import Detector, DetectorConfig
+from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
+from packoff_monitor.core.observer import estimate_labels, EstimateSeries
+from packoff_monitor.core.synthetic import example_calibration, paper_well
+from packoff_monitor.rig import RigSeries
+import pytest
+
+L_MIN = 1.0e-3 / 60.0
+LEVELS = np.array([600.0, 800.0, 1000.0, 1200.0, 1400.0]) * L_MIN
+#: θ_a the calibration expects at each level: a bend at 1200 L/min (laminar to turbulent).
+THETA_A = np.array([1.0, 1.0, 1.0, 1.06, 1.06])
+
+
+@pytest.fixture(scope='module')
+def model():
+    """The paper well with a sweep whose θ_a bends between two levels."""
+    well = paper_well()
+    cal = example_calibration(well)
+    f = HydraulicsModel(well, cal).friction_pa
+    resid = {t: [0.0] * len(LEVELS) for t in cal.k1_pa}
+    resid['a'] = [float((th - 1.0) * f(q)[2]) for q, th in zip(LEVELS, THETA_A)]
+    return HydraulicsModel(well, replace(cal, flow_levels_m3_s=tuple(LEVELS),
+                                         residual_pa=resid))
+
+
+def test_the_spread_is_the_leave_one_out_error_and_grows_beyond_the_sweep(model):
+    a = model.terms.index('a')
+    spread = np.array([model.calibration_spread(q)[a] for q in LEVELS])
+    # Interpolating 1000 from 800 and 1200 misses by 0.03; 1200 from 1000 and 1400 by 0.03;
+    # the end levels held from their neighbours miss by 0 (both ends are flat).
+    np.testing.assert_allclose(spread, [0.0, 0.0, 0.03, 0.03, 0.0], atol=1e-9)
+    assert model.calibration_spread(1100 * L_MIN)[a] == pytest.approx(0.03)
+    assert not model.outside_flow_range(LEVELS).any()
+    assert model.outside_flow_range([500 * L_MIN, 1500 * L_MIN]).all()
+
+
+def _estimates(model, q_l_min, theta_a, seed=3):
+    """IID estimates (σ_θ = 0.01) at a flow and a θ_a level per sample."""
+    labels = estimate_labels(model.n_annulus)
+    n = len(q_l_min)
+    rng = np.random.default_rng(seed)
+    col = labels.index
+    v = np.zeros((n, len(labels)))
+    n_t = len(model.terms)
+    v[:, :n_t] = 1.0 + 0.01 * rng.standard_normal((n, n_t))
+    v[:, col('theta_a')] += theta_a - 1.0
+    v[:, col('delta_q_m3_s')] = 1e-5 * rng.standard_normal(n)
+    v[:, col('q_p_m3_s')] = q_l_min * L_MIN
+    v[:, col('u_c_pct')] = 50.0
+    return EstimateSeries(np.arange(n) * 0.1, v, labels)
+
+
+def _run(model, shift, rereference):
+    """Baseline at 1000 L/min; a step to 1100 L/min at 600 s; θ_a moves by ``shift`` with it."""
+    t = np.arange(0.0, 1500.0, 0.1)
+    q = np.where(t >= 600.0, 1100.0, 1000.0)
+    expected = np.interp(q * L_MIN, LEVELS, THETA_A)
+    est = _estimates(model, q, expected + np.where(t >= 600.0, shift, 0.0))
+    cfg = DetectorConfig(rereference=rereference)
+    base = learn_baseline(est, 0.0, 500.0, cfg)
+    return Detector(model, cfg, base).run(est)
+
+
+def test_a_level_the_calibration_could_not_predict_is_absorbed(model):
+    # θ_a at 1100 L/min 0.025 (25 σ of a window mean) off the sweep's interpolation:
+    # within the bound, 2 x 0.03 (the spread) x 100/200 (half a level spacing away).
+    run = _run(model, 0.025, 'calibrated')
+    assert not [e for e in run.events if e.event == 'raised']
+    assert not run.holding[-1] and run.g_d[-1] < run.h_d
+    # The paper's fixed μ0 raises it (as an annulus change) once the hold ends.
+    fixed = _run(model, 0.025, 'none')
+    assert [e.incident for e in fixed.events if e.event == 'raised']
+
+
+def test_a_change_beyond_the_spread_is_raised(model):
+    run = _run(model, 0.12, 'calibrated')
+    raised = [e for e in run.events if e.event == 'raised']
+    assert raised and raised[0].incident == 'pack_off'
+    assert 690.0 < raised[0].t_s < 1000.0
+
+
+def test_a_rate_dependent_flow_difference_is_calibrated():
+    """A choke flow meter that reads more the faster the mud runs: in the sweep, then in μ0."""
+    from packoff_monitor.bag.series import read_rig_series
+    from packoff_monitor.well import load_well
+    from pathlib import Path
+    bags = Path(__file__).resolve().parents[1] / 'bags'
+    well = load_well(bags / 'paper_well.yaml')
+    sweep = read_rig_series(bags / 'calibration_sweep', well.n_annulus)
+    m = np.array(sweep.matrix, dtype=float)
+    cols = [c.key for c in __import__('packoff_monitor.rig', fromlist=['channels']).channels(
+        well.n_annulus)]
+    q_p, q_c = cols.index('pump_flow_m3_s'), cols.index('choke_flow_m3_s')
+    # +0.8 % of the flow per 1000 L/min: +8 L/min at 1000, +12.5 at 1250 L/min.
+    bias = 0.008 * m[:, q_p] ** 2 / (1000 * L_MIN)
+    m[:, q_c] += bias
+    cal = fit_calibration(RigSeries(sweep.t_s, m, sweep.start_ns), well)
+    levels = np.asarray(cal.flow_levels_m3_s)
+    expect = 0.008 * levels ** 2 / (1000 * L_MIN)
+    np.testing.assert_allclose(cal.flow_difference_m3_s, expect, atol=0.6 * L_MIN)
+    model = HydraulicsModel(well, cal)
+    q = 0.5 * (levels[2] + levels[3])
+    assert model.expected_delta_q(q) == pytest.approx(0.008 * q ** 2 / (1000 * L_MIN),
+                                                      abs=0.6 * L_MIN)
+    again = HydraulicsModel(well, type(cal).from_dict(cal.to_dict()))
+    assert again.expected_delta_q(q) == pytest.approx(model.expected_delta_q(q))
+
+
+@pytest.mark.slow
+def test_local_flows_keep_a_choke_move_out_of_the_friction_estimates():
+    """A 10 % choke move on a drawn well that settles slowly: θ̂ stays nearer its level.
+
+    Development well r1201 of the random suite (3659 m, Herschel-Bulkley mud,
+    1860 L/min, casing compliance): after the choke closes the well takes
+    minutes to pressurise, and read at q_p the friction estimates swing by
+    several σ. From 20 s to 150 s after the move the local flows at least
+    halve the mean deviation of θ̂_d, θ̂_b and θ̂_a. (On the stiffer paper well
+    the transient is over in seconds and the local flows' 10 s low-pass
+    gains nothing there.) About 30 s: the well's sweep is simulated.
+    """
+    from packoff_monitor import sim
+    from packoff_monitor.core.observer import AdaptiveObserver, ObserverConfig
+    from packoff_testbed.random_suite import _rng, calibrate, draw_well, max_cell_m
+    rw = draw_well(_rng(1201, 0), 'r1201', 1201)
+    model = calibrate(rw)
+    raw = {'duration_s': 600.0, 'sample_rate_hz': 10.0, 'seed': 3,
+           'noise': {'relative_std': rw.noise}, 'numerics': {'max_cell_m': max_cell_m(rw)},
+           'pump_flow_l_min': rw.nominal_flow_l_min, 'backpressure_pump_flow_l_min': 0.0,
+           'choke': {'opening_pct': {'steps': [[0, 50], [300, 40]], 'ramp_s': 4.0}}}
+    series = sim.simulate(sim.scenario_from_dict(raw, source='choke move',
+                                                 well=rw.well)).series
+    dev = {}
+    for local in (True, False):
+        est = AdaptiveObserver(model, ObserverConfig(local_flow=local)).run(series)
+        theta, t = est.values[:, :3], est.t_s
+        before = theta[(t > 200.0) & (t < 295.0)].mean(axis=0)
+        dev[local] = np.abs(theta[(t > 320.0) & (t < 450.0)] - before).mean(axis=0)
+    assert np.all(dev[True] < 0.7 * dev[False]), dev
+    assert dev[True][2] < 0.5 * dev[False][2], dev
