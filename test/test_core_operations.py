@@ -19,7 +19,7 @@ THETA_A = np.array([1.0, 1.0, 1.0, 1.06, 1.06])
 
 @pytest.fixture(scope='module')
 def model():
-    """The paper well with a sweep whose θ_a bends between two levels."""
+    """Return the paper well with a sweep whose θ_a bends between two levels."""
     well = paper_well()
     cal = example_calibration(well)
     f = HydraulicsModel(well, cal).friction_pa
