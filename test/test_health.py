@@ -9,6 +9,7 @@ from packoff_monitor.health import (input_status, input_status_name, InputHealth
                                     OBSERVER_STATUS, observer_status, ObserverHealth,
                                     round_time, status_prefix, Updater)
 from packoff_monitor.rig import channels
+import pytest
 
 TOPIC = '/rig/pump_pressure'
 
@@ -18,6 +19,7 @@ def level(h: InputHealth) -> tuple:
     return rec.level, rec.message
 
 
+@pytest.mark.subprocess     # a fresh interpreter, to see what the import pulls in
 def test_health_imports_no_ros():
     code = 'import sys, packoff_monitor.health; print("rclpy" in sys.modules)'
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,

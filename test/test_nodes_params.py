@@ -85,6 +85,8 @@ def wait_diagnostics(watcher, name: str, procs, timeout_s: float = 30.0, predica
     return found()
 
 
+@pytest.mark.dds            # node processes over DDS
+@pytest.mark.subprocess
 def test_parameter_set_is_applied_or_refused_with_the_reason(nodes, calibration):
     det = nodes['start']('detector', base_params(calibration))
     obs = nodes['start']('observer', base_params(calibration))
@@ -111,6 +113,8 @@ def test_parameter_set_is_applied_or_refused_with_the_reason(nodes, calibration)
     assert 'parameter stale_timeout_s = 5.0 applied' in text, text
 
 
+@pytest.mark.dds            # node processes over DDS
+@pytest.mark.subprocess
 def test_unknown_parameter_is_warned_with_the_nearest_known(nodes, calibration):
     obs = nodes['start']('observer', base_params(calibration, frozen_sec=5.0))
     w = nodes['watcher']()
@@ -120,6 +124,7 @@ def test_unknown_parameter_is_warned_with_the_nearest_known(nodes, calibration):
     assert 'WARN' in text.split('frozen_sec')[0].splitlines()[-1]
 
 
+@pytest.mark.subprocess     # the observer, started to refuse its parameters file
 def test_params_file_keyed_for_another_node_name_says_which(calibration, tmp_path):
     import yaml
 
@@ -136,6 +141,8 @@ def test_params_file_keyed_for_another_node_name_says_which(calibration, tmp_pat
     assert "holds 'observer'" in errors[0] and "'packoff_observer:'" in errors[0]
 
 
+@pytest.mark.dds            # node processes over DDS
+@pytest.mark.subprocess
 def test_best_effort_publisher_is_named_with_the_parameter_that_fixes_it(nodes, calibration):
     # A reliable observer in namespace /well7; a sensor driver publishing best effort.
     obs = nodes['start']('observer', base_params(calibration, input_best_effort=False),
@@ -164,6 +171,8 @@ def test_best_effort_publisher_is_named_with_the_parameter_that_fixes_it(nodes, 
     assert '/well7/rig/pump_pressure: 1 incompatible QoS publisher(s)' in text, text
 
 
+@pytest.mark.dds            # node processes over DDS
+@pytest.mark.subprocess
 def test_input_best_effort_receives_a_best_effort_publisher(nodes, calibration):
     # Reliable stays the default: best effort lost 23 % of the input messages of a 40x
     # replay here (docs/deployment.md, "Input QoS"); the setting the status names works.
@@ -184,6 +193,7 @@ def test_input_best_effort_receives_a_best_effort_publisher(nodes, calibration):
     assert status is not None, [(s.name, s.message) for s in w.diagnostics[-12:]]
 
 
+@pytest.mark.subprocess
 @pytest.mark.parametrize('name, specs', [('observer', OBSERVER), ('detector', DETECTOR)])
 def test_node_help_lists_every_parameter_with_default_and_unit(name, specs):
     proc = run_tool(name, '--help', timeout=60)
@@ -200,12 +210,18 @@ def test_usage_lines_name_how_a_tool_was_started():
     assert invocation('review', 'packoff_monitor review') == 'python -m packoff_monitor review'
     assert invocation('review', '/ws/install/packoff_monitor/lib/packoff_monitor/review') == \
         'ros2 run packoff_monitor review'
+
+
+@pytest.mark.subprocess
+def test_usage_lines_of_the_tools_started_with_python_m():
     for tool in ('review', 'calibrate', 'play', 'simulate'):
         proc = run_tool(tool, '--help', timeout=60)
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.startswith(f'usage: python -m packoff_monitor {tool}'), proc.stdout
 
 
+@pytest.mark.dds            # node processes over DDS
+@pytest.mark.subprocess
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_play_ends_0_on_a_signal(nodes, sig):
     w = nodes['watcher']()

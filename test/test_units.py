@@ -56,18 +56,23 @@ def feet(raw) -> dict:
 
 
 @pytest.fixture(scope='module')
-def sweep(tmp_path_factory):
-    """Simulate a fault-free 6 min sweep of the 1200 m well; return (bag, well, series)."""
+def sweep_series():
+    """Simulate a fault-free 6 min sweep of the 1200 m well; return its series."""
     from packoff_monitor.sim import scenario_from_dict, simulate
 
-    root = tmp_path_factory.mktemp('units')
     well = well_from_dict(WELL, source='units-well.yaml')
-    result = simulate(scenario_from_dict({
+    return simulate(scenario_from_dict({
         'duration_s': 360.0, 'seed': 13, 'noise': {'relative_std': 0.001},
         'pump_flow_l_min': {'steps': [[0, 600], [120, 900], [240, 1200]], 'ramp_s': 10.0},
-        'choke': {'opening_pct': 50.0}}, well=well))
-    bag = write_rig_bag(root / 'sweep', result.series)
-    return bag, write_well(root / 'units-well.yaml', WELL), result.series
+        'choke': {'opening_pct': 50.0}}, well=well)).series
+
+
+@pytest.fixture(scope='module')
+def sweep(sweep_series, tmp_path_factory):
+    """Write the sweep as a bag and the well file; return (bag, well, series)."""
+    root = tmp_path_factory.mktemp('units')
+    bag = write_rig_bag(root / 'sweep', sweep_series)
+    return bag, write_well(root / 'units-well.yaml', WELL), sweep_series
 
 
 @pytest.fixture(scope='module')
@@ -89,6 +94,7 @@ def review(bag, well, cal, out):
 
 # ------------------------------------------------------------------------- depths in feet
 
+@pytest.mark.subprocess
 def test_feet_depths_refused_by_calibrate(sweep, tmp_path):
     """Today: k1 of hundreds of bar fitted and written, exit 0."""
     bag, _, _ = sweep
@@ -101,6 +107,7 @@ def test_feet_depths_refused_by_calibrate(sweep, tmp_path):
     assert not (tmp_path / 'cal.yaml').exists()
 
 
+@pytest.mark.subprocess
 def test_feet_depths_refused_by_review_with_an_old_calibration(sweep, calibration, tmp_path):
     """Today: a traceback or a false pack-off; an old calibration cannot catch it."""
     bag, _, _ = sweep
@@ -153,6 +160,7 @@ def test_diameters_in_inches(key):
     assert '\n' not in text
 
 
+@pytest.mark.subprocess
 def test_diameters_in_inches_refused_by_calibrate(sweep, tmp_path):
     bag, _, _ = sweep
     raw = copy.deepcopy(WELL)
@@ -181,6 +189,7 @@ def test_other_numbers_in_field_units(key, value, unit):
 
 # ---------------------------------------------------------------- a hole smaller than the pipe
 
+@pytest.mark.subprocess
 @pytest.mark.parametrize('hole, words', [
     (0.1, 'is not larger than'),        # smaller than the pipe (refused before, now plainly)
     (0.127, 'is not larger than'),      # equal
@@ -204,6 +213,7 @@ def _fraction_bag(series, path):
     return write_rig_bag(path, RigSeries(series.t_s, m, series.start_ns))
 
 
+@pytest.mark.subprocess
 def test_fraction_choke_opening_refused_by_calibrate_and_review(sweep, calibration, tmp_path):
     """Today: accepted; the choke table is fitted at 'openings' 0 and 1 %."""
     _, well, series = sweep
@@ -232,6 +242,7 @@ def test_choke_opening_check_spares_a_shut_choke_and_small_openings():
 
 # ----------------------------------------------------------- a calibration from another well
 
+@pytest.mark.subprocess
 def test_calibration_names_its_well_and_geometry(calibration):
     raw = yaml.safe_load(calibration.read_text())
     well = well_from_dict(WELL)
@@ -240,6 +251,7 @@ def test_calibration_names_its_well_and_geometry(calibration):
     assert raw['well_geometry']['annulus_sensor_depths_m'] == [1200.0, 600.0]
 
 
+@pytest.mark.subprocess
 @pytest.mark.parametrize('change, key, words', [
     ({'name': 'other-well'}, 'well_name', "made for well 'units-well'"),
     ({'annulus_sensor_depths_m': [1200.0, 500.0]}, 'well_fingerprint',
@@ -255,6 +267,7 @@ def test_calibration_from_another_well_is_refused(sweep, calibration, tmp_path, 
     assert f'{calibration}: key {key}' in line and words in line and 'other.yaml' in line, line
 
 
+@pytest.mark.subprocess
 def test_right_and_old_calibrations_are_accepted(sweep, calibration, tmp_path):
     """The calibration of this well reviews silently; one without the keys, with a warning."""
     bag, well, _ = sweep
@@ -272,6 +285,7 @@ def test_right_and_old_calibrations_are_accepted(sweep, calibration, tmp_path):
     assert len(warned) == 1 and 'warning' in warned[0] and 'old.yaml' in warned[0], warned
 
 
+@pytest.mark.subprocess
 def test_detector_style_load_checks_the_well(calibration):
     """``Calibration.load(path, well=...)``, as the nodes may call it, refuses too."""
     from packoff_monitor.core.hydraulics import Calibration
@@ -285,6 +299,7 @@ def test_detector_style_load_checks_the_well(calibration):
 
 # ------------------------------------------------------------------- the hydrostatic mismatch
 
+@pytest.mark.subprocess
 def test_hydrostatic_mismatch_refused_by_calibrate(sweep, tmp_path):
     """A well file with the density of an earlier, heavier mud (2000 for 1200 kg/m3).
 
@@ -300,12 +315,12 @@ def test_hydrostatic_mismatch_refused_by_calibrate(sweep, tmp_path):
     assert '/rig/downhole/annulus_pressure_1 - /rig/choke_pressure' in line
 
 
-def test_hydrostatic_tolerance(sweep):
+def test_hydrostatic_tolerance(sweep_series):
     """The right file passes with friction inside the margin; the bounds sit where stated."""
     from packoff_monitor.validate import (check_hydrostatic_head, ECD_MARGIN_KG_M3,
                                           HEAD_SHORTFALL)
 
-    _, _, series = sweep
+    series = sweep_series
     sensor, measured, static = check_hydrostatic_head(series, well_from_dict(WELL), 'bag')
     assert sensor == 1 and 1.0 < measured / static < 1.02    # friction: a few bar of 140
     # a lighter fluid than the file says, just inside and just outside the shortfall
@@ -325,10 +340,10 @@ def test_hydrostatic_tolerance(sweep):
         check_hydrostatic_head(series, well_from_dict(raw), 'bag')
 
 
-def test_dead_deepest_sensor_uses_the_next_one(sweep):
+def test_dead_deepest_sensor_uses_the_next_one(sweep_series):
     from packoff_monitor.validate import check_hydrostatic_head
 
-    _, _, series = sweep
+    series = sweep_series
     m = series.matrix.copy()
     m[:, 7] = np.nan
     got = check_hydrostatic_head(RigSeries(series.t_s, m), well_from_dict(WELL), 'bag')
