@@ -8,6 +8,7 @@ import pytest
 @pytest.mark.pep257
 def test_pep257():
     # The ament convention, less D213/D413: numpydoc docstrings (STYLE.md) put the summary on
-    # the first line and need no blank line after their last section.
-    rc = main(argv=['--add-ignore', 'D213', 'D413', '--', '.', 'test'])
+    # the first line and need no blank line after their last section. '.' holds test/ too
+    # (naming test as well checked each of its files twice).
+    rc = main(argv=['--add-ignore', 'D213', 'D413', '--', '.'])
     assert rc == 0, 'Found code style errors / warnings'
