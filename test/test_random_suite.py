@@ -161,7 +161,8 @@ def test_runs_validate_and_start_in_steady_state(dev_suite):
         scenario_from_dict(rs.calibration_raw(rw), source=rw.key, well=rw.well)
 
 
-@pytest.mark.slow
+@pytest.mark.slow   # fast lane: test_runs_validate_and_start_in_steady_state (the drawn runs),
+#                     test_simulator_physics.py::test_mpd_holds_the_bottom_hole_* (MPD set point)
 def test_a_drawn_mpd_run_simulates_and_holds_its_set_point(dev_suite):
     """The first hour and a quarter of an MPD well's fault-free day: finite, set point held."""
     spec = next(s for s in dev_suite.specs if s.kind == 'nominal'

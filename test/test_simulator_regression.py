@@ -58,7 +58,8 @@ def test_defaults_reproduce_the_reference_series_exactly(name):
     np.testing.assert_array_equal(result.clean.matrix[::5], expected)
 
 
-@pytest.mark.slow
+@pytest.mark.slow   # fast lane: test_defaults_reproduce_the_reference_series_exactly
+#                     [calibration_sweep] and test_simulator_bag.py (simulate = its bag)
 def test_bundled_calibration_sweep_simulates_to_the_committed_bag():
     from packoff_monitor.sim import load_scenario
     result = simulate(load_scenario(BAGS / 'calibration_sweep.scenario.yaml'))
