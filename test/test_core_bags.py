@@ -12,49 +12,25 @@ from pathlib import Path
 
 import numpy as np
 from packoff_monitor.core.detector_config import DetectorConfig
-from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
-from packoff_monitor.well import load_well
 import pytest
 
 BAGS = Path(__file__).resolve().parent.parent / 'bags'
-WELL = BAGS / 'paper_well.yaml'
 
 sim = pytest.importorskip('packoff_monitor.sim')
 
 
-def _read(name, n_annulus):
-    bag_series = pytest.importorskip('packoff_monitor.bag.series')
-    path = BAGS / name
-    if not (path / 'metadata.yaml').exists():
-        pytest.skip(f'{path} not present')
-    return bag_series.read_rig_series(path, n_annulus)
+@pytest.fixture(scope='module')
+def model(sweep_model):
+    """Calibrated on the bundled fault-free flow sweep (or its scenario, simulated; conftest)."""
+    assert min(sweep_model.calibration.r_squared.values()) > 0.99
+    return sweep_model
 
 
 @pytest.fixture(scope='module')
-def well():
-    """Return the paper well."""
-    return load_well(WELL)
-
-
-@pytest.fixture(scope='module')
-def model(well):
-    """Calibrated on the bundled fault-free flow sweep (or its scenario, simulated)."""
-    if (BAGS / 'calibration_sweep' / 'metadata.yaml').exists():
-        series = _read('calibration_sweep', well.n_annulus)
-    else:
-        series = sim.simulate(sim.load_scenario(BAGS / 'calibration_sweep.scenario.yaml')).series
-    cal = fit_calibration(series, well)
-    assert min(cal.r_squared.values()) > 0.99
-    return HydraulicsModel(well, cal)
-
-
-@pytest.fixture(scope='module')
-def paper(well, model):
-    """Diagnosis of bags/paper_packoff with the default tuning, and its truth."""
-    series = _read('paper_packoff', well.n_annulus)
-    truth = sim.load_truth(BAGS / 'paper_packoff')
-    return diagnose(series, model, baseline_interval_s=(300.0, 2400.0)), truth
+def paper(paper_diagnosis):
+    """Diagnosis of bags/paper_packoff with the default tuning (conftest), and its truth."""
+    return paper_diagnosis, sim.load_truth(BAGS / 'paper_packoff')
 
 
 def test_paper_bag_three_packoffs_in_order(paper):
@@ -112,7 +88,13 @@ SHORT = {
 START_S = 650.0
 
 
-@pytest.mark.parametrize('kind', sorted(SHORT))
+# Each simulated run takes seconds: lost circulation stands for the four in the fast lane,
+# where test_core_detector.py::test_isolation_picks_each_column isolates each type's change.
+SLOW_KINDS = ('bit_nozzle_plugging', 'drillstring_washout', 'gas_influx')
+
+
+@pytest.mark.parametrize('kind', [pytest.param(k, marks=pytest.mark.slow) if k in SLOW_KINDS
+                                  else k for k in sorted(SHORT)])
 def test_short_incident_isolated_as_its_type(model, kind):
     """900 s at 1000 L/min, baseline 100-600 s, the incident ramps in from 650 s over 60 s."""
     raw = {'description': kind, 'well': 'paper_well.yaml', 'duration_s': 900.0,
@@ -148,6 +130,10 @@ def test_pump_and_choke_moves_raise_nothing(model):
     assert _ops_run(model, pump, choke) == []
 
 
+# Slow. Fast lane: test_paper_bag_no_alarm_at_flow_change and the same on the core's model
+# (a pump step raises nothing, a pack-off after it is raised in its segment):
+#   test_core_detector.py::test_flow_step_is_not_an_alarm_and_incident_after_it_is
+@pytest.mark.slow
 def test_packoff_right_after_a_flow_change_is_raised(model):
     """A pack-off (2 bar, segment 2) starting 30 s after a pump ramp ends is still raised.
 
@@ -176,6 +162,11 @@ STANDING = {'type': 'pack_off', 'depth_m': 2250.0, 'start_s': 650.0, 'ramp_s': 6
             'hold_s': 3600.0, 'release_s': 60.0, 'pressure_drop_pa': 3.0e5}
 
 
+# Slow (five simulated 20 min runs). Fast lane: the same on the core's model, a second
+# pack-off raised in its own segment while the first stands,
+#   test_core_detector.py::test_a_second_packoff_while_an_alarm_stands_is_raised
+# and each type isolated alone, test_short_incident_isolated_as_its_type.
+@pytest.mark.slow
 @pytest.mark.parametrize('second,expected', [
     ({'type': 'pack_off', 'depth_m': 800.0, 'pressure_drop_pa': 3.0e5}, ('pack_off', 3)),
     ({**SHORT['drillstring_washout'], 'type': 'drillstring_washout'},
@@ -202,6 +193,7 @@ def test_an_incident_while_an_alarm_stands_is_raised(model, second, expected):
     assert [e.event for e in d.events] == ['raised', 'raised']
 
 
+@pytest.mark.slow   # fast lane: test_core_detector.py::test_a_standing_alarm_says_it_is_steady
 def test_a_standing_alarm_says_when_it_is_steady(model):
     """An alarm with no further change for steady_after_s says so in its message."""
     config = DetectorConfig(steady_after_s=300.0)
