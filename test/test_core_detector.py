@@ -86,6 +86,41 @@ def test_packoff_detected_localised_and_sized(model, quiet, segment):
     assert [ev.event for ev in run.events] == ['raised', 'cleared']
 
 
+def test_a_second_packoff_while_an_alarm_stands_is_raised(model, quiet):
+    """+3 bar in segment 1 from 650 s stands; +3 bar in segment 3 from 1000 s: raised too.
+
+    The core-model twin of test_core_bags.py::test_an_incident_while_an_alarm_stands_is_raised:
+    raised within 75 s of its onset, in its own segment, and nothing else raised or cleared.
+    """
+    _, b = quiet
+    t = np.arange(0.0, 1200.0, DT)
+    first, _ = _packoff_theta(model, t, 1, 650.0, 3.0e5, hold_s=3600.0)
+    second, _ = _packoff_theta(model, t, 3, 1000.0, 3.0e5, hold_s=3600.0)
+    s = synthetic_series(model, t, Q0, first + second - 1.0, seed=SEED + 41)
+    run = Detector(model, DetectorConfig(), b).run(AdaptiveObserver(model).run(s))
+    assert [(e.event, e.incident, e.segment) for e in run.events] == [
+        ('raised', 'pack_off', 1), ('raised', 'pack_off', 3)]
+    assert 1000.0 < run.events[1].t_s < 1075.0
+
+
+def test_a_standing_alarm_says_it_is_steady(model, quiet):
+    """A +2 bar pack-off that stays: after steady_after_s without change the message says so.
+
+    The core-model twin of test_core_bags.py::test_a_standing_alarm_says_when_it_is_steady.
+    """
+    _, b = quiet
+    t = np.arange(0.0, 1200.0, DT)
+    th, _ = _packoff_theta(model, t, 1, 650.0, 2.0e5, hold_s=3600.0)
+    est = AdaptiveObserver(model).run(synthetic_series(model, t, Q0, th, seed=SEED + 40))
+    run = Detector(model, DetectorConfig(steady_after_s=300.0), b).run(est, heartbeat_samples=10)
+    assert [(e.event, e.incident, e.segment) for e in run.events] == [('raised', 'pack_off', 1)]
+    msgs = {round(o.t_s): o.message for o in run.outputs if o.level == 'error'}
+    early = [m for t, m in msgs.items() if t < 1000]
+    late = [m for t, m in msgs.items() if t > 1150]
+    assert early and not any('steady for' in m for m in early)
+    assert late and all('steady for' in m and 're-learn the baseline' in m for m in late)
+
+
 def _baseline_for_isolation(sd):
     """Return a baseline with diagonal S = diag(sd²) for Θ_D and Θ_I."""
     s = np.diag(np.asarray(sd, dtype=float) ** 2)
@@ -125,14 +160,19 @@ def test_localization_picks_each_segment(model):
 
 
 def test_stream_batch_and_chunks_agree(model, quiet):
-    """run() in one pass, run() on chunks and update() per sample give the same outputs."""
+    """run() in one pass, run() on chunks and update() per sample give the same outputs.
+
+    400 s with the quiet baseline: a pack-off from 250 s, raised; one cut in the quiet
+    stretch, one in the pack-off's onset.
+    """
     _, b = quiet
-    t = np.arange(0.0, 1100.0, DT)
-    th, _ = _packoff_theta(model, t, 2, 950.0, 1.0e5, hold_s=10.0)
+    t = np.arange(0.0, 400.0, DT)
+    th, _ = _packoff_theta(model, t, 2, 250.0, 1.0e5, hold_s=10.0)
     est = AdaptiveObserver(model).run(synthetic_series(model, t, Q0, th, seed=SEED))
     one = Detector(model, DetectorConfig(), b).run(est)
+    assert 'raised' in [e.event for e in one.events]
     det = Detector(model, DetectorConfig(), b)
-    parts = [det.run(est.between(a, c)) for a, c in ((0, 5000), (5000, 9333), (9333, len(t)))]
+    parts = [det.run(est.between(a, c)) for a, c in ((0, 1500), (1500, 2633), (2633, len(t)))]
     np.testing.assert_array_equal(np.concatenate([p.g_d for p in parts]), one.g_d)
     np.testing.assert_array_equal(np.concatenate([p.level for p in parts]), one.level)
     assert [e.t_s for p in parts for e in p.events] == [e.t_s for e in one.events]
@@ -141,14 +181,18 @@ def test_stream_batch_and_chunks_agree(model, quiet):
     np.testing.assert_array_equal(g, one.g_d)
 
 
-@pytest.mark.parametrize('in_use', [False, True], ids=['no baseline', 'baseline in use'])
+# Without a baseline: slow. Fast lane (learned on line as learn_baseline learns, none before):
+#   test_core_session.py::test_learns_on_start_saves_and_diagnoses_as_the_review
+@pytest.mark.parametrize('in_use', [pytest.param(False, marks=pytest.mark.slow), True],
+                         ids=['no baseline', 'baseline in use'])
 def test_online_learning_equals_offline(model, quiet, in_use):
     """start_learning / stop_learning learns what learn_baseline learns, with or without one."""
     est, b = quiet
     det = Detector(model, DetectorConfig(), b if in_use else None)
     out = None
     g_learning = []
-    for e in est:
+    # to a minute after learning ends (900 s): the new baseline in use, nothing raised
+    for e in est.between(0, int(np.searchsorted(est.t_s, 960.0))):
         if e.t_s == pytest.approx(100.0):
             det.start_learning(e.t_s)
         out = det.update(e)
