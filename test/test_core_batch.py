@@ -65,6 +65,32 @@ def bag(model):
     return series, est, learn_baseline(est, 70.0, 250.0)
 
 
+@pytest.fixture(scope='module')
+def streamed(model, bag):
+    """Stream the default detector over the bag's estimates; return its outputs and itself.
+
+    The reference that several tests compare run() with; read, never fed again.
+    """
+    _, est, base = bag
+    det = Detector(model, DetectorConfig(), base)
+    return _stream_detector(det, est), det
+
+
+@pytest.fixture(scope='module')
+def nan_est(model, bag):
+    """Run the observer on the bag with NaN samples, a gap and pumps off."""
+    series, _, _ = bag
+    return AdaptiveObserver(model).run(_with_nans(series))
+
+
+@pytest.fixture(scope='module')
+def streamed_nans(model, bag, nan_est):
+    """Stream the default detector over ``nan_est``; return its outputs and itself."""
+    _, _, base = bag
+    det = Detector(model, DetectorConfig(), base)
+    return _stream_detector(det, nan_est), det
+
+
 def _stream_observer(obs, series):
     vals, valid = [], []
     for s in series:
@@ -225,11 +251,10 @@ def _same_state(a, b):
     np.testing.assert_array_equal(a._ref_state.offset_d, b._ref_state.offset_d)
 
 
-def test_detector_run_equals_update_on_simulated_bag(model, bag):
+def test_detector_run_equals_update_on_simulated_bag(model, bag, streamed):
     """The pack-off is raised and cleared, the pump step, choke move and pump stop hold."""
     _, est, base = bag
-    ref = Detector(model, DetectorConfig(), base)
-    outs = _stream_detector(ref, est)
+    outs, ref = streamed
     det = Detector(model, DetectorConfig(), base)
     run = det.run(est)
     _same_run(run, outs)
@@ -239,10 +264,14 @@ def test_detector_run_equals_update_on_simulated_bag(model, bag):
     _same_state(det, ref)
 
 
-def test_detector_run_equals_update_with_nans(model, bag):
+# Slow. Fast lane: test_detector_chunks_equal_one_pass (run() = update() and the same state
+# on this NaN series, less the non-finite θ̂ added here) and, for a NaN θ̂ in a valid estimate,
+#   test_core_detector.py::test_bad_estimates_never_raise
+@pytest.mark.slow
+def test_detector_run_equals_update_with_nans(model, bag, nan_est):
     """Invalid and non-finite estimates repeat the last verdict in run() as in update()."""
-    series, _, base = bag
-    est = AdaptiveObserver(model).run(_with_nans(series))
+    _, _, base = bag
+    est = nan_est
     v = est.values.copy()
     v[2900:2910, 2] = np.nan                   # a non-finite θ̂_a in a valid estimate
     v[4000, 7] = np.inf
@@ -267,16 +296,16 @@ def _published(outs, every):
 
 
 @pytest.mark.parametrize('nans', [False, True])
-def test_detector_run_keeps_the_outputs_a_node_publishes(model, bag, nans):
+def test_detector_run_keeps_the_outputs_a_node_publishes(model, bag, nans, request):
     """run(heartbeat_samples=10).outputs are update()'s outputs at the publishing instants.
 
     The review writes packoff/alarm and packoff/location from these objects, so
     its messages are the nodes' (message text, segment depths, sensors out...).
     """
-    series, est, base = bag
+    _, est, base = bag
     if nans:
-        est = AdaptiveObserver(model).run(_with_nans(series))
-    outs = _stream_detector(Detector(model, DetectorConfig(), base), est)
+        est = request.getfixturevalue('nan_est')
+    outs, _ = request.getfixturevalue('streamed_nans' if nans else 'streamed')
     run = Detector(model, DetectorConfig(), base).run(est, heartbeat_samples=10)
     want = _published(outs, 10)
     assert len(run.outputs) == len(want)
@@ -292,10 +321,10 @@ def test_detector_run_keeps_the_outputs_a_node_publishes(model, bag, nans):
 
 @pytest.mark.parametrize('cuts', [(1, 2, 2700, 2701, 3000, 4321),
                                   (2550, 2650, 2800, 3300, 7700, 7800, 8500)])
-def test_detector_chunks_equal_one_pass(model, bag, cuts):
+def test_detector_chunks_equal_one_pass(model, bag, nan_est, streamed_nans, cuts):
     """Chunked run() (cut inside runs, alarms and holds) equals one pass; update() continues."""
-    series, _, base = bag
-    est = AdaptiveObserver(model).run(_with_nans(series))
+    _, _, base = bag
+    est = nan_est
     one = Detector(model, DetectorConfig(), base)
     full = one.run(est)
     det = Detector(model, DetectorConfig(), base)
@@ -303,8 +332,7 @@ def test_detector_chunks_equal_one_pass(model, bag, cuts):
     parts = [det.run(est.between(a, b)) for a, b in zip(edges[:-1], edges[1:])]
     tail = est.between(len(est) - 50, len(est))
     outs = _stream_detector(det, tail)
-    ref = Detector(model, DetectorConfig(), base)
-    ref_outs = _stream_detector(ref, est)
+    ref_outs, ref = streamed_nans
     assert list(np.concatenate([p.level for p in parts])) == list(full.level[:-50])
     _close(np.concatenate([p.g_d for p in parts]), full.g_d[:-50])
     _close(np.concatenate([p.magnitude_pa for p in parts]), full.magnitude_pa[:-50])
@@ -315,6 +343,7 @@ def test_detector_chunks_equal_one_pass(model, bag, cuts):
     _same_state(det, ref)
 
 
+@pytest.mark.slow   # fast lane: the default tuning's run() = update() tests above and below
 @pytest.mark.parametrize('config', [
     DetectorConfig(detect_on_location=False),
     DetectorConfig(flow_correction=False, confirm_samples=30, clear_samples=100),
@@ -332,10 +361,14 @@ def test_detector_run_equals_update_other_tunings(model, bag, config):
     _same_state(det, ref)
 
 
-def test_learning_with_a_baseline_goes_on_detecting(model, bag):
+# Slow. Fast lane: test_detector_run_learning_and_without_baseline (run() = update() while
+# learning) and, for the baseline in use detecting while a new one is learned and voided,
+#   test_core_session.py::test_learning_on_request_goes_on_detecting_and_an_alarm_voids_it
+@pytest.mark.slow
+def test_learning_with_a_baseline_goes_on_detecting(model, bag, streamed):
     """While a new baseline is learned the one in use detects; an alarm voids the new one."""
     _, est, base = bag
-    plain = _stream_detector(Detector(model, DetectorConfig(), base), est)
+    plain, _ = streamed
     raised = [o.t_s for o in plain if o.event == 'raised']
     assert raised
     a, b = Detector(model, DetectorConfig(), base), Detector(model, DetectorConfig(), base)
@@ -352,10 +385,10 @@ def test_learning_with_a_baseline_goes_on_detecting(model, bag):
         assert det.baseline is base and not det.learning
 
 
-def test_an_alarm_active_when_learning_starts_voids_the_new_baseline(model, bag):
+def test_an_alarm_active_when_learning_starts_voids_the_new_baseline(model, bag, streamed):
     """Learning begun during an alarm that clears before its end is refused too."""
     _, est, base = bag
-    plain = _stream_detector(Detector(model, DetectorConfig(), base), est)
+    plain, _ = streamed
     t_raised = next(o.t_s for o in plain if o.event == 'raised')
     t_cleared = next(o.t_s for o in plain if o.event == 'cleared')
     k = int(np.searchsorted(est.t_s, 0.5 * (t_raised + t_cleared)))
