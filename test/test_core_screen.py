@@ -1,38 +1,29 @@
 """Input screening and monitoring with an annulus sensor out of use (core, no DDS)."""
 
-from pathlib import Path
-
 import numpy as np
-from packoff_monitor.bag.series import read_rig_series
 from packoff_monitor.core.baseline import Baseline, learn_baseline
 from packoff_monitor.core.detector import Detector
-from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, Estimate
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.core.screen import (FROZEN, IMPLAUSIBLE, InputScreen, merged_groups,
                                          MISSING, ScreenConfig, SPIKE)
 from packoff_monitor.rig import RigSample, RigSeries
-from packoff_monitor.well import load_well
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
-WELL = REPO / 'bags' / 'paper_well.yaml'
 PP, PD, QP = 0, 2, 3
 A1, A2, A3 = 7, 8, 9
 
 
 @pytest.fixture(scope='module')
-def model():
-    """Well model calibrated on the bundled flow sweep."""
-    well = load_well(WELL)
-    sweep = read_rig_series(REPO / 'bags' / 'calibration_sweep', well.n_annulus)
-    return HydraulicsModel(well, fit_calibration(sweep, well))
+def model(sweep_model):
+    """Well model calibrated on the bundled flow sweep (conftest, shared)."""
+    return sweep_model
 
 
 @pytest.fixture(scope='module')
-def packoff_series():
-    """Read the bundled three-pack-off bag (segments 1, 2, 3 at 2700, 3600, 4800 s)."""
-    return read_rig_series(REPO / 'bags' / 'paper_packoff', 4)
+def packoff_series(paper_series):
+    """Return the bundled three-pack-off bag (conftest, shared; copy before changing)."""
+    return paper_series
 
 
 def _rows(n, seed=1):
@@ -56,10 +47,28 @@ def _faulty_rows():
     return t, m
 
 
+def _faulty_rows_close():
+    """Return the faults of :func:`_faulty_rows` closer together: 240 s instead of 2000 s.
+
+    Each sensor is back in use (30 s of good values) before the next one fails.
+    """
+    t, m = _rows(2400)
+    m[300, PP] += 30e5                    # one spike, +30 bar
+    m[400:405, QP] *= 1.5                 # a five-sample flow burst
+    m[500:, QP] *= 1.1                    # a real step
+    m[700:1000, A3] = m[700, A3]          # annulus sensor 3 frozen for 30 s
+    m[1350:1450, A2] = np.nan             # sensor 2 silent for 10 s
+    m[1800:2000, A1] /= 1e5               # sensor 1 in bar for 20 s
+    m[2100, PD] = np.inf
+    return t, m
+
+
 def test_stream_equals_batch_masks_and_events():
     """update() per row and run() on all rows mask the same values and say the same."""
-    t, m = _faulty_rows()
+    t, m = _faulty_rows_close()
     clean_b, out_b, reasons, ev_b = InputScreen(4).run(t, m)
+    assert {SPIKE, FROZEN, MISSING, IMPLAUSIBLE} <= set(np.unique(reasons))
+    assert {'frozen', 'out', 'in'} <= {e.kind for e in ev_b} and out_b[-1] == 0
     s = InputScreen(4)
     clean_s = np.empty_like(m)
     out_s = np.zeros(len(m), dtype=int)
@@ -71,10 +80,10 @@ def test_stream_equals_batch_masks_and_events():
     np.testing.assert_array_equal(np.nan_to_num(clean_b), np.nan_to_num(clean_s))
     np.testing.assert_array_equal(out_b, out_s)
     assert ev_b == ev_s
-    # run() in two pieces continues the state exactly
+    # run() in two pieces (cut while sensor 3 is frozen) continues the state exactly
     s2 = InputScreen(4)
-    a = s2.run(t[:9500], m[:9500])
-    b = s2.run(t[9500:], m[9500:])
+    a = s2.run(t[:850], m[:850])
+    b = s2.run(t[850:], m[850:])
     np.testing.assert_array_equal(np.concatenate([a[1], b[1]]), out_b)
     assert a[3] + b[3] == ev_b
 
@@ -146,14 +155,45 @@ def test_frozen_annulus_sensor_merges_segments_and_diagnosis_goes_on(model, pack
     assert (1 << 2) in d.baseline.degraded_i
 
 
-def test_dead_and_spiking_sensors_raise_nothing_before_the_packoffs(model, packoff_series):
-    """Sensor 2 silent, spikes on p_p and p_a2, bar-for-Pa on p_d: the same three alarms."""
-    s = packoff_series
+def _spiking(s):
+    """Return the bag's matrix with spikes on p_p and p_a2, bar-for-Pa on p_d; and k(1500 s)."""
     m = s.matrix.copy()
     k = int(np.searchsorted(s.t_s, 1500.0))
     m[k, PP] += 30e5
     m[k + 500, A2] -= 20e5
     m[k + 900:k + 960, PD] /= 1e5
+    return m, k
+
+
+def test_spiking_sensors_raise_nothing_before_the_packoffs(model, packoff_series):
+    """Spikes on p_p and p_a2, bar-for-Pa on p_d from 1500 s: nothing raised before 2500 s.
+
+    The first 2500 s of the bag (the baseline interval 300-2400 s in); the whole bag, with
+    the three pack-offs after the faults, is the next test's.
+    """
+    s = packoff_series
+    m, k = _spiking(s)
+    n = int(np.searchsorted(s.t_s, 2500.0))
+    head = RigSeries(s.t_s[:n], m[:n], s.start_ns)
+    d = diagnose(head, model)
+    assert d.events == []
+    assert d.reasons[k, PP] == SPIKE and d.reasons[k + 500, A2] == SPIKE
+    assert np.all(d.reasons[k + 900:k + 960, PD] == IMPLAUSIBLE)
+    # without the spike test, the +30 bar sample alone raises a false alarm
+    off = ScreenConfig(spike_sigma=1e9, spike_floor_pa=1e12, spike_floor_m3_s=1e9)
+    d_off = diagnose(head, model, screen_config=off)
+    assert [e for e in d_off.events if e.event == 'raised'][0].t_s < 2000.0
+
+
+# Slow (three diagnoses of the 95 min bag). Fast lane: the faults raise nothing in the first
+# 2500 s, test_spiking_sensors_raise_nothing_before_the_packoffs, and a sensor out of use for
+# the rest of the run with the pack-offs still raised,
+#   test_frozen_annulus_sensor_merges_segments_and_diagnosis_goes_on
+@pytest.mark.slow
+def test_dead_and_spiking_sensors_raise_nothing_before_the_packoffs(model, packoff_series):
+    """Sensor 2 silent, spikes on p_p and p_a2, bar-for-Pa on p_d: the same three alarms."""
+    s = packoff_series
+    m, k = _spiking(s)
     d = diagnose(RigSeries(s.t_s, m, s.start_ns), model)
     assert [x[:2] for x in _raised(d)] == [('pack_off', 1), ('pack_off', 2), ('pack_off', 3)]
     # without the spike test, the +30 bar sample alone raises a false alarm
@@ -166,38 +206,66 @@ def test_dead_and_spiking_sensors_raise_nothing_before_the_packoffs(model, packo
     assert _raised(d)[0][2:] == (1230.0, 2530.0)
 
 
+def _windows(out, level):
+    """Stretches to stream: sensor 3 going out, the alarm raised, the sensor back and cleared."""
+    k_out = int(np.argmax(out != 0))
+    k_in = k_out + int(np.argmax(out[k_out:] == 0))
+    k_raise = k_out + int(np.argmax(level[k_out:] != 'ok'))
+    k_clear = k_raise + int(np.argmax(level[k_raise:] == 'ok'))
+    # raised while sensor 3 is out, cleared once it is back
+    assert k_out + 400 < k_raise < k_in - 400 < k_in + 400 < k_clear
+    return ((k_out - 100, k_out + 200), (k_raise - 150, k_raise + 150),
+            (k_in - 150, k_in + 150), (k_clear - 150, k_clear + 150))
+
+
 def test_degraded_observer_and_detector_stream_equals_batch(model, packoff_series):
-    """With a sensor going out and back, update() per sample equals run() exactly."""
+    """With a sensor going out and back, update() per sample equals run() exactly.
+
+    run() carries the observer and the detector over the steady stretches;
+    update() per sample takes the rest: sensor 3 going out, the first pack-off
+    raised while it is out, the sensor back in use and the alarm cleared.
+    """
     s = packoff_series.between(0, 40000)
     m = s.matrix.copy()
     m[20000:30000, A3] = np.nan
     screen = InputScreen(4)
     clean, out, _, _ = screen.run(s.t_s, m)
     assert out.any() and out[-1] == 0
-    batch = AdaptiveObserver(model).run(RigSeries(s.t_s, clean, s.start_ns), sensors_out=out)
+    rows = RigSeries(s.t_s, clean, s.start_ns)
+    batch = AdaptiveObserver(model).run(rows, sensors_out=out)
+    base = learn_baseline(batch, 300.0, 1900.0, model=model)
+    run = Detector(model, baseline=base).run(batch)
+    windows = _windows(out, run.level)
     obs = AdaptiveObserver(model)
-    for k in range(len(m)):
-        e = obs.update(RigSample.from_vector(s.t_s[k], clean[k]), int(out[k]))
-        np.testing.assert_array_equal(e.values, batch.values[k])
-        assert e.valid == batch.valid[k]
+    done = 0
+    for a, b in windows:
+        obs.run(rows.between(done, a), sensors_out=out[done:a])
+        for k in range(a, b):
+            e = obs.update(RigSample.from_vector(s.t_s[k], clean[k]), int(out[k]))
+            np.testing.assert_array_equal(e.values, batch.values[k])
+            assert e.valid == batch.valid[k]
+        done = b
     # merged segments publish one θ̂; out of use is in the estimates
     lab = batch.labels
     k = 25000
     assert batch.values[k, lab.index('theta_a2')] == batch.values[k, lab.index('theta_a3')]
     assert batch.values[k, lab.index('sensors_out')] == 4
-    base = learn_baseline(batch, 300.0, 1900.0, model=model)
-    run = Detector(model, baseline=base).run(batch)
     det = Detector(model, baseline=base)
-    for k in range(len(batch)):
-        o = det.update(Estimate(float(batch.t_s[k]), batch.values[k], bool(batch.valid[k])))
-        assert (o.level, o.incident, o.segment) == (
-            run.level[k], run.incident[k], run.segment[k] or None), k
-        assert o.g_i == pytest.approx(run.g_i[k], rel=1e-9, abs=1e-9)
+    done = 0
+    for a, b in windows:
+        det.run(batch.between(done, a))
+        for k in range(a, b):
+            o = det.update(Estimate(float(batch.t_s[k]), batch.values[k],
+                                    bool(batch.valid[k])))
+            assert (o.level, o.incident, o.segment) == (
+                run.level[k], run.incident[k], run.segment[k] or None), k
+            assert o.g_i == pytest.approx(run.g_i[k], rel=1e-9, abs=1e-9)
+        done = b
 
 
-def test_baseline_file_keeps_the_merged_statistics(model, packoff_series, tmp_path):
+def test_baseline_file_keeps_the_merged_statistics(model, paper_diagnosis, tmp_path):
     """save/load round-trips degraded_i; a baseline without it still works (derived)."""
-    d = diagnose(packoff_series.between(0, 30000), model, baseline_interval_s=(300, 2400))
+    d = paper_diagnosis                     # baseline learned over 300-2400 s
     path = tmp_path / 'baseline.yaml'
     d.baseline.save(path)
     back = Baseline.load(path)
