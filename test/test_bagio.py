@@ -1,5 +1,8 @@
 """Bag layer: bulk CDR codec against rosbags' and rclpy's serialisers, round trips, errors."""
 
+from pathlib import Path
+import shutil
+
 import numpy as np
 from packoff_monitor.bag import codec
 from packoff_monitor.bag.codec import (decode_values, encode_values, FLOAT64_MULTI_ARRAY,
@@ -192,9 +195,16 @@ def _long_series(n=30000, n_annulus=4):
                      start_ns=10**18)
 
 
-def test_indexed_fast_read_equals_rosbags_iteration(tmp_path):
-    series = _long_series()
-    path = write_rig_bag(tmp_path / 'rig', series, frame_id='rig_floor')
+@pytest.fixture(scope='module')
+def long_bag(tmp_path_factory):
+    """Write a 25 min series (165 000 messages, 10 MCAP chunks); return (series, bag)."""
+    series = _long_series(n=15000)
+    path = write_rig_bag(tmp_path_factory.mktemp('long') / 'rig', series, frame_id='rig_floor')
+    return series, path
+
+
+def test_indexed_fast_read_equals_rosbags_iteration(long_bag):
+    series, path = long_bag
     topics = {absolute(c.topic): c.msgtype for c in channels(4)}
     fast, start_fast, _ = read_channels(path, topics, fast=True)
     slow, start_slow, _ = read_channels(path, topics, fast=False)
@@ -205,9 +215,9 @@ def test_indexed_fast_read_equals_rosbags_iteration(tmp_path):
     assert _fast_read(path, topics, None) is not None  # the index path was taken
 
 
-def test_truncated_bag_is_read_up_to_the_damage(tmp_path):
-    series = _long_series()
-    path = write_rig_bag(tmp_path / 'rig', series)
+def test_truncated_bag_is_read_up_to_the_damage(long_bag, tmp_path):
+    series, written = long_bag
+    path = Path(shutil.copytree(written, tmp_path / 'rig'))     # damaged here, not the original
     mcap = next(path.glob('*.mcap'))
     size = mcap.stat().st_size
     with open(mcap, 'r+b') as fh:
@@ -222,7 +232,7 @@ def test_truncated_bag_is_read_up_to_the_damage(tmp_path):
 
 
 def test_corrupt_and_empty_bags(tmp_path):
-    path = write_rig_bag(tmp_path / 'rig', _long_series(n=3000))
+    path = write_rig_bag(tmp_path / 'rig', _long_series(n=300))
     mcap = next(path.glob('*.mcap'))
     data = bytearray(mcap.read_bytes())
     data[:8] = b'not-mcap'

@@ -30,11 +30,11 @@ def model():
 
 @pytest.fixture(scope='module')
 def packoff(model):
-    """400 s: fault-free to 150 s, then a pack-off in segment 2 ramping to +2 bar in 30 s.
+    """300 s: fault-free to 150 s, then a pack-off in segment 2 ramping to +2 bar in 30 s.
 
     The observer's estimates are valid from 60 s on.
     """
-    t = np.arange(0.0, 400.0, 0.1)
+    t = np.arange(0.0, 300.0, 0.1)
     th = np.ones((len(t), len(model.terms)))
     env = np.clip((t - 150.0) / 30.0, 0, 1)
     f = model.friction_pa(Q0)

@@ -290,8 +290,9 @@ def test_noise_statistics_and_seed():
     again = _run(duration_s=400.0, noise={'relative_std': 0.001}, incidents=[
         {'type': 'pack_off', 'depth_m': 1600.0, 'start_s': 300.0, 'pressure_drop_pa': 1e5}])
     np.testing.assert_array_equal(again.series.matrix, noisy)
-    other = _run(duration_s=400.0, seed=SEED + 1, noise={'relative_std': 0.001})
-    assert not np.array_equal(other.series.matrix[:, PP], noisy[:, PP])
+    other = _run(duration_s=60.0, seed=SEED + 1, noise={'relative_std': 0.001})
+    n = len(other.series)                   # another seed: other noise from the first sample
+    assert n > 500 and not np.array_equal(other.series.matrix[:, PP], noisy[:n, PP])
 
 
 def test_noise_on_choke_opening_when_asked():

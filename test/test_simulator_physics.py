@@ -211,6 +211,9 @@ def test_surface_volumes_sit_on_the_standpipe_and_choke_nodes():
 
 # ------------------------------------------------------------------------------- gas
 
+# Slow (20 min of slug rise, step by step). Fast lane: the same physics, coarser (the influx
+# grows toward the surface), test_simulator.py::test_gas_influx_expands_toward_surface
+@pytest.mark.slow
 def test_gas_slug_rises_at_its_drift_velocity_and_expands_as_the_ideal_gas_law():
     """A 20 s gas influx rises at mixture + slip velocity, conserves its mass, V ∝ 1/p.
 
@@ -289,6 +292,9 @@ def test_mpd_holds_the_surface_back_pressure_through_a_connection():
     assert abs(m[-1, PC] - sp) < 0.05 * BAR
 
 
+# Slow. Fast lane: the bottom-hole set point held through a rate change and the surface
+# back-pressure held through the same connection (the two tests above).
+@pytest.mark.slow
 def test_mpd_holds_the_bottom_hole_pressure_through_a_connection_within_a_band():
     """Pump off for 4 min: the choke makes up the lost annulus friction, p_a,1 within 5 bar."""
     sp = 275.0e5
