@@ -7,6 +7,11 @@ and 2 h of fault-free drilling with two connections (pump to 0 and back), a
 pump rate step and a choke move. The bounds below are what the product is
 required to meet; the measured values at the time of writing are in the
 comments (docs/evaluation.md holds the full suite).
+
+Simulating and diagnosing the suite takes more than a minute (4 h of
+simulated data), so the tests on it are ``slow``: ``make test`` runs them,
+``make test-fast`` does not. Each names the faster tests that hold its
+property in the fast lane.
 """
 
 import importlib.util
@@ -37,6 +42,7 @@ def _outcome(suite, name, method='glrt'):
     return hits[0]
 
 
+@pytest.mark.slow   # fast lane: test_quick_suite_specs (the same runs, from their scenarios)
 def test_quick_suite_content(suite):
     """Two pack-offs (abrupt, incipient), one lost circulation, a 2 h nominal run."""
     kinds = sorted((o.incident, o.onset) for o in suite.outcomes if o.method == 'glrt')
@@ -49,6 +55,24 @@ def test_quick_suite_content(suite):
     assert len({u for _, u in nominal[0].spec.raw['choke']['opening_pct']}) > 1
 
 
+def test_quick_suite_specs():
+    """The quick subset's runs, as scenarios: the three incidents and 2 h of operations."""
+    wells = {'paper': load_well(REPO / 'bags' / 'paper_well.yaml')}
+    specs = ev.build_suite(wells, quick=True)
+    incidents = [(i['type'], i['name']) for s in specs for i in s.raw['incidents']]
+    assert incidents == [('pack_off', 'pack_off_2bar_abrupt'),
+                         ('pack_off', 'pack_off_1bar_incipient'),
+                         ('lost_circulation', 'lost_circulation_50_abrupt')]
+    nominal = [s for s in specs if s.kind == 'nominal']
+    assert len(nominal) == 1 and nominal[0].raw['duration_s'] >= 2 * 3600
+    assert not nominal[0].raw['incidents']
+    pump = [p[1] for p in nominal[0].raw['pump_flow_l_min']]
+    assert 0.0 in pump                                      # a pump stop and start
+    assert len({u for _, u in nominal[0].raw['choke']['opening_pct']}) > 1
+
+
+@pytest.mark.slow   # fast lane: test_core_bags.py::test_paper_bag_three_packoffs_in_order and
+#                     ::test_paper_bag_magnitude_at_peaks (raised within 60 s, segment, size)
 def test_glrt_detects_abrupt_packoff_in_right_segment(suite):
     """2 bar abrupt pack-off: confirmed within 30 s, pack-off, segment 2."""
     o = _outcome(suite, 'pack_off_2bar_abrupt')
@@ -57,12 +81,16 @@ def test_glrt_detects_abrupt_packoff_in_right_segment(suite):
     assert abs(o.magnitude_rel_err) < 0.15                   # measured -1 %
 
 
+@pytest.mark.slow   # fast lane: test_core_detector.py::test_packoff_detected_localised_and_sized
+#                     (+1 bar ramping in over 60 s) and the paper bag's (90-120 s build-ups)
 def test_glrt_detects_incipient_packoff(suite):
     """1 bar pack-off building up over 300 s: confirmed within 90 s."""
     o = _outcome(suite, 'pack_off_1bar_incipient')
     assert o.detected and o.delay_s <= INCIPIENT_DELAY_S
 
 
+@pytest.mark.slow   # fast lane: test_core_detector.py::test_packoff_detected_localised_and_sized
+#                     and test_core_bags.py::test_packoff_right_after_a_flow_change_is_raised
 def test_glrt_isolates_incipient_packoff_in_right_segment(suite):
     """The incipient pack-off is reported as a pack-off in segment 3.
 
@@ -74,12 +102,16 @@ def test_glrt_isolates_incipient_packoff_in_right_segment(suite):
     assert o.isolated and o.segment_ok
 
 
+@pytest.mark.slow   # fast lane: test_core_bags.py::test_short_incident_isolated_as_its_type
 def test_glrt_isolates_lost_circulation(suite):
     """50 L/min lost circulation: confirmed within 30 s as lost circulation."""
     o = _outcome(suite, 'lost_circulation_50_abrupt')
     assert o.detected and o.delay_s <= 30.0 and o.isolated
 
 
+@pytest.mark.slow   # fast lane: test_core_bags.py::test_pump_and_choke_moves_raise_nothing,
+#                     ::test_paper_bag_no_alarm_at_flow_change, test_core_detector.py::
+#                     test_no_chattering_one_alarm_for_an_interrupted_packoff
 def test_no_false_alarm(suite):
     """No confirmed GLRT alarm on the nominal run, nor outside incidents; ISA-18.2 met."""
     s = ev.summarize(suite)['glrt']
@@ -88,6 +120,7 @@ def test_no_false_alarm(suite):
     assert s['chattering_all'] == 0 and s['max_alarms_per_incident'] == 1
 
 
+@pytest.mark.slow   # a comparison of methods on the suite: only here and in bench/evaluate.py
 def test_pump_pressure_band_later_on_small_packoff(suite):
     """Tuned to the GLRT's false-alarm rate, the band is later on (or misses) the 1 bar one."""
     s = ev.summarize(suite)
@@ -97,12 +130,15 @@ def test_pump_pressure_band_later_on_small_packoff(suite):
     assert (not band.detected) or band.delay_s > glrt.delay_s   # measured 56 s vs 30 s
 
 
+@pytest.mark.slow   # fast lane: test_core_detector.py::test_baseline_thresholds and
+#                     test_core_bags.py::test_paper_bag_thresholds (Weibull h above the χ² one)
 def test_chi2_thresholds_alarm_on_fault_free_data(suite):
     """With χ² instead of Weibull thresholds the GLRT alarms without an incident."""
     s = ev.summarize(suite)
     assert s['glrt_chi2']['nominal_alarms'] + s['glrt_chi2']['incident_run_false_alarms'] >= 1
 
 
+@pytest.mark.slow   # needs an evaluated suite; bench/evaluate.py --quick writes the same report
 def test_report_written(suite, tmp_path):
     """The bench script writes the report and the delay figure from the suite."""
     spec = importlib.util.spec_from_file_location('evaluate', REPO / 'bench' / 'evaluate.py')
