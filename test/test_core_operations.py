@@ -112,6 +112,9 @@ def test_a_rate_dependent_flow_difference_is_calibrated():
     assert again.expected_delta_q(q) == pytest.approx(model.expected_delta_q(q))
 
 
+# Slow (the drawn well's sweep is simulated); fast-lane cover: the observer's streaming =
+# batch tests run the local flows (test_core_batch), and the paper bag's results with them
+# (test_core_bags).
 @pytest.mark.slow
 def test_local_flows_keep_a_choke_move_out_of_the_friction_estimates():
     """A 10 % choke move on a drawn well that settles slowly: θ̂ stays nearer its level.
