@@ -117,7 +117,8 @@ def test_a_standing_alarm_says_it_is_steady(model, quiet):
     _, b = quiet
     t = np.arange(0.0, 1200.0, DT)
     th, _ = _packoff_theta(model, t, 1, 650.0, 2.0e5, hold_s=3600.0)
-    est = AdaptiveObserver(model, SYNTHETIC).run(synthetic_series(model, t, Q0, th, seed=SEED + 40))
+    est = AdaptiveObserver(model, SYNTHETIC).run(
+        synthetic_series(model, t, Q0, th, seed=SEED + 40))
     run = Detector(model, DetectorConfig(steady_after_s=300.0), b).run(est, heartbeat_samples=10)
     assert [(e.event, e.incident, e.segment) for e in run.events] == [('raised', 'pack_off', 1)]
     msgs = {round(o.t_s): o.message for o in run.outputs if o.level == 'error'}
