@@ -392,7 +392,9 @@ class Detector:
             delta_d = sums_d / counts_d[:, None] + gl_d.ref - mu_d
             delta_i = sums_i / counts_i[:, None] + gl_i.ref - mu_i
             beyond = None
-            if settle.enabled:
+            if settle.enabled and not settling[a:z].any():
+                st.active = False           # what adjust() leaves without settling samples
+            elif settle.enabled:
                 adj, beyond = settle.adjust(settling[a:z], full, np.hstack([delta_d, delta_i]),
                                             np.concatenate([rs.offset_d, rs.offset_i]),
                                             np.asarray(levels), st)

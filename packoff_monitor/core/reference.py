@@ -247,12 +247,18 @@ class Settling:
             ref_state.offset_i = o[self.n_d:].copy()
         state.active, state.mean, state.bound = False, None, None
 
+    #: The bound is computed at the flow level rounded to this, m³/s (1 L/min): finer
+    #: than the spread changes, coarse enough that a steady flow reuses it.
+    BOUND_RESOLUTION_M3_S = 1.0e-3 / 60.0
+
     def bound(self, q_m3_s: float, r: int) -> np.ndarray:
         """Return b at flow level q, shape (r,): what the calibration could be wrong by there."""
-        key = round(float(q_m3_s), 9)
+        step = self.BOUND_RESOLUTION_M3_S
+        key = (int(round(float(q_m3_s) / step)), r)
         b = self._cache.get(key)
-        if b is not None and len(b) == r:
+        if b is not None:
             return b
+        q_m3_s = key[0] * step
         model = self.model
         n_t = len(model.terms)
         s = np.maximum(self.spread_ref, model.calibration_spread(q_m3_s))
@@ -296,6 +302,23 @@ class Settling:
         return adj, beyond
 
 
+_MARGINAL = {}
+
+
+def _marginal_matrix(p: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(S_UU)⁻¹ from P = S⁻¹: the Schur complement, cached per (P, U)."""
+    key = (p.tobytes(), u.tobytes())
+    k = _MARGINAL.get(key)
+    if k is None:
+        k = p[np.ix_(u, u)]
+        if not u.all():
+            k = k - p[np.ix_(u, ~u)] @ np.linalg.pinv(p[np.ix_(~u, ~u)]) @ p[np.ix_(~u, u)]
+        if len(_MARGINAL) > 4096:
+            _MARGINAL.clear()
+        _MARGINAL[key] = k
+    return k
+
+
 def marginal_g(delta, beyond, s_inv, window: int) -> np.ndarray:
     """Return g of n shifts (n, r) over only their ``beyond`` components, the others free.
 
@@ -315,9 +338,7 @@ def marginal_g(delta, beyond, s_inv, window: int) -> np.ndarray:
             continue
         rows = np.flatnonzero(codes == code)
         u = np.array([(code >> j) & 1 for j in range(r)], dtype=bool)
-        k = p[np.ix_(u, u)]
-        if not u.all():
-            k = k - p[np.ix_(u, ~u)] @ np.linalg.pinv(p[np.ix_(~u, ~u)]) @ p[np.ix_(~u, u)]
+        k = _marginal_matrix(p, u)
         d = delta[rows][:, u]
         g[rows] = 0.5 * window * np.einsum('ij,jk,ik->i', d, k, d)
     return g
