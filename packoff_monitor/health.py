@@ -14,6 +14,7 @@ import math
 from typing import Callable, List, Optional, Tuple
 
 from packoff_monitor.alarm import LEVELS, Status
+from packoff_monitor.text import l_min
 
 #: Screening reasons counted per input (packoff_monitor.core.screen.REASONS names).
 COUNTED_REASONS = ('implausible', 'spike', 'frozen')
@@ -325,7 +326,6 @@ def flow_range_status(name: str, hardware_id: str, model, flow_m3_s, outside_s: 
     """
     lo, hi = model.flow_range_m3_s
     q = flow_m3_s
-    per_min = 6.0e4
     if not math.isfinite(lo):
         level, text = 'warn', ('the calibration holds no flow levels: the flow dependence '
                                'of the friction is not known')
@@ -333,14 +333,14 @@ def flow_range_status(name: str, hardware_id: str, model, flow_m3_s, outside_s: 
         level, text = 'ok', 'no pump flow yet'
     elif bool(model.outside_flow_range(q)):
         where = 'above' if q > hi else 'below'
-        level, text = 'warn', (f'pump flow {q * per_min:.0f} L/min {where} the calibrated '
-                               f'range {lo * per_min:.0f}-{hi * per_min:.0f} L/min: the '
+        level, text = 'warn', (f'pump flow {l_min(q):.0f} L/min {where} the calibrated '
+                               f'range {l_min(lo):.0f}-{l_min(hi):.0f} L/min: the '
                                'friction is extrapolated there (not an incident by itself); '
                                'calibrate over this rate')
     else:
-        level, text = 'ok', (f'pump flow {q * per_min:.0f} L/min within the calibrated '
-                             f'range {lo * per_min:.0f}-{hi * per_min:.0f} L/min')
+        level, text = 'ok', (f'pump flow {l_min(q):.0f} L/min within the calibrated '
+                             f'range {l_min(lo):.0f}-{l_min(hi):.0f} L/min')
     return make_status(name, level, text, hardware_id, [
-        ('flow_l_min', None if q is None else float(q) * per_min),
-        ('calibrated_min_l_min', lo * per_min), ('calibrated_max_l_min', hi * per_min),
+        ('flow_l_min', None if q is None else l_min(float(q))),
+        ('calibrated_min_l_min', l_min(lo)), ('calibrated_max_l_min', l_min(hi)),
         ('outside_s', float(outside_s))])

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
+from packoff_monitor.core.observer import first_order
 
 
 @dataclass(slots=True)
@@ -295,8 +296,8 @@ class Settling:
             adj[idx] = np.clip(e, -b, b) - offset
             beyond[idx] = np.abs(e) > b
             m0 = state.mean if state.mean is not None else e[0]
-            m = _first_order(np.full_like(e, 1.0 - self.a_follow), self.a_follow * e,
-                             np.asarray(m0, dtype=float))
+            m = first_order(np.full_like(e, 1.0 - self.a_follow), self.a_follow * e,
+                            np.asarray(m0, dtype=float))
             state.mean, state.bound = m[-1].copy(), b[-1].copy()
         state.active = bool(settling[-1])
         return adj, beyond
@@ -342,8 +343,3 @@ def marginal_g(delta, beyond, s_inv, window: int) -> np.ndarray:
         d = delta[rows][:, u]
         g[rows] = 0.5 * window * np.einsum('ij,jk,ik->i', d, k, d)
     return g
-
-
-def _first_order(c, d, y0):
-    from packoff_monitor.core.observer import first_order
-    return first_order(c, d, y0)

@@ -140,14 +140,15 @@ class Estimated:
 def outside_flow_note(model, estimates, rate_hz: float) -> str:
     """One line when the pump flow left the calibrated range during the bag, else ''."""
     import numpy as np
+    from packoff_monitor.text import l_min
     q = estimates.column('q_p_m3_s')
     out = model.outside_flow_range(q) & np.asarray(estimates.valid, dtype=bool)
     if not out.any():
         return ''
     lo, hi = model.flow_range_m3_s
     far = q[out]
-    return (f'pump flow outside the calibrated range {lo * 6e4:.0f}-{hi * 6e4:.0f} L/min for '
-            f'{out.sum() / rate_hz:.0f} s ({far.min() * 6e4:.0f}-{far.max() * 6e4:.0f} L/min): '
+    return (f'pump flow outside the calibrated range {l_min(lo):.0f}-{l_min(hi):.0f} L/min for '
+            f'{out.sum() / rate_hz:.0f} s ({l_min(far.min()):.0f}-{l_min(far.max()):.0f} L/min): '
             'the friction is extrapolated there (not an incident by itself); calibrate over '
             'these rates')
 
