@@ -30,11 +30,11 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q test
 
-# Everything that needs no DDS, no colcon and no other process (under 2 min here), less the
-# few tests marked slow (minutes each; a faster test in this lane holds each one's property,
-# named in its marker's comment). `make test` runs them all.
+# Everything that needs no DDS, no colcon and no other process, less the few tests marked
+# slow (minutes each; a faster test in this lane holds each one's property, named in its
+# marker's comment), on every core (pytest-xdist). `make test` runs them all, one at a time.
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not dds and not subprocess and not colcon and not slow" test
+	$(PY) -m pytest -q -n auto -m "not dds and not subprocess and not colcon and not slow" test
 
 lint: $(STAMP)
 	$(PY) -m pytest -q test/test_flake8.py test/test_pep257.py
