@@ -37,7 +37,7 @@ from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.core.isolation import Isolator, localize_many
 from packoff_monitor.core.observer import Estimate, EstimateSeries
 from packoff_monitor.core.outputs import DetectorOutput, DetectorRun, idle_output
-from packoff_monitor.core.reference import FlowReference, marginal_g, Settling
+from packoff_monitor.core.reference import FlowReference, Settling
 from packoff_monitor.core.segments import (inv_cov, location_statistics, segment_weights,
                                            SegmentTopology)
 from packoff_monitor.errors import DataError
@@ -391,13 +391,11 @@ class Detector:
             full = counts_d >= m
             delta_d = sums_d / counts_d[:, None] + gl_d.ref - mu_d
             delta_i = sums_i / counts_i[:, None] + gl_i.ref - mu_i
+            adjusted = settle.adjust(settling[a:z], full, delta_d, delta_i, rs, levels,
+                                     st) if settle.enabled else None
             beyond = None
-            if settle.enabled and not settling[a:z].any():
-                st.active = False           # what adjust() leaves without settling samples
-            elif settle.enabled:
-                adj, beyond = settle.adjust(settling[a:z], full, np.hstack([delta_d, delta_i]),
-                                            np.concatenate([rs.offset_d, rs.offset_i]),
-                                            np.asarray(levels), st)
+            if adjusted is not None:
+                adj, beyond = adjusted
                 if adj.any():
                     mu_d = mu_d + adj[:, :4]
                     mu_i = mu_i + adj[:, 4:]
@@ -410,8 +408,8 @@ class Detector:
                 part = settling[a:z] & full
                 if part.any():
                     j = np.flatnonzero(part)
-                    g_d[j] = marginal_g(delta_d[j], beyond[j, :4], gl_d.s_inv, m)
-                    g_i[j] = np.where(counts_i[j] >= m, marginal_g(
+                    g_d[j] = settle.marginal_g(delta_d[j], beyond[j, :4], gl_d.s_inv, m)
+                    g_i[j] = np.where(counts_i[j] >= m, settle.marginal_g(
                         delta_i[j], beyond[j, 4:], gl_i.s_inv, m), 0.0)
             mu_a = mu_d[..., 2]
             parts.append((g_d, g_i, full, delta_d, delta_i,

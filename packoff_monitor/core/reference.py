@@ -216,6 +216,7 @@ class Settling:
         self.q_ref = float(baseline.flow_ref_m3_s)
         self.spread_ref = model.calibration_spread(self.q_ref)
         self._cache = {}
+        self._marginal = {}
 
     @property
     def enabled(self) -> bool:
@@ -275,16 +276,23 @@ class Settling:
         self._cache[key] = b
         return b
 
-    def adjust(self, settling, full, shifts, offset, levels, state: SettleState) -> tuple:
+    def adjust(self, settling, full, shifts_d, shifts_i, ref_state: ReferenceState, levels,
+               state: SettleState):
         """Return the adjustment of μ0 of n samples (all with one offset), and where it is short.
 
-        ``settling``, ``full`` (bool, (n,)); ``shifts`` (n, r): the samples'
-        shifts from μ0 in use, which holds ``offset`` (r,); ``levels`` (n,):
-        the low-passed pump flow. Returns ``(adj, beyond)``: what to add to μ0
-        in use (and to take from the shifts), shape (n, r), and the components
-        whose shift exceeds the bound (bool (n, r); none outside settling).
-        Advances ``state``.
+        ``settling``, ``full`` (bool, (n,)); ``shifts_d`` (n, 4), ``shifts_i``
+        (n, r - 4): the samples' shifts from μ0 in use, which holds the offset
+        of ``ref_state``; ``levels`` (n,): the low-passed pump flow. Returns
+        None when no sample settles (nothing to adjust, nothing is done), else
+        ``(adj, beyond)``: what to add to μ0 in use (and to take from the
+        shifts), shape (n, r), and the components whose shift exceeds the
+        bound (bool (n, r); none outside settling). Advances ``state``.
         """
+        if not settling.any():
+            state.active = False
+            return None
+        shifts = np.hstack([shifts_d, shifts_i])
+        offset = np.concatenate([ref_state.offset_d, ref_state.offset_i])
         n, r = shifts.shape
         adj = np.zeros((n, r))
         beyond = np.zeros((n, r), dtype=bool)
@@ -302,32 +310,35 @@ class Settling:
         state.active = bool(settling[-1])
         return adj, beyond
 
+    def marginal_g(self, delta, beyond, s_inv, window: int) -> np.ndarray:
+        """Return :func:`marginal_g`, its matrices cached in this object (per S⁻¹ and mask)."""
+        return marginal_g(delta, beyond, s_inv, window, self._marginal)
 
-_MARGINAL = {}
 
-
-def _marginal_matrix(p: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """(S_UU)⁻¹ from P = S⁻¹: the Schur complement, cached per (P, U)."""
+def _marginal_matrix(p: np.ndarray, u: np.ndarray, cache: dict) -> np.ndarray:
+    """(S_UU)⁻¹ from P = S⁻¹: the Schur complement, cached in ``cache`` per (P, U)."""
     key = (p.tobytes(), u.tobytes())
-    k = _MARGINAL.get(key)
+    k = cache.get(key)
     if k is None:
         k = p[np.ix_(u, u)]
         if not u.all():
             k = k - p[np.ix_(u, ~u)] @ np.linalg.pinv(p[np.ix_(~u, ~u)]) @ p[np.ix_(~u, u)]
-        if len(_MARGINAL) > 4096:
-            _MARGINAL.clear()
-        _MARGINAL[key] = k
+        if len(cache) > 4096:
+            cache.clear()
+        cache[key] = k
     return k
 
 
-def marginal_g(delta, beyond, s_inv, window: int) -> np.ndarray:
+def marginal_g(delta, beyond, s_inv, window: int, cache=None) -> np.ndarray:
     """Return g of n shifts (n, r) over only their ``beyond`` components, the others free.
 
     With the components A within their bound unknown, the GLR of the rest U
     is (M/2) d_Uᵀ (S_UU)⁻¹ d_U, (S_UU)⁻¹ = P_UU - P_UA P_AA⁻¹ P_AU the Schur
     complement of P = S⁻¹ (the quadratic form minimised over d_A); 0 when
-    every component is within its bound.
+    every component is within its bound. ``cache`` (a dict) keeps the
+    matrices between calls (:meth:`Settling.marginal_g` passes its own).
     """
+    cache = {} if cache is None else cache
     p = np.asarray(s_inv, dtype=float)
     n, r = delta.shape
     g = np.zeros(n)
@@ -339,7 +350,7 @@ def marginal_g(delta, beyond, s_inv, window: int) -> np.ndarray:
             continue
         rows = np.flatnonzero(codes == code)
         u = np.array([(code >> j) & 1 for j in range(r)], dtype=bool)
-        k = _marginal_matrix(p, u)
+        k = _marginal_matrix(p, u, cache)
         d = delta[rows][:, u]
         g[rows] = 0.5 * window * np.einsum('ij,jk,ik->i', d, k, d)
     return g

@@ -137,20 +137,22 @@ class Estimated:
     cannot_tell: list     # one line per absent channel
 
 
-def outside_flow_note(model, estimates, rate_hz: float) -> str:
-    """One line when the pump flow left the calibrated range during the bag, else ''."""
-    import numpy as np
+def outside_flow_note(model, q_p_m3_s, outside, rate_hz: float) -> str:
+    """One line when the pump flow left the calibrated range during the bag, else ''.
+
+    ``outside`` (bool per sample): ``model.outside_flow_range(q_p_m3_s)``, the
+    samples the detector node counts on its flow-range status (computed once
+    by the caller, who also writes that status).
+    """
     from packoff_monitor.text import l_min
-    q = estimates.column('q_p_m3_s')
-    out = model.outside_flow_range(q) & np.asarray(estimates.valid, dtype=bool)
-    if not out.any():
+    if not outside.any():
         return ''
     lo, hi = model.flow_range_m3_s
-    far = q[out]
+    far = q_p_m3_s[outside]
     return (f'pump flow outside the calibrated range {l_min(lo):.0f}-{l_min(hi):.0f} L/min for '
-            f'{out.sum() / rate_hz:.0f} s ({l_min(far.min()):.0f}-{l_min(far.max()):.0f} L/min): '
-            'the friction is extrapolated there (not an incident by itself); calibrate over '
-            'these rates')
+            f'{outside.sum() / rate_hz:.0f} s ({l_min(far.min()):.0f}-{l_min(far.max()):.0f} '
+            'L/min): the friction is extrapolated there (not an incident by itself); calibrate '
+            'over these rates')
 
 
 def read_and_estimate(bag, well, model, opts: ReviewOptions, warnings: list,
@@ -216,7 +218,9 @@ def _review(bag, out_root: Path, output: str, opts: ReviewOptions, t0: float) ->
     diag = Diagnosis(estimates=e.estimates, baseline=choice.baseline, run=run,
                      events=run.events, sensor_events=e.sensor_events, reasons=e.reasons)
     notes = sensor_notes(diag, series, bag)
-    flow_note = outside_flow_note(model, e.estimates, rate)
+    q_p = e.estimates.column('q_p_m3_s')
+    outside = model.outside_flow_range(q_p)
+    flow_note = outside_flow_note(model, q_p, outside, rate)
     if flow_note:
         warnings.append(flow_note)
     out = out_root / output
@@ -232,7 +236,8 @@ def _review(bag, out_root: Path, output: str, opts: ReviewOptions, t0: float) ->
         write_report(out / 'report.png', output, well, series, diag, _truth(bag), choice,
                      records, warnings, model=model)
     if opts.write_bag:
-        write_bag(out / 'diagnosis.mcap', series, diag, well, model, rate, choice.source_text)
+        write_bag(out / 'diagnosis.mcap', series, diag, well, model, rate, choice.source_text,
+                  outside)
     read = e.read
     return BagResult(
         bag=str(bag), output=output, duration_s=float(series.t_s[-1]),
@@ -287,8 +292,13 @@ def sensor_notes(diag, series, bag) -> list:
     return lines
 
 
-def write_bag(path, series, diag, well, model, sample_rate_hz, baseline_from=None) -> None:
-    """Write ``diagnosis.mcap`` (one MCAP file): the output topics of the nodes."""
+def write_bag(path, series, diag, well, model, sample_rate_hz, baseline_from=None,
+              outside=None) -> None:
+    """Write ``diagnosis.mcap`` (one MCAP file): the output topics of the nodes.
+
+    ``outside``: the samples whose pump flow is outside the calibrated range
+    (:func:`outside_flow_note`'s; computed here when not given).
+    """
     import numpy as np
     from packoff_monitor.bag.write import write_diagnosis_bag
     from packoff_monitor.review.messages import alarm_messages, health_messages
@@ -301,5 +311,6 @@ def write_bag(path, series, diag, well, model, sample_rate_hz, baseline_from=Non
         path, start_ns=series.start_ns, t_s=diag.estimates.t_s, labels=diag.estimates.labels,
         values=diag.estimates.values, magnitude=(run.t_s[has], mag[has]), alarms=alarms,
         locations=locations,
-        diagnostics=health_messages(diag, series, sample_rate_hz, well, model, baseline_from),
+        diagnostics=health_messages(diag, series, sample_rate_hz, well, model, baseline_from,
+                                    outside),
         single_file=True)

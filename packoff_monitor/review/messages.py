@@ -29,7 +29,7 @@ def alarm_messages(run) -> tuple:
 
 
 def health_messages(diag, series, sample_rate_hz: float, well, model,
-                    baseline_from=None) -> list:
+                    baseline_from=None, outside=None) -> list:
     """``/diagnostics`` once a second: the statuses the observer and detector nodes publish.
 
     The same builders (:mod:`packoff_monitor.health`) and names as the nodes'.
@@ -39,7 +39,9 @@ def health_messages(diag, series, sample_rate_hz: float, well, model,
     names where a baseline not learned from this bag came from (a baseline
     file, another bag): it is then in use from the first sample. ``model``
     (the calibrated :class:`~packoff_monitor.core.hydraulics.HydraulicsModel`)
-    gives the calibrated flow range.
+    gives the calibrated flow range; ``outside`` (bool per sample, optional)
+    is its ``outside_flow_range`` of the estimates' pump flow, when the caller
+    has it already.
     """
     from packoff_monitor.core.screen import merged_groups, OK, REASONS, sensors_text
     from packoff_monitor.health import (baseline_status, DETECTOR_BASELINE_STATUS,
@@ -61,7 +63,9 @@ def health_messages(diag, series, sample_rate_hz: float, well, model,
     n_valid = np.cumsum(valid)
     masks = est.column('sensors_out').astype(int)
     q_p = est.column('q_p_m3_s')
-    outside = np.cumsum(model.outside_flow_range(q_p))
+    if outside is None:
+        outside = model.outside_flow_range(q_p)
+    outside = np.cumsum(outside)
     reasons = diag.reasons
     counted = {r: (np.cumsum(reasons == code, axis=0) if reasons is not None else None)
                for code, r in enumerate(REASONS) if code != OK}
