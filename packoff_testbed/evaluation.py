@@ -677,8 +677,9 @@ class RunResult:
     signals : dict of str to (t_s, signal, holding)
         1 Hz signals of the baselines, before tuning: |p_p - reference| (Pa)
         and the standardised θ̂_a (z, for the CUSUM).
-    magnitude_at_peak : list of (name, truth_pa, estimate_pa)
-        Pack-offs: F̂_po of the GLRT at the noise-free peak.
+    magnitude_at_peak : list of (name, truth_pa, estimate_pa, reported_pa)
+        Pack-offs: F̂_po of the GLRT at the noise-free peak, and the last one
+        its events reported for the incident (:func:`reported_magnitude`).
     timing_s : dict of str to float
         CPU time of simulation and diagnosis, s, and the number of samples.
     """
@@ -735,11 +736,25 @@ def evaluate_run(spec: RunSpec, well: Well, model: HydraulicsModel,
         k = np.flatnonzero(sel)[np.argmax(truth.packoff_pressure_drop_pa[sel])]
         j = min(int(np.searchsorted(run.t_s, truth.t_s[k])), len(run.t_s) - 1)
         mags.append((inc.name, float(truth.packoff_pressure_drop_pa[k]),
-                     float(run.magnitude_pa[j])))
+                     float(run.magnitude_pa[j]), reported_magnitude(run.events, inc)))
     return RunResult(spec=spec, duration_s=float(t_s[-1] - t_s[0]), truth=truth,
                      alarms=alarms, signals=signals, magnitude_at_peak=mags,
                      timing_s={'simulate': t1 - t0, 'diagnose': t2 - t1, 'chi2': t3 - t2,
                                'samples': float(len(series))})
+
+
+def reported_magnitude(events, inc) -> float:
+    """Return the pack-off magnitude the operator was last told of for ``inc``, Pa.
+
+    The magnitude of the last ``raised``, ``reclassified`` or ``peak`` event of
+    a pack-off between the incident's start and :data:`DETECT_GRACE_S` after
+    its end (NaN when there is none): the raised one, or the peak reported
+    once a growth stopped.
+    """
+    told = [e for e in events if e.event in ('raised', 'reclassified', 'peak')
+            and e.incident == 'pack_off' and e.magnitude_pa is not None
+            and inc.start_s <= e.t_s <= inc.end_s + DETECT_GRACE_S]
+    return float(told[-1].magnitude_pa) if told else math.nan
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -765,6 +780,12 @@ class IncidentOutcome:
         True / False for a detected pack-off by an isolating method, else None.
     magnitude_rel_err : float
         (F̂_po - truth) / truth at the peak (GLRT, pack-offs), else NaN.
+    magnitude_reported_rel_err : float
+        (reported - truth) / truth, reported the last magnitude the events
+        gave for the incident (:func:`reported_magnitude`) and truth the peak
+        drop (GLRT, pack-offs), else NaN.
+    build_up_s : float
+        The incident's ramp, s.
     reported : str
         Isolated type and segment of the alarm (``pack_off/2``), ``-`` if none.
     masked : bool
@@ -790,6 +811,8 @@ class IncidentOutcome:
     segment_ok: object
     magnitude_rel_err: float
     reported: str = '-'
+    magnitude_reported_rel_err: float = math.nan
+    build_up_s: float = math.nan
     masked: bool = False
     n_alarms: int = 0
 
@@ -798,7 +821,9 @@ def incident_outcomes(result: RunResult) -> list:
     """Return one :class:`IncidentOutcome` per incident and method of a run."""
     out = []
     spec = result.spec
-    mags = {name: (tr, est) for name, tr, est in result.magnitude_at_peak}
+    mags = {m[0]: m[1:] for m in result.magnitude_at_peak}
+    ramps = {raw.get('name'): float(raw.get('ramp_s', math.nan))
+             for raw in spec.raw.get('incidents', [])}
     for inc in result.truth.incidents:
         size = (inc.peak_pressure_drop_pa if inc.type == 'pack_off'
                 else float(next(iter(inc.parameters.values()))))
@@ -819,18 +844,22 @@ def incident_outcomes(result: RunResult) -> list:
                 rep = a.incident + (f'/{a.segment}' if a.segment else '')
             elif det:
                 rep = 'alarm'
-            err = math.nan
+            err = told = math.nan
             if method == 'glrt' and inc.name in mags:
-                tr, est = mags[inc.name]
+                tr, est = mags[inc.name][:2]
+                rep_pa = mags[inc.name][2] if len(mags[inc.name]) > 2 else math.nan
                 if tr > 0 and math.isfinite(est):
                     err = (est - tr) / tr
+                if tr > 0 and math.isfinite(rep_pa):
+                    told = (rep_pa - tr) / tr
             out.append(IncidentOutcome(
                 run=spec.name, name=inc.name, incident=inc.type, well_key=spec.well_key,
                 onset=_onset_of(spec, inc.name), noise=spec.noise,
                 segment=inc.segment, size=float(size), method=method, detected=det,
                 delay_s=(a.raised_s - inc.start_s) if det else math.nan, isolated=iso,
                 segment_ok=seg_ok, magnitude_rel_err=err, reported=rep, masked=masked,
-                n_alarms=len(hits)))
+                n_alarms=len(hits), magnitude_reported_rel_err=told,
+                build_up_s=ramps.get(inc.name, math.nan)))
     return out
 
 
@@ -996,7 +1025,10 @@ def summarize(suite: SuiteResult) -> dict:
     runs), ``chattering_all`` (every run), ``max_alarms_per_incident``,
     ``incidents_multi_alarm``, ``nominal_alarm_fraction`` (of the monitored
     nominal time spent in alarm),
-    ``magnitude_median_abs_rel_err`` (GLRT only).
+    ``magnitude_median_abs_rel_err``, and ``magnitude_reported_within_25``
+    and ``magnitude_reported_within_25_slow`` (build-ups of 2 min or more):
+    (within, of) detected pack-offs whose reported magnitude is within 25 %
+    of the peak drop (GLRT only).
     """
     out = {}
     nominal = [r for r in suite.runs if r.spec.kind == 'nominal']
@@ -1016,6 +1048,8 @@ def summarize(suite: SuiteResult) -> dict:
         isa_all = [isa_counts(r.alarms[m]) for r in suite.runs]
         errs = [abs(o.magnitude_rel_err) for o in po if math.isfinite(o.magnitude_rel_err)
                 and o.detected]
+        told = [o for o in po_det if math.isfinite(o.magnitude_reported_rel_err)]
+        slow = [o for o in told if o.build_up_s >= 120.0]
         out[m] = {
             'n_incidents': len(oc), 'detected': len(det),
             'detection_rate': len(det) / len(oc) if oc else math.nan,
@@ -1040,6 +1074,10 @@ def summarize(suite: SuiteResult) -> dict:
             'max_alarms_per_incident': max([o.n_alarms for o in oc] or [0]),
             'incidents_multi_alarm': sum(1 for o in oc if o.n_alarms > 1),
             'magnitude_median_abs_rel_err': float(np.median(errs)) if errs else math.nan,
+            'magnitude_reported_within_25': (
+                sum(abs(o.magnitude_reported_rel_err) <= 0.25 for o in told), len(told)),
+            'magnitude_reported_within_25_slow': (
+                sum(abs(o.magnitude_reported_rel_err) <= 0.25 for o in slow), len(slow)),
         }
     return out
 

@@ -190,7 +190,9 @@ def test_an_incident_while_an_alarm_stands_is_raised(model, second, expected):
     raised = [e for e in d.events if e.event == 'raised']
     assert [(e.incident, e.segment) for e in raised] == [('pack_off', 1), expected]
     assert 1000.0 < raised[1].t_s < 1075.0
-    assert [e.event for e in d.events] == ['raised', 'raised']
+    # Nothing cleared or reclassified; each pack-off reports its peak when its growth stops.
+    assert [e.event for e in d.events if e.event != 'peak'] == ['raised', 'raised']
+    assert all(e.incident == 'pack_off' for e in d.events if e.event == 'peak')
 
 
 @pytest.mark.slow   # fast lane: test_core_detector.py::test_a_standing_alarm_says_it_is_steady

@@ -229,14 +229,17 @@ def _detector_state(det):
             'raw_n': h.n_raw, 'mean_n': h.n_means,
             'settle': (st.active, st.last_end_s, tuple(r.offset_d), tuple(r.offset_i)),
             'glrt': (g_d._i, g_d._n, g_i._i, g_i._n),
-            'corr_q': r.corr_q_m3_s, 'q_level': r.q_level_m3_s, 'mag': det._mag,
+            'corr_q': r.corr_q_m3_s, 'q_level': r.q_level_m3_s,
+            'mag': det._mag_state.fast, 'mag_slow': det._mag_state.slow,
+            'peak': (det._peak.call, det._peak.growing),
+            'peak_pa': (det._peak.peak_pa, det._peak.reported_pa),
             'last': (det._last.level, det._last.incident, det._last.segment,
                      det._last.onset_s, det._last.holding) if det._last else None}
 
 
 def _same_state(a, b):
     sa, sb = _detector_state(a), _detector_state(b)
-    for key in ('mag', 'q_level', 'corr_q', 'hold_until'):
+    for key in ('mag', 'mag_slow', 'peak_pa', 'q_level', 'corr_q', 'hold_until'):
         assert sa.pop(key) == pytest.approx(sb.pop(key), rel=RTOL, nan_ok=True), key
     assert sa == sb
     np.testing.assert_allclose(a._glrt_d._sum, b._glrt_d._sum, rtol=RTOL)

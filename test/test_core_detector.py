@@ -76,7 +76,11 @@ def test_no_alarm_without_incident(model, quiet):
 
 @pytest.mark.parametrize('segment', [1, 2, 3, 4])
 def test_packoff_detected_localised_and_sized(model, quiet, segment):
-    """A +1 bar pack-off ramping in over 60 s: raised within 60 s, right segment, size ±15 %."""
+    """A +1 bar pack-off ramping in over 60 s: raised within 60 s, right segment, size ±15 %.
+
+    It is raised during the ramp: the raised message says it is still growing,
+    and a ``peak`` event once the growth stops gives the size.
+    """
     _, b = quiet
     t = np.arange(0.0, 1330.0, DT)
     th, env = _packoff_theta(model, t, segment, 1000.0, 1.0e5, hold_s=60.0)
@@ -89,14 +93,20 @@ def test_packoff_detected_localised_and_sized(model, quiet, segment):
     assert 1000.0 < e.t_s < 1060.0
     k = np.searchsorted(t, 1000.0 + 60.0 + 60.0)           # end of the plateau
     assert run.magnitude_pa[k] == pytest.approx(1.0e5, rel=0.15)
-    assert [ev.event for ev in run.events] == ['raised', 'cleared']
+    assert [ev.event for ev in run.events] == ['raised', 'peak', 'cleared']
+    assert e.message.endswith('; still growing') and e.magnitude_pa < 0.8e5
+    peak = run.events[1]
+    assert peak.magnitude_pa == pytest.approx(1.0e5, rel=0.15)
+    assert peak.segment == segment and peak.onset_s == e.onset_s
+    assert peak.message.endswith('no longer growing')
 
 
 def test_a_second_packoff_while_an_alarm_stands_is_raised(model, quiet):
     """+3 bar in segment 1 from 650 s stands; +3 bar in segment 3 from 1000 s: raised too.
 
     The core-model twin of test_core_bags.py::test_an_incident_while_an_alarm_stands_is_raised:
-    raised within 75 s of its onset, in its own segment, and nothing else raised or cleared.
+    raised within 75 s of its onset, in its own segment, and nothing else raised or cleared
+    (each pack-off reports its peak once its growth stops).
     """
     _, b = quiet
     t = np.arange(0.0, 1200.0, DT)
@@ -105,8 +115,9 @@ def test_a_second_packoff_while_an_alarm_stands_is_raised(model, quiet):
     s = synthetic_series(model, t, Q0, first + second - 1.0, seed=SEED + 41)
     run = Detector(model, DetectorConfig(), b).run(AdaptiveObserver(model, SYNTHETIC).run(s))
     assert [(e.event, e.incident, e.segment) for e in run.events] == [
-        ('raised', 'pack_off', 1), ('raised', 'pack_off', 3)]
-    assert 1000.0 < run.events[1].t_s < 1075.0
+        ('raised', 'pack_off', 1), ('peak', 'pack_off', 1), ('raised', 'pack_off', 3),
+        ('peak', 'pack_off', 3)]
+    assert 1000.0 < run.events[2].t_s < 1075.0
 
 
 def test_a_standing_alarm_says_it_is_steady(model, quiet):
@@ -120,7 +131,8 @@ def test_a_standing_alarm_says_it_is_steady(model, quiet):
     est = AdaptiveObserver(model, SYNTHETIC).run(
         synthetic_series(model, t, Q0, th, seed=SEED + 40))
     run = Detector(model, DetectorConfig(steady_after_s=300.0), b).run(est, heartbeat_samples=10)
-    assert [(e.event, e.incident, e.segment) for e in run.events] == [('raised', 'pack_off', 1)]
+    assert [(e.event, e.incident, e.segment) for e in run.events] == [
+        ('raised', 'pack_off', 1), ('peak', 'pack_off', 1)]
     msgs = {round(o.t_s): o.message for o in run.outputs if o.level == 'error'}
     early = [m for t, m in msgs.items() if t < 1000]
     late = [m for t, m in msgs.items() if t > 1150]
@@ -307,11 +319,12 @@ def test_no_chattering_one_alarm_for_an_interrupted_packoff(model):
     est.values[on, 2] += 0.05      # θ̂_a, 5 σ
     est.values[on, 4] += 0.05      # θ̂_a2
     run = Detector(model, DetectorConfig(), b).run(est)
-    assert [(e.event, e.incident, e.segment) for e in run.events] == [
+    alarm = [e for e in run.events if e.event != 'peak']
+    assert [(e.event, e.incident, e.segment) for e in alarm] == [
         ('raised', 'pack_off', 2), ('cleared', 'pack_off', 2)]
-    assert 300 < run.events[0].t_s < 320
-    assert run.events[1].t_s >= 400 + 60
-    assert run.events[1].message.startswith('Cleared: PACK-OFF')
+    assert 300 < alarm[0].t_s < 320
+    assert alarm[1].t_s >= 400 + 60
+    assert alarm[1].message.startswith('Cleared: PACK-OFF')
 
 
 def test_hold_keeps_an_active_alarm_and_blocks_a_new_one(model):

@@ -56,8 +56,17 @@ def test_events_follow_the_spec(reviewed):
     assert events[0]['event'] == 'review' and events[0]['baseline']['check'] == 'ok'
     for e in events[1:]:
         assert set(e) >= SPEC_EVENT_KEYS | {'utc', 'peak_magnitude_pa', 'peak_t_s'}
-        assert e['event'] in ('raised', 'cleared')
+        assert e['event'] in ('raised', 'peak', 'cleared')
         assert e['onset_s'] <= e['t_s']
+    # Each pack-off is raised while its magnitude still grows; its peak event then gives
+    # within 5 % the alarm's peak that the review finds over the whole alarm.
+    raised = [e for e in events if e['event'] == 'raised']
+    peaks = [e for e in events if e['event'] == 'peak']
+    assert [e['alarm_id'] for e in peaks] == [e['alarm_id'] for e in raised]
+    for r, p in zip(raised, peaks):
+        assert r['magnitude_pa'] < 0.5 * p['magnitude_pa'], r
+        assert r['t_s'] < p['t_s'] and p['segment'] == r['segment']
+        assert p['magnitude_pa'] == pytest.approx(p['peak_magnitude_pa'], rel=0.05)
     assert 'paper_packoff' in proc.stdout and 'alarms' in proc.stdout  # summary table
     assert (out.parent / 'summary.json').is_file() and (out.parent / 'summary.csv').is_file()
 

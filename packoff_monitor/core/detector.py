@@ -35,6 +35,7 @@ from packoff_monitor.core.glrt import g_many, MovingGlrt
 from packoff_monitor.core.holds import HoldRule, Holds
 from packoff_monitor.core.hydraulics import HydraulicsModel
 from packoff_monitor.core.isolation import Isolator, localize_many
+from packoff_monitor.core.magnitude import Magnitude, PeakWatch
 from packoff_monitor.core.observer import Estimate, EstimateSeries
 from packoff_monitor.core.outputs import DetectorOutput, DetectorRun, idle_output
 from packoff_monitor.core.reference import FlowReference, Settling
@@ -71,6 +72,8 @@ class Features:
         Localization (1-based) where above outside a hold.
     magnitude_pa : ndarray, shape (n,)
         F̂_po (eq. 15), low-pass filtered, Pa.
+    magnitude_rate_pa_s : ndarray, shape (n,)
+        Its rate of growth, Pa/s (:class:`~packoff_monitor.core.magnitude.Magnitude`).
     delta_d, delta_i : ndarray, shape (n, 4) and (n, N_a in use)
         The window means' shift from μ0 of Θ_D and Θ_I (what an anchor holds).
     use_i : ndarray of bool, shape (n,)
@@ -87,6 +90,7 @@ class Features:
     plausible: np.ndarray
     segment: np.ndarray
     magnitude_pa: np.ndarray
+    magnitude_rate_pa_s: np.ndarray
     delta_d: np.ndarray
     delta_i: np.ndarray
     use_i: np.ndarray
@@ -165,8 +169,7 @@ class Detector:
         self.columns = EstimateColumns.of(model.n_annulus)
         self._weights = segment_weights(model, config)
         self._hold_rule = HoldRule(config)
-        dt = 1.0 / config.sample_rate_hz
-        self._a_mag = 1.0 - math.exp(-dt / config.magnitude_time_constant_s)
+        self._magnitude = Magnitude(config.magnitude_time_constant_s, config.sample_rate_hz)
         self._k1_a = float(model.k1_pa[2])
         self._k2_a = float(model.k2_pa_s2_m6[2])
         self._learning = None
@@ -181,7 +184,8 @@ class Detector:
         self._confirm = Confirmation(cfg.confirm_samples, cfg.clear_samples)
         self._holds = self._hold_rule.new_state()
         self._topology = SegmentTopology.of(self.model.well.segments)
-        self._mag = 0.0
+        self._mag_state = self._magnitude.new_state()
+        self._peak = PeakWatch()
         self._anchor = None
         self._anchor_due = None
         self._last = None
@@ -420,10 +424,8 @@ class Detector:
             g_d, g_i, full, delta_d, delta_i, mu_a = (np.concatenate(x) for x in zip(*parts))
         # Magnitude (eq. 15).
         f_a = self._k2_a * q_p * q_p + self._k1_a
-        mg, a_mag = self._mag, self._a_mag
-        mags = np.array([mg := mg + a_mag * (u - mg)
-                         for u in ((x_d[:, 2] - mu_a) * f_a).tolist()])
-        self._mag = mg
+        mags, rates = self._magnitude.smooth(((x_d[:, 2] - mu_a) * f_a).tolist(),
+                                             self._mag_state)
         # Thresholds.
         h_i = self._location.h_i
         above = g_d > b.h_d
@@ -443,8 +445,8 @@ class Detector:
             iso[cand], plaus[cand] = isolation.index, isolation.plausible
             loc[cand] = localize_many(delta_i[cand], self._location.s_inv,
                                       self._topology.deepest)
-        return Features(g_d, g_i, full, above, low, holds, iso, plaus, loc, mags, delta_d,
-                        delta_i, use_i)
+        return Features(g_d, g_i, full, above, low, holds, iso, plaus, loc, np.array(mags),
+                        np.array(rates), delta_d, delta_i, use_i)
 
     def _step(self, t_s: float, f: Features, j: int) -> Verdict:
         """Step the state machine on sample ``j`` of ``f``; keep the standing alarm's anchor."""
@@ -467,7 +469,27 @@ class Detector:
         if (self._anchor_due is not None and conf.active is not None and t_s >= self._anchor_due
                 and f.full[j] and not holding):
             self._set_anchor(f, j, t_s)
-        return verdict
+        return self._watch_peak(verdict, f, j)
+
+    def _magnitude_of(self, verdict: Verdict, f: Features, j: int) -> float:
+        """F̂_po a pack-off verdict reports: the sample's, or at a ``peak`` event the peak."""
+        if verdict.event == 'peak':
+            return float(self._peak.peak_pa)
+        return float(f.magnitude_pa[j])
+
+    def _watch_peak(self, verdict: Verdict, f: Features, j: int) -> Verdict:
+        """Follow a standing pack-off's magnitude; a ``peak`` event when its growth stops."""
+        w = self._peak
+        if verdict.level != 'error' or verdict.incident != 'pack_off' or verdict.restored:
+            if w.call is not None:
+                w.reset()
+            return verdict
+        mag, rate = float(f.magnitude_pa[j]), float(f.magnitude_rate_pa_s[j])
+        call = (verdict.segment, verdict.onset_s)
+        if verdict.event is not None or call != w.call:
+            w.start(call, mag, rate)
+            return verdict
+        return replace(verdict, event='peak') if w.step(mag, rate) else verdict
 
     def _set_anchor(self, f: Features, j: int, t_s: float, easing_only: bool = False) -> None:
         """Take sample ``j``'s shift as the reference for changes on top of the alarm.
@@ -566,7 +588,7 @@ class Detector:
             top, bottom, last = self._topology.span(segment)
         mag = None
         if incident == 'pack_off' and f is not None:
-            mag = float(f.magnitude_pa[j])
+            mag = self._magnitude_of(verdict, f, j)
         if verdict.event == 'cleared':
             msg = 'Cleared: ' + incident_message(incident, confirmed=True, segment=segment,
                                                  top_m=top, bottom_m=bottom, last_segment=last)
@@ -575,10 +597,16 @@ class Detector:
                                    or verdict.restored, detected=verdict.level == 'warn',
                                    segment=segment, top_m=top, bottom_m=bottom,
                                    magnitude_pa=mag, last_segment=last)
+            growing = (mag is not None and verdict.level == 'error' and self._peak.growing
+                       and self._peak.call == (segment, verdict.onset_s))
             if verdict.restored:
                 msg += '; active before the detector restarted, re-checking'
             elif verdict.event == 'reclassified':
-                msg += '; reclassified'
+                msg += '; reclassified' + ('; still growing' if growing else '')
+            elif verdict.event == 'peak':
+                msg += '; its peak: no longer growing'
+            elif growing:
+                msg += '; still growing'
             elif verdict.level == 'error' and self._anchor is not None:
                 steady = float(t_s) - self._anchor.t_s
                 if steady >= self.config.steady_after_s:
@@ -792,7 +820,7 @@ class Detector:
             if verdict.level != 'ok' or verdict.event is not None:
                 lev[j], inc[j], seg[j] = verdict.level, verdict.incident, verdict.segment or 0
                 if verdict.incident == 'pack_off':
-                    mag[j] = f.magnitude_pa[j]
+                    mag[j] = self._magnitude_of(verdict, f, j)
             if verdict.event is not None:
                 events.append(self._output(t_l[j], verdict, f, j))
             j += 1

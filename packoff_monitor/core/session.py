@@ -35,7 +35,7 @@ from packoff_monitor.core.observer import Estimate, EstimateSeries
 from packoff_monitor.errors import DataError, PackoffError
 
 #: The event-log kinds that change the alarm a restart restores.
-_ALARM_EVENTS = ('raised', 'reclassified', 'cleared')
+_ALARM_EVENTS = ('raised', 'reclassified', 'peak', 'cleared')
 
 
 @dataclass(frozen=True)
