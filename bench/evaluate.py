@@ -20,6 +20,7 @@ smallest subset (what ``test/test_evaluation.py`` runs).
 import argparse
 import datetime
 import math
+import os
 from pathlib import Path
 import pickle
 import subprocess
@@ -565,6 +566,10 @@ def main(argv=None) -> int:
     parser.add_argument('--jobs', type=int, default=1, help='worker processes (default 1)')
     parser.add_argument('--no-scale', action='store_true', help='skip the core cost table')
     parser.add_argument('--save', type=Path, help='also pickle the results here')
+    parser.add_argument('--sim-cache', type=Path,
+                        help='keep the simulated runs in this directory and take them from '
+                             'there when the scenario, the well and the simulator are the '
+                             'same (packoff_testbed/sim_cache.py)')
     parser.add_argument('--load', type=Path,
                         help='rewrite the report from results pickled by --save')
     parser.add_argument('--suite', choices=('hand', 'random'), default='hand',
@@ -576,6 +581,9 @@ def main(argv=None) -> int:
     parser.add_argument('--incident-runs', type=int, help='random suite: runs per well')
     parser.add_argument('--incidents-per-run', type=int, help='random suite: per run')
     args = parser.parse_args(argv)
+    if args.sim_cache is not None:
+        from packoff_testbed.sim_cache import CACHE_ENV
+        os.environ[CACHE_ENV] = str(args.sim_cache.resolve())   # seen by the workers too
     if args.suite == 'random':
         return run_random(args)
     t0 = time.perf_counter()

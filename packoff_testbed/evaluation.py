@@ -32,9 +32,9 @@ from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, EstimateSeries, ObserverConfig
 from packoff_monitor.core.pipeline import screen_and_estimate
 from packoff_monitor.core.synthetic import example_calibration, synthetic_series
-from packoff_monitor.sim import scenario_from_dict, simulate
 from packoff_monitor.text import m3_s
 from packoff_monitor.well import Well, well_from_dict
+from packoff_testbed.sim_cache import simulate_cached
 
 #: Methods compared, in table order.
 METHODS = ('glrt', 'glrt_chi2', 'pump_pressure_band', 'cusum_theta_a')
@@ -349,8 +349,7 @@ def build_suite(wells: dict, *, quick: bool = False) -> list:
 
 def calibrate_well(well: Well) -> HydraulicsModel:
     """Simulate the fault-free flow sweep on ``well`` and fit its calibration (eq. 2)."""
-    result = simulate(scenario_from_dict(calibration_raw(), source=f'{well.name} sweep',
-                                         well=well))
+    result = simulate_cached(calibration_raw(), f'{well.name} sweep', well)
     return HydraulicsModel(well, fit_calibration(result.series, well))
 
 
@@ -698,7 +697,7 @@ def evaluate_run(spec: RunSpec, well: Well, model: HydraulicsModel,
                  detector_config: DetectorConfig = DetectorConfig()) -> RunResult:
     """Simulate one run and apply the GLRT, the χ² GLRT and the baselines' statistics."""
     t0 = time.process_time()
-    sim = simulate(scenario_from_dict(spec.raw, source=spec.name, well=well))
+    sim = simulate_cached(spec.raw, spec.name, well)
     t1 = time.process_time()
     # The product's path (review and the nodes): screened inputs, then the observer.
     est, _, _ = screen_and_estimate(sim.series, model, observer_config)

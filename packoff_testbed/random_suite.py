@@ -50,7 +50,6 @@ import math
 
 import numpy as np
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
-from packoff_monitor.sim import scenario_from_dict, simulate
 from packoff_monitor.sim.physics import Forcing, WellModel
 from packoff_monitor.text import m3_s
 from packoff_monitor.well import Well, well_from_dict
@@ -294,8 +293,8 @@ def calibration_raw(rw: RandomWell) -> dict:
 def calibrate(rw: RandomWell) -> HydraulicsModel:
     """Simulate the well's sweep and fit the product's calibration (eq. 2) on it."""
     well = rw.well
-    sim = simulate(scenario_from_dict(calibration_raw(rw), source=f'{rw.key} sweep',
-                                      well=well))
+    from packoff_testbed.sim_cache import simulate_cached
+    sim = simulate_cached(calibration_raw(rw), f'{rw.key} sweep', well)
     return HydraulicsModel(well, fit_calibration(sim.series, well))
 
 
