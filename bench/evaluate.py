@@ -522,11 +522,6 @@ def run_random(args) -> int:
                      f'{s["incident_run_false_alarms"]} |')
     lines += ['', '## By incident type (the product)', '', '| incident | detected | masked | '
               'isolated as its type | median delay |', '|---|---|---|---|---|']
-    g = summary['glrt']
-    (w, n), (ws, ns) = g['magnitude_reported_within_25'], g['magnitude_reported_within_25_slow']
-    lines += ['', f'Pack-off magnitude the events reported (the raised one, or the `peak` event '
-              f'once the growth stopped): within 25 % of the true peak drop for {w} of {n} '
-              f'detected pack-offs, {ws} of {ns} with build-ups of 2 min or more.']
     oc = [o for o in suite.outcomes if o.method == 'glrt']
     for kind in ('pack_off', 'lost_circulation', 'drillstring_washout', 'gas_influx',
                  'bit_nozzle_plugging'):
@@ -536,6 +531,11 @@ def run_random(args) -> int:
         med = float(np.median([o.delay_s for o in d])) if d else math.nan
         lines.append(f'| {kind} | {len(d)}/{len(k)} | {sum(o.masked for o in k)} | '
                      f'{len(iso)}/{len(d)} | {_sec(med)} |')
+    g = summary['glrt']
+    (w, n), (ws, ns) = g['magnitude_reported_within_25'], g['magnitude_reported_within_25_slow']
+    lines += ['', f'Pack-off magnitude the events reported (the raised one, or the `peak` event '
+              f'once the growth stopped): within 25 % of the true peak drop for {w} of {n} '
+              f'detected pack-offs, {ws} of {ns} with build-ups of 2 min or more.']
     lines += ['', '## Runs (the product)', '', '| run | hours | incidents | detected | '
               'false alarms |', '|---|---|---|---|---|']
     for r in suite.runs:
