@@ -34,7 +34,7 @@ test: $(STAMP)
 # slow (minutes each; a faster test in this lane holds each one's property, named in its
 # marker's comment), on every core (pytest-xdist). `make test` runs them all, one at a time.
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -n auto -m "not dds and not subprocess and not colcon and not slow" test
+	$(PY) -m pytest -q -n auto --dist worksteal -m "not dds and not subprocess and not colcon and not slow" test
 
 lint: $(STAMP)
 	$(PY) -m pytest -q test/test_flake8.py test/test_pep257.py
