@@ -123,6 +123,19 @@ def test_restarted_session_says_the_open_alarm_at_once_and_re_raises(
     assert any('first estimate after the restart at t = 250.0 s' in x for x in lines)
 
 
+def test_an_alarm_whose_last_event_is_its_peak_is_restored(model, packoff, baseline,
+                                                          tmp_path):
+    """A ``peak`` event belongs to the standing alarm: a log ending in one restores it."""
+    bfile, log = tmp_path / 'baseline.yaml', tmp_path / 'events.jsonl'
+    baseline.save(bfile)
+    peak = {**_raised_record(), 'event': 'peak', 't_s': 240.0, 'magnitude_pa': 2.0e5}
+    log.write_text(json.dumps(_raised_record()) + '\n' + json.dumps(peak) + '\n')
+    s = DetectorSession(model, DetectorConfig(), SessionSettings(
+        baseline_file=bfile, event_log_file=log))
+    assert (s.output.level, s.output.incident, s.output.segment) == ('warn', 'pack_off', 2)
+    assert s.detector.restoring
+
+
 def test_restored_alarm_clears_on_fault_free_data(model, packoff, baseline, tmp_path):
     """The restored alarm is cleared (and logged so) when the first full window is quiet."""
     bfile, log = tmp_path / 'baseline.yaml', tmp_path / 'events.jsonl'
