@@ -123,8 +123,7 @@ def test_restarted_session_says_the_open_alarm_at_once_and_re_raises(
     assert any('first estimate after the restart at t = 250.0 s' in x for x in lines)
 
 
-def test_an_alarm_whose_last_event_is_its_peak_is_restored(model, packoff, baseline,
-                                                          tmp_path):
+def test_an_alarm_whose_last_event_is_its_peak_is_restored(model, packoff, baseline, tmp_path):
     """A ``peak`` event belongs to the standing alarm: a log ending in one restores it."""
     bfile, log = tmp_path / 'baseline.yaml', tmp_path / 'events.jsonl'
     baseline.save(bfile)
