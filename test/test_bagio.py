@@ -4,15 +4,15 @@ from pathlib import Path
 import shutil
 
 import numpy as np
+from packoff_monitor.alarm import Status
 from packoff_monitor.bag import codec
-from packoff_monitor.bag.codec import (decode_values, encode_values, FLOAT64_MULTI_ARRAY,
-                                       multiarray_prefix)
+from packoff_monitor.bag.codec import (decode_values, DIAGNOSTIC_ARRAY, encode_values,
+                                       FLOAT64_MULTI_ARRAY, multiarray_prefix)
 from packoff_monitor.bag.read import _fast_read, bag_topics, iter_raw, read_channels
 from packoff_monitor.bag.series import read_rig_series
 from packoff_monitor.bag.topics import absolute
 from packoff_monitor.bag.typestore import TYPESTORE
-from packoff_monitor.bag.write import (BagWriter, DIAGNOSTIC_ARRAY, write_diagnosis_bag,
-                                       write_rig_bag)
+from packoff_monitor.bag.write import BagWriter, write_diagnosis_bag, write_rig_bag
 from packoff_monitor.core.sampling import zero_order_hold
 from packoff_monitor.errors import BagError
 from packoff_monitor.rig import channels, FLOAT64, FLUID_PRESSURE, RigSeries
@@ -159,7 +159,6 @@ def test_multiarray_prefix_matches_typestore():
 
 def test_diagnosis_bag_round_trip(tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
-    from packoff_monitor.alarm import Status
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64MultiArray
 
@@ -245,3 +244,36 @@ def test_corrupt_and_empty_bags(tmp_path):
     empty.mkdir()
     with pytest.raises(BagError, match='cannot open bag'):
         read_rig_series(empty, 4)
+
+
+def _typestore_diagnostic_array(stamp_ns, statuses):
+    types = TYPESTORE.types
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    header = types['std_msgs/msg/Header'](
+        stamp=types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nsec), frame_id='')
+    kv = types['diagnostic_msgs/msg/KeyValue']
+    status = [types['diagnostic_msgs/msg/DiagnosticStatus'](
+        level=s.level, name=s.name, message=s.message, hardware_id=s.hardware_id,
+        values=[kv(key=k, value=v) for k, v in s.values]) for s in statuses]
+    return types[DIAGNOSTIC_ARRAY](header=header, status=status)
+
+
+@pytest.mark.parametrize('statuses', [
+    [],
+    [Status(0, '', '', '', ())],
+    [Status(2, 'packoff_monitor/incident',
+            'PACK-OFF in annulus segment 2 (1980–1230 m), +2.9 bar; still growing', 'rig',
+            (('incident', 'pack_off'), ('segment', '2'), ('magnitude_pa', '290000.0')))],
+    [Status(level, f'packoff_monitor/input/p{level}', 'µ' * level, 'h' * (3 - level),
+            tuple((f'k{j}', 'v' * j) for j in range(level + 1))) for level in range(4)],
+])
+def test_diagnostic_array_encoder_equals_rosbags_serialiser(statuses):
+    """Our DiagnosticArray bytes are rosbags' own, for odd string lengths and UTF-8."""
+    for stamp_ns in (0, 1_700_000_000_123_456_789):
+        ours = codec.encode_diagnostic_array(stamp_ns, statuses)
+        theirs = TYPESTORE.serialize_cdr(_typestore_diagnostic_array(stamp_ns, statuses),
+                                         DIAGNOSTIC_ARRAY)
+        assert ours == bytes(theirs)
+        back = TYPESTORE.deserialize_cdr(ours, DIAGNOSTIC_ARRAY)
+        assert [(s.level, s.name, s.message) for s in back.status] == [
+            (s.level, s.name, s.message) for s in statuses]

@@ -242,3 +242,50 @@ def multiarray_prefix(labels) -> bytes:
     out += _U32_LE.pack(n)                               # data: n float64
     out += bytes(aligned(len(out), 8) - len(out))
     return bytes(out)
+
+
+#: ``diagnostic_msgs/msg/DiagnosticArray`` (``/diagnostics``, the alarm and location topics).
+DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
+
+
+def encode_diagnostic_array(stamp_ns: int, statuses, frame_id: str = '') -> bytes:
+    """Return the CDR (little endian) of a DiagnosticArray of ``statuses``, header stamped.
+
+    ``statuses``: records with ``level`` (0-3), ``name``, ``message``,
+    ``hardware_id`` and ``values`` (pairs of str), as
+    :class:`packoff_monitor.health.Status`. Layout: the header, then a uint32
+    count of DiagnosticStatus, each ``level`` (one byte), three strings and a
+    uint32 count of KeyValue (two strings each); a string is its uint32 length
+    with the NUL, its UTF-8 bytes and the NUL, and every uint32 is aligned to
+    4 from the end of the encapsulation header. The review writes thousands of
+    these per hour of bag; this is several times faster than a typestore's
+    generic serialiser, and equal to it byte for byte (``test/test_bagio.py``).
+    """
+    out = bytearray(b'\x00\x01\x00\x00')
+    pack_u32 = _U32_LE.pack
+
+    def u32(v: int) -> None:
+        out.extend(b'\x00' * ((-(len(out) - ENCAPSULATION_BYTES)) % 4))
+        out.extend(pack_u32(v))
+
+    def string(text: str) -> None:
+        b = text.encode('utf-8')
+        u32(len(b) + 1)
+        out.extend(b)
+        out.append(0)
+
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    out.extend(_I32_LE.pack(sec))
+    out.extend(pack_u32(nsec))
+    string(frame_id)
+    u32(len(statuses))
+    for s in statuses:
+        out.append(int(s.level) & 0xFF)
+        string(s.name)
+        string(s.message)
+        string(s.hardware_id)
+        u32(len(s.values))
+        for k, v in s.values:
+            string(k)
+            string(v)
+    return bytes(out)

@@ -10,7 +10,8 @@ the others by rosbags' typestore.
 from pathlib import Path
 
 import numpy as np
-from packoff_monitor.bag.codec import encode_values, FLOAT64_MULTI_ARRAY, multiarray_prefix
+from packoff_monitor.bag.codec import (DIAGNOSTIC_ARRAY, encode_diagnostic_array, encode_values,
+                                       FLOAT64_MULTI_ARRAY, multiarray_prefix)
 from packoff_monitor.bag.errors import BagError
 from packoff_monitor.bag.topics import absolute
 from packoff_monitor.bag.typestore import TYPESTORE
@@ -19,10 +20,6 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
-
-#: ``diagnostic_msgs/msg/DiagnosticArray`` (``packoff/alarm``, ``packoff/location``,
-#: ``/diagnostics``).
-DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
 
 _NO_TIME = QosTime(sec=0, nsec=0)
 #: Reliable + transient local, depth 1: how the alarm topics are offered (docs/interface.md).
@@ -119,19 +116,6 @@ def write_rig_bag(path, series: RigSeries, *, frame_id: str = '', extra=None,
     return Path(path)
 
 
-def diagnostic_array(stamp_ns: int, statuses) -> object:
-    """Build a typestore DiagnosticArray from :class:`packoff_monitor.alarm.Status` records."""
-    types = TYPESTORE.types
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    header = types['std_msgs/msg/Header'](
-        stamp=types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nsec), frame_id='')
-    kv = types['diagnostic_msgs/msg/KeyValue']
-    status = [types['diagnostic_msgs/msg/DiagnosticStatus'](
-        level=int(s.level), name=s.name, message=s.message, hardware_id=s.hardware_id,
-        values=[kv(key=k, value=v) for k, v in s.values]) for s in statuses]
-    return types[DIAGNOSTIC_ARRAY](header=header, status=status)
-
-
 def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
                         alarms, locations, diagnostics, compress: bool = True,
                         single_file: bool = False) -> Path:
@@ -206,8 +190,8 @@ def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
         for topic, items in (('/packoff/alarm', alarms), ('/packoff/location', locations)):
             for t, status in items:
                 t_ns = start_ns + int(round(t * 1e9))
-                bag.write(topic, t_ns, diagnostic_array(t_ns, [status]))
+                bag.write_raw(topic, t_ns, encode_diagnostic_array(t_ns, [status]))
         for t, statuses in diagnostics:
             t_ns = start_ns + int(round(t * 1e9))
-            bag.write('/diagnostics', t_ns, diagnostic_array(t_ns, statuses))
+            bag.write_raw('/diagnostics', t_ns, encode_diagnostic_array(t_ns, statuses))
     return Path(path)
