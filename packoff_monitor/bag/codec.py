@@ -5,7 +5,9 @@ the estimates (``std_msgs/Float64MultiArray``) have fixed layouts, so their
 bytes are computed here directly: in bulk with numpy for bags (the review,
 the simulator's writer) and one message at a time with :mod:`struct` for the
 observer node, which subscribes with ``raw=True`` (several times cheaper
-than building the Python message). Both use the offsets below. Tested
+than building the Python message). Both use the offsets below. The
+review's ``/diagnostics`` (a DiagnosticArray a second of bag) are encoded
+here too (:func:`encode_diagnostic_array`). Tested
 against rosbags' and rclpy's own serialisers (``test/test_bagio.py``,
 ``test/test_nodes_sampling.py``). Imports numpy only, neither rclpy nor
 rosbags.
