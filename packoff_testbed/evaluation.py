@@ -820,10 +820,13 @@ def incident_outcomes(result: RunResult) -> list:
     """Return one :class:`IncidentOutcome` per incident and method of a run."""
     out = []
     spec = result.spec
-    mags = {m[0]: m[1:] for m in result.magnitude_at_peak}
-    ramps = {raw.get('name'): float(raw.get('ramp_s', math.nan))
-             for raw in spec.raw.get('incidents', [])}
+    mags = {name: (tr, est, told) for name, tr, est, told in result.magnitude_at_peak}
+    # Each incident's build-up, s, as the scenario gives it: its onset kind too.
+    ramps = {raw['name']: float(raw['ramp_s']) for raw in spec.raw.get('incidents', [])
+             if 'name' in raw}
     for inc in result.truth.incidents:
+        ramp = ramps.get(inc.name)
+        onset = spec.onset if ramp is None else ('abrupt' if ramp <= 60.0 else 'incipient')
         size = (inc.peak_pressure_drop_pa if inc.type == 'pack_off'
                 else float(next(iter(inc.parameters.values()))))
         for method in METHODS:
@@ -845,28 +848,20 @@ def incident_outcomes(result: RunResult) -> list:
                 rep = 'alarm'
             err = told = math.nan
             if method == 'glrt' and inc.name in mags:
-                tr, est = mags[inc.name][:2]
-                rep_pa = mags[inc.name][2] if len(mags[inc.name]) > 2 else math.nan
+                tr, est, rep_pa = mags[inc.name]
                 if tr > 0 and math.isfinite(est):
                     err = (est - tr) / tr
                 if tr > 0 and math.isfinite(rep_pa):
                     told = (rep_pa - tr) / tr
             out.append(IncidentOutcome(
                 run=spec.name, name=inc.name, incident=inc.type, well_key=spec.well_key,
-                onset=_onset_of(spec, inc.name), noise=spec.noise,
+                onset=onset, noise=spec.noise,
                 segment=inc.segment, size=float(size), method=method, detected=det,
                 delay_s=(a.raised_s - inc.start_s) if det else math.nan, isolated=iso,
                 segment_ok=seg_ok, magnitude_rel_err=err, reported=rep, masked=masked,
                 n_alarms=len(hits), magnitude_reported_rel_err=told,
-                build_up_s=ramps.get(inc.name, math.nan)))
+                build_up_s=math.nan if ramp is None else ramp))
     return out
-
-
-def _onset_of(spec, name):
-    for raw in spec.raw.get('incidents', []):
-        if raw.get('name') == name:
-            return 'abrupt' if raw['ramp_s'] <= 60.0 else 'incipient'
-    return spec.onset
 
 
 def false_alarms_in_incident_run(result: RunResult, method: str) -> int:
