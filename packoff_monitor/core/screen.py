@@ -43,7 +43,10 @@ segment to merge it with, so while it is out the estimates are invalid and
 the monitor says so.
 """
 
+from bisect import bisect_left, insort
+from collections import deque
 from dataclasses import dataclass
+import math
 
 import numpy as np
 from packoff_monitor.rig import channels, SCALAR_CHANNELS
@@ -56,7 +59,7 @@ REASONS = ('ok', 'missing', 'implausible', 'spike', 'frozen')
 _N_SCALAR = len(SCALAR_CHANNELS)
 _PRESSURES = ('pump_pressure_pa', 'choke_pressure_pa', 'drillstring_pressure_pa')
 _SPIKE_FLOWS = ('pump_flow_m3_s', 'choke_flow_m3_s')
-_BLOCK = 1 << 14          # rows per block of InputScreen.run (bounds the spike windows' memory)
+_BLOCK = 1 << 14          # rows per block of InputScreen.run (bounds its lists' memory)
 
 
 @dataclass(frozen=True)
@@ -152,17 +155,19 @@ class InputScreen:
         n = len(self.channels)
         self.n_channels = n
         lim = [limits(c.key) for c in self.channels]
-        self._low = np.array([a for a, _ in lim])
-        self._high = np.array([b for _, b in lim])
+        self._low = [float(a) for a, _ in lim]
+        self._high = [float(b) for _, b in lim]
         pressure = np.array([c.key in _PRESSURES or c.key.startswith('annulus_')
                              for c in self.channels])
-        self._frozen_cols = np.flatnonzero(pressure)
-        self._frozen_idx = np.arange(len(self._frozen_cols))
         spike = pressure | np.array([c.key in _SPIKE_FLOWS for c in self.channels])
-        self._spike_cols = np.flatnonzero(spike)
-        self._floor = np.where(pressure, config.spike_floor_pa, config.spike_floor_m3_s)
+        # Column lists, not index arrays: the recursions below run over Python lists.
+        self._frozen_cols = np.flatnonzero(pressure).tolist()
+        self._spike_cols = np.flatnonzero(spike).tolist()
+        floor = np.where(pressure, config.spike_floor_pa, config.spike_floor_m3_s)
+        self._spike_floor = floor[self._spike_cols].tolist()   # per spike-tested channel
         if config.spike_window < 3 or config.spike_window % 2 == 0:
             raise ValueError('spike_window must be odd and at least 3')
+        self._mad_k = config.spike_sigma * 1.4826          # threshold per MAD [-]
         self._n_frozen = config.samples(config.frozen_s)
         self._n_out = config.samples(config.out_after_s)
         self._n_back = config.samples(config.back_after_s)
@@ -171,16 +176,17 @@ class InputScreen:
     def reset(self) -> None:
         """Forget every channel's history."""
         n = self.n_channels
-        w = self.config.spike_window
         k = len(self._spike_cols)
-        self._hist = np.full((k, w), np.nan)          # last w accepted values, right-aligned
-        self._n_hist = np.zeros(k, dtype=np.int64)
-        self._spike_last = np.full(k, np.nan)          # the last reading spike-tested
-        self._spike_was = np.zeros(k, dtype=bool)      # ... and whether it was a spike
-        self._last = np.full(n, np.nan)                # last plausible value
-        self._repeat = np.zeros(n, dtype=np.int64)     # exact repeats ending there
-        self._bad_run = np.zeros(self.n_annulus, dtype=np.int64)
-        self._good_run = np.zeros(self.n_annulus, dtype=np.int64)
+        # Each spike-tested channel's last w readings, in arrival order and sorted.
+        self._arrived = [deque() for _ in range(k)]
+        self._sorted = [[] for _ in range(k)]
+        self._spike_last = [math.nan] * k           # the last reading spike-tested
+        self._spike_was = [False] * k               # ... and whether it was a spike
+        self._last = [math.nan] * n                 # last plausible value
+        self._repeat = [0] * n                      # exact repeats ending there
+        self._is_frozen = [False] * n
+        self._bad_run = [0] * self.n_annulus
+        self._good_run = [0] * self.n_annulus
         self.sensors_out = 0
         self.reasons = [OK] * n
         self.frozen = np.zeros(n, dtype=bool)
@@ -198,8 +204,7 @@ class InputScreen:
         events : list of SensorEvent
             State changes at this sample.
         """
-        clean, out, _, events = self.run(np.array([t_s], dtype=float),
-                                         np.array(row, dtype=float)[None, :])
+        clean, out, _, events = self.run((t_s,), (row,))
         return clean[0], int(out[0]), events
 
     # ----------------------------------------------------------------- screening
@@ -207,10 +212,16 @@ class InputScreen:
         """Screen rows ``matrix`` at times ``t_s``, continuing the state from the last call.
 
         One implementation for a single row (the node) and a whole series
-        (the review): each test is written over a block of rows and all the
-        channels it applies to at once, and the block's state after is what
-        one row at a time would leave. Long series go through in blocks of
-        ``_BLOCK`` rows (the spike windows are gathered per block).
+        (the review): each test goes sample after sample over each channel's
+        values, as Python floats, continuing the state carried in (the last
+        value and its run of repeats, the spike window, the run of masked
+        values); the same code runs for any number of rows. Array operations
+        are kept to the conversions in and out, a fixed few per call whatever
+        n: on one row, numpy's cost per call (a few µs each) and not the
+        tests dominated, and a test written over the block's rows as arrays
+        (cumulative sums and maxima, gathered windows) took some hundred of
+        them. Long series go through in blocks of ``_BLOCK`` rows (bounds the
+        lists' memory).
 
         Returns
         -------
@@ -224,141 +235,124 @@ class InputScreen:
         if m.ndim != 2 or m.shape[1] != self.n_channels or len(t_s) != len(m):
             raise ValueError(f'rows must have shape (n, {self.n_channels}) with n times')
         n = len(m)
-        reasons = np.zeros(m.shape, dtype=np.int8)
-        out = np.zeros(n, dtype=np.int64)
+        reasons = np.empty(m.shape, dtype=np.int8)
+        out = np.empty(n, dtype=np.int64)
         events = []
         for a in range(0, n, _BLOCK):
             z = min(n, a + _BLOCK)
-            self._block(t_s[a:z], m[a:z], reasons[a:z], out[a:z], events)
+            codes = self._block(t_s[a:z].tolist(), m[a:z].T.tolist(), out[a:z], events)
+            reasons[a:z] = np.array(codes, dtype=np.int8).T
         m[reasons != OK] = np.nan
-        events.sort(key=lambda e: (e.t_s, e.channel))
+        if len(events) > 1:
+            events.sort(key=lambda e: (e.t_s, e.channel))
         if n:
             self.reasons = reasons[-1].tolist()
         return m, out, reasons, events
 
-    def _block(self, t_s, m, reasons, out, events) -> None:
-        """Screen one block: fill ``reasons`` and ``out``, add the events, advance the state."""
-        missing = np.isnan(m)                      # (comparisons with NaN are False, silently)
-        implaus = ~missing & ~((m >= self._low) & (m <= self._high))
-        reasons[missing] = MISSING
-        reasons[implaus] = IMPLAUSIBLE
-        good = ~(missing | implaus)
-        self._frozen_test(t_s, m, good, reasons, events)
-        self._spike_test(m, good, reasons)
-        self._out_of_use(t_s, reasons, out, events)
+    def _block(self, t_s, v, out, events) -> list:
+        """Screen one block (``v``: values per channel); fill ``out``, return the reasons.
 
-    def _frozen_test(self, t_s, m, good, reasons, events) -> None:
+        Each test masks a value by setting its reason; the next test sees what
+        the one before kept (OK, 0).
+        """
+        # Value alone: NaN missing, outside the bounds implausible (NaN compares False).
+        codes = [[OK if low <= x <= high else MISSING if x != x else IMPLAUSIBLE for x in vj]
+                 for vj, low, high in zip(v, self._low, self._high)]
+        self._frozen_test(t_s, v, codes, events)
+        self._spike_test(v, codes)
+        self._out_of_use(t_s, codes, out, events)
+        return codes
+
+    def _frozen_test(self, t_s, v, codes, events) -> None:
         """Pressures repeating exactly ``frozen_s``: FROZEN (runs count plausible values only)."""
-        cols = self._frozen_cols
-        g, v = good[:, cols], m[:, cols]
-        # The previous plausible value of each sample (the carried one before the block).
-        prev, last_at = _previous(v, g, self._last[cols])
-        same = g & (v == prev)
-        # Repeats ending at each plausible sample, continuing the carried count.
-        count = g.cumsum(axis=0)
-        reset = np.maximum.accumulate(np.where(g & ~same, count, -1), axis=0)
-        rep = np.where(reset >= 0, count - reset, count + self._repeat[cols])
-        frozen_g = g & (rep + 1 >= self._n_frozen)
-        # The frozen state at every sample: that of the last plausible sample.
-        state = np.where(last_at >= 0, frozen_g[np.maximum(last_at, 0), self._frozen_idx],
-                         self.frozen[cols])
-        was = np.empty_like(state)
-        was[0] = self.frozen[cols]
-        was[1:] = state[:-1]
-        flips = g & (state != was)
-        for i, c in zip(*np.nonzero(flips)) if flips.any() else ():
-            j = int(cols[c])
-            events.append(self._frozen_event(t_s[i], j, bool(state[i, c]), float(v[i, c])))
-        sub = reasons[:, cols]
-        sub[frozen_g] = FROZEN
-        reasons[:, cols] = sub
-        seen = last_at[-1] >= 0
-        k = np.flatnonzero(seen)
-        self._last[cols[k]] = v[last_at[-1, k], k]
-        self._repeat[cols[k]] = rep[last_at[-1, k], k]
-        self.frozen[cols] = state[-1]
+        n_frozen = self._n_frozen
+        for j in self._frozen_cols:
+            vj, cj = v[j], codes[j]
+            last, rep, state = self._last[j], self._repeat[j], self._is_frozen[j]
+            for i, x in enumerate(vj):
+                if cj[i]:                       # not plausible
+                    continue
+                # A repeat of the previous plausible value (the one carried before the block).
+                rep = rep + 1 if x == last else 0
+                last = x
+                frozen = rep + 1 >= n_frozen
+                if frozen:
+                    cj[i] = FROZEN
+                if frozen != state:
+                    state = frozen
+                    self.frozen[j] = frozen
+                    events.append(self._frozen_event(t_s[i], j, frozen, x))
+            self._last[j], self._repeat[j], self._is_frozen[j] = last, rep, state
 
-    def _spike_test(self, m, good, reasons) -> None:
+    def _spike_test(self, v, codes) -> None:
         """Hampel test of each new reading against its channel's ``spike_window`` last ones.
 
         A sample repeating the accepted value before it is the same reading,
         held (a topic slower than the pipeline): it takes that reading's
-        verdict and does not enter the window.
+        verdict and does not enter the window. Each channel's window is kept
+        in arrival order and sorted (a reading in, the oldest out, by
+        bisection), so that the median is an element and the MAD a selection
+        between the deviations below and above it (:func:`_mad`): the values
+        a partition of the window gives, without an array per reading.
         """
-        cfg = self.config
-        cols = self._spike_cols
-        w = cfg.spike_window
+        w = self.config.spike_window
         half = w // 2
-        n, k = len(m), len(cols)
-        kk = np.arange(k)
-        v = m[:, cols]
-        acc = good[:, cols] & (reasons[:, cols] == OK)   # not frozen: they are tested
-        prev, _ = _previous(v, acc, self._spike_last)
-        new = acc & (v != prev)
-        count = new.cumsum(axis=0)
-        total = count[-1] if n else np.zeros(k, dtype=np.int64)
-        # Each channel's sequence of readings: its last w, then this block's new ones.
-        seq = np.full((k, w + n), np.nan)
-        seq[:, :w] = self._hist
-        ii, cc = np.nonzero(new)
-        q = count[ii, cc] - 1                              # place among this block's readings
-        seq[cc, w + q] = v[ii, cc]
-        spike = np.zeros((k, n + 1), dtype=bool)           # [channel, reading + 1]; 0: carried
-        spike[:, 0] = self._spike_was
-        test = self._n_hist[cc] + q >= w                   # a full window before it
-        tc, tq = cc[test], q[test]
-        if len(tq):
-            win = seq[tc[:, None], tq[:, None] + np.arange(w)]
-            win.partition(half, axis=1)                    # (a fresh array: in place)
-            med = win[:, half]
-            dev = np.abs(win - med[:, None])
-            dev.partition(half, axis=1)
-            thr = np.maximum(cfg.spike_sigma * 1.4826 * dev[:, half], self._floor[cols[tc]])
-            spike[tc, tq + 1] = np.abs(seq[tc, w + tq] - med) > thr
-        # Every accepted sample takes the verdict of the reading it holds.
-        ai, ac = np.nonzero(acc)
-        held = spike[ac, count[ai, ac]]
-        reasons[ai[held], cols[ac[held]]] = SPIKE
-        self._hist = seq[kk[:, None], total[:, None] + np.arange(w)]
-        self._n_hist = np.minimum(self._n_hist + total, w)
-        got = total > 0
-        self._spike_last[got] = seq[got, w + total[got] - 1]
-        self._spike_was = spike[kk, total]
+        mad_k = self._mad_k
+        for c, j in enumerate(self._spike_cols):
+            vj, cj = v[j], codes[j]
+            last, was = self._spike_last[c], self._spike_was[c]
+            arrived, window = self._arrived[c], self._sorted[c]
+            floor = self._spike_floor[c]
+            for i, x in enumerate(vj):
+                if cj[i]:                       # not plausible, or frozen
+                    continue
+                if x != last:                   # a new reading
+                    last = x
+                    if len(arrived) == w:       # a full window before it
+                        # |x - med| > max(k MAD, floor), the MAD only when the floor is
+                        # passed (most readings are within it: no selection for them).
+                        d = abs(x - window[half])
+                        was = d > floor and d > mad_k * _mad(window, half)
+                        del window[bisect_left(window, arrived.popleft())]
+                    else:
+                        was = False
+                    insort(window, x)
+                    arrived.append(x)
+                if was:                         # the verdict of the reading it holds
+                    cj[i] = SPIKE
+            self._spike_last[c], self._spike_was[c] = last, was
 
-    def _out_of_use(self, t_s, reasons, out, events) -> None:
+    def _out_of_use(self, t_s, codes, out, events) -> None:
         """Set annulus sensors out of use (``out_after_s`` masked) and back (``back_after_s``)."""
-        n = len(reasons)
-        cols = _N_SCALAR + np.arange(self.n_annulus)
-        bad = reasons[:, cols] != OK
-        rows = np.arange(n)[:, None]
-        last_good = np.maximum.accumulate(np.where(~bad, rows, -1), axis=0)
-        last_bad = np.maximum.accumulate(np.where(bad, rows, -1), axis=0)
-        bad_run = np.where(last_good >= 0, rows - last_good, rows + 1 + self._bad_run)
-        good_run = np.where(last_bad >= 0, rows - last_bad, rows + 1 + self._good_run)
-        bad_run[~bad] = 0
-        good_run[bad] = 0
+        n_out, n_back = self._n_out, self._n_back
         trans = []
-        cand = (bad_run == self._n_out) | (good_run == self._n_back)
-        for i in np.flatnonzero(cand.any(axis=0)).tolist():
-            # Candidates: the run reaching its length; alternate from the state carried in.
-            goes = np.flatnonzero(bad_run[:, i] == self._n_out).tolist()
-            back = np.flatnonzero(good_run[:, i] == self._n_back).tolist()
+        for i in range(self.n_annulus):
+            bad_run, good_run = self._bad_run[i], self._good_run[i]
             is_out = bool(self.sensors_out >> i & 1)
-            for k, kind in sorted([(k, 'out') for k in goes] + [(k, 'in') for k in back]):
-                if (kind == 'out') != is_out:
-                    trans.append((k, i, self._out_event(t_s[k], i, kind, reasons[k, cols[i]])))
-                    is_out = not is_out
+            for k, code in enumerate(codes[_N_SCALAR + i]):
+                if code == OK:
+                    good_run += 1
+                    bad_run = 0
+                    if is_out and good_run == n_back:
+                        trans.append((k, i))
+                        is_out = False
+                else:
+                    bad_run += 1
+                    good_run = 0
+                    if not is_out and bad_run == n_out:
+                        trans.append((k, i))
+                        is_out = True
+            self._bad_run[i], self._good_run[i] = bad_run, good_run
         state = self.sensors_out
         prev_k = 0
-        for k, i, ev in sorted(trans, key=lambda x: x[:2]):
+        for k, i in sorted(trans):
             out[prev_k:k] = state
-            state = state | (1 << i) if ev.kind == 'out' else state & ~(1 << i)
+            state ^= 1 << i
+            kind = 'out' if state >> i & 1 else 'in'
+            events.append(self._out_event(t_s[k], i, kind, codes[_N_SCALAR + i][k]))
             prev_k = k
-            events.append(ev)
         out[prev_k:] = state
         self.sensors_out = state
-        if n:
-            self._bad_run, self._good_run = bad_run[-1].copy(), good_run[-1].copy()
 
     def _frozen_event(self, t_s, j, frozen, v) -> SensorEvent:
         topic = self.channels[j].topic
@@ -379,20 +373,30 @@ class InputScreen:
                            f'annulus sensor {i + 1} ({topic}) back in use')
 
 
-def _previous(v, ok, carried) -> tuple:
-    """Per column of ``v``: the value at the last ``ok`` row before each row, and that row.
+def _mad(window: list, half: int) -> float:
+    """Return the median absolute deviation of sorted ``window`` (2 half + 1 values).
 
-    Returns ``(prev, last_at)``: ``prev`` is ``carried`` (one per column) before
-    the first ``ok`` row of the block; ``last_at`` the last ``ok`` row at or
-    before each row (-1 before any).
+    The deviations below the median, ``lo[t] = med - window[half - 1 - t]``,
+    and above it, ``hi[t] = window[half + 1 + t] - med``, each rise; the
+    median's own 0 is the smallest of all, so the MAD is the ``half``-th
+    smallest of ``lo`` and ``hi`` together, found by bisection on how many of
+    them come from below. The values are those of ``|window - med|``
+    (a - b is -(b - a) exactly in IEEE arithmetic).
     """
-    rows = np.arange(len(v))[:, None]
-    last_at = np.maximum.accumulate(np.where(ok, rows, -1), axis=0)
-    prev_at = np.empty_like(last_at)
-    prev_at[0] = -1
-    prev_at[1:] = last_at[:-1]
-    cols = np.arange(v.shape[1])
-    return np.where(prev_at >= 0, v[np.maximum(prev_at, 0), cols], carried), last_at
+    med = window[half]
+    top = 2 * half
+    a, b = 0, half
+    while a < b:
+        i = (a + b) // 2
+        if med - window[half - 1 - i] < window[top - i] - med:     # lo[i] < hi[half - 1 - i]
+            a = i + 1
+        else:
+            b = i
+    if a == 0:                          # all from above: hi[half - 1]
+        return window[top] - med
+    if a == half:                       # all from below: lo[half - 1]
+        return med - window[0]
+    return max(med - window[half - a], window[top - a] - med)
 
 
 def _out_text(n_annulus: int, sensor: int, topic: str, reason: str) -> str:
