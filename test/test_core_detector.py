@@ -5,6 +5,8 @@ Data come from the core's own model (:mod:`packoff_monitor.core.synthetic`),
 and Δq, so every expected number follows from the injected change.
 """
 
+import math
+
 import numpy as np
 from packoff_monitor.core.baseline import Baseline, learn_baseline
 from packoff_monitor.core.detector import Detector
@@ -17,6 +19,7 @@ from packoff_monitor.core.synthetic import (example_calibration, paper_well,
                                             synthetic_series)
 from packoff_monitor.errors import DataError
 import pytest
+from scipy.signal import lfilter
 
 SEED = 1234
 L_MIN = 1.0e-3 / 60.0
@@ -375,3 +378,44 @@ def test_window_covariance_equals_sample_covariance_on_iid_data():
     np.testing.assert_allclose(np.diag(window.s_d), np.diag(sample.s_d), rtol=0.3)
     np.testing.assert_allclose(sample.window_sd_d, np.sqrt(np.diag(sample.s_d) / 100), rtol=0.3)
     assert window.h_d < 3 * window.chi2_d        # close to χ²/2 on IID data
+
+
+def test_noise_scaled_with_the_friction_at_a_lower_flow(model):
+    """At a lower pump rate θ̂'s noise grows as the friction drops; S follows it.
+
+    IID estimates at 1000 L/min for the baseline, then the pump slowed to
+    700 L/min (held 90 s) with each θ's noise grown by its friction ratio
+    f_j(1000) / f_j(700) and Δq̂'s by the annulus one: the baseline's S
+    raises that as a change, the flow-scaled S raises nothing. Above the
+    baseline's flow the scale stays 1.
+    """
+    from packoff_monitor.core.reference import FlowNoise
+    q1 = 700 * L_MIN
+    est = _iid_estimates(36000, SEED + 40)
+    # Estimates are autocorrelated (a 5 s low-pass here), so that an excursion of g
+    # lasts as long as the confirmation needs.
+    a = 1.0 - math.exp(-DT / 5.0)
+    v = est.values
+    v[:, :8] = lfilter([a], [1.0, a - 1.0], v[:, :8] - v[:, :8].mean(axis=0), axis=0) \
+        / math.sqrt(a / (2.0 - a)) + np.r_[np.ones(7), 0.0]
+    col = est.labels.index
+    low = est.t_s >= 300.0
+    est.values[low, col('q_p_m3_s')] = q1
+    ratio = model.friction_pa(Q0) / model.friction_pa(q1)
+    assert (ratio > 1.5).all()
+    for j, name in enumerate(est.labels[:7]):
+        est.values[low, j] = 1.0 + (est.values[low, j] - 1.0) * ratio[j]
+    est.values[low, col('delta_q_m3_s')] *= ratio[2]
+    fixed = {'flow_correction': False, 'rereference': 'none'}
+    b = learn_baseline(est, 0.0, 250.0)
+    noise = FlowNoise(model, DetectorConfig(), b)
+    sc_d, sc_i = noise.scales([q1, Q0, 1300 * L_MIN])
+    np.testing.assert_allclose(sc_d[0], ratio[[0, 1, 2, 2]])
+    np.testing.assert_allclose(sc_i[0], ratio[3:].max())
+    assert (sc_d[1:] == 1.0).all() and (sc_i[1:] == 1.0).all()
+    runs = {mode: Detector(model, DetectorConfig(noise_scaling=mode, **fixed), b).run(est)
+            for mode in ('none', 'friction')}
+    assert [e.event for e in runs['none'].events].count('raised') >= 1
+    assert [e.event for e in runs['friction'].events] == []
+    with pytest.raises(ValueError, match='noise_scaling'):
+        Detector(model, DetectorConfig(noise_scaling='rms'), b)

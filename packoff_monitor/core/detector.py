@@ -38,7 +38,7 @@ from packoff_monitor.core.isolation import Isolator, localize_many
 from packoff_monitor.core.magnitude import Magnitude, PeakWatch
 from packoff_monitor.core.observer import Estimate, EstimateSeries
 from packoff_monitor.core.outputs import DetectorOutput, DetectorRun, idle_output
-from packoff_monitor.core.reference import FlowReference, Settling
+from packoff_monitor.core.reference import FlowNoise, FlowReference, Settling
 from packoff_monitor.core.segments import (inv_cov, location_statistics, segment_weights,
                                            SegmentTopology)
 from packoff_monitor.errors import DataError
@@ -78,6 +78,9 @@ class Features:
         The window means' shift from μ0 of Θ_D and Θ_I (what an anchor holds).
     use_i : ndarray of bool, shape (n,)
         Θ_I takes part in detection (``detect_on_location``, outside its settling).
+    noise_d, noise_i : ndarray, shape (n, 4) and (n, 1), or None
+        How many times the fault-free noise exceeds the baseline's at each
+        sample (:class:`~packoff_monitor.core.reference.FlowNoise`; None: 1).
     """
 
     g_d: np.ndarray
@@ -94,6 +97,8 @@ class Features:
     delta_d: np.ndarray
     delta_i: np.ndarray
     use_i: np.ndarray
+    noise_d: np.ndarray = None
+    noise_i: np.ndarray = None
 
 
 @dataclass(slots=True)
@@ -114,6 +119,11 @@ class _Learning:
     start_s: float
     rows: list = field(default_factory=list)
     alarm_s: object = None      # first time an alarm was active meanwhile
+
+
+def _scaled(delta, scale, j):
+    """``delta`` in units of the noise at sample(s) ``j`` (``scale`` None: unchanged)."""
+    return delta if scale is None else delta / scale[j]
 
 
 class Detector:
@@ -204,6 +214,7 @@ class Detector:
         self._glrt_d = MovingGlrt(inv_cov(b.s_d), b.window_samples, b.mu0_d)
         self._glrt_i = MovingGlrt(self._location.s_inv, b.window_samples, b.mu0_i)
         self._settling = Settling(self.model, cfg, b)
+        self._noise = FlowNoise(self.model, cfg, b)
         self._settle_state = self._settling.new_state()
 
     def _apply_sensors_out(self, sensors_out: int, t_s: float) -> None:
@@ -390,6 +401,7 @@ class Detector:
                 settle.keep(st, rs)
             mu_d, mu_i, levels = self._reference.mu(q_p[a:z], self._ref_state,
                                                     self._location)
+            sc_d, sc_i = self._noise.scales(levels)
             sums_d, counts_d = gl_d.push_many(x_d[a:z])
             sums_i, counts_i = gl_i.push_many(x_i[a:z])
             full = counts_d >= m
@@ -405,23 +417,26 @@ class Detector:
                     mu_i = mu_i + adj[:, 4:]
                     delta_d = delta_d - adj[:, :4]
                     delta_i = delta_i - adj[:, 4:]
-            g_d = np.where(full, g_many(sums_d, m, gl_d.ref, mu_d, gl_d.s_inv), 0.0)
-            g_i = np.where(counts_i >= m, g_many(sums_i, m, gl_i.ref, mu_i, gl_i.s_inv), 0.0)
+            g_d = np.where(full, g_many(sums_d, m, gl_d.ref, mu_d, gl_d.s_inv, sc_d), 0.0)
+            g_i = np.where(counts_i >= m,
+                           g_many(sums_i, m, gl_i.ref, mu_i, gl_i.s_inv, sc_i), 0.0)
             if beyond is not None:
                 # Settling: the components within their bound are unknown (Settling).
                 part = settling[a:z] & full
                 if part.any():
                     j = np.flatnonzero(part)
-                    g_d[j] = settle.marginal_g(delta_d[j], beyond[j, :4], gl_d.s_inv, m)
+                    g_d[j] = settle.marginal_g(_scaled(delta_d[j], sc_d, j), beyond[j, :4],
+                                               gl_d.s_inv, m)
                     g_i[j] = np.where(counts_i[j] >= m, settle.marginal_g(
-                        delta_i[j], beyond[j, 4:], gl_i.s_inv, m), 0.0)
+                        _scaled(delta_i[j], sc_i, j), beyond[j, 4:], gl_i.s_inv, m), 0.0)
             mu_a = mu_d[..., 2]
             parts.append((g_d, g_i, full, delta_d, delta_i,
-                          np.full(z - a, mu_a) if np.ndim(mu_a) == 0 else mu_a))
+                          np.full(z - a, mu_a) if np.ndim(mu_a) == 0 else mu_a, sc_d, sc_i))
         if len(parts) == 1:
-            g_d, g_i, full, delta_d, delta_i, mu_a = parts[0]
+            g_d, g_i, full, delta_d, delta_i, mu_a, sc_d, sc_i = parts[0]
         else:
-            g_d, g_i, full, delta_d, delta_i, mu_a = (np.concatenate(x) for x in zip(*parts))
+            g_d, g_i, full, delta_d, delta_i, mu_a, sc_d, sc_i = (
+                None if x[0] is None else np.concatenate(x) for x in zip(*parts))
         # Magnitude (eq. 15).
         f_a = self._k2_a * q_p * q_p + self._k1_a
         mags, rates = self._magnitude.smooth(((x_d[:, 2] - mu_a) * f_a).tolist(),
@@ -446,7 +461,7 @@ class Detector:
             loc[cand] = localize_many(delta_i[cand], self._location.s_inv,
                                       self._topology.deepest)
         return Features(g_d, g_i, full, above, low, holds, iso, plaus, loc, np.array(mags),
-                        np.array(rates), delta_d, delta_i, use_i)
+                        np.array(rates), delta_d, delta_i, use_i, sc_d, sc_i)
 
     def _step(self, t_s: float, f: Features, j: int) -> Verdict:
         """Step the state machine on sample ``j`` of ``f``; keep the standing alarm's anchor."""
@@ -554,9 +569,10 @@ class Detector:
         s_d, s_i = self._glrt_d.s_inv, self._location.s_inv
 
         def above(x_d, x_i):
-            return ((0.5 * m * x_d @ s_d @ x_d > h_d
+            w_d, w_i = _scaled(x_d, f.noise_d, j), _scaled(x_i, f.noise_i, j)
+            return ((0.5 * m * w_d @ s_d @ w_d > h_d
                      and math.hypot(*(x_d / self._isolator.sd_d)) > frac_d)
-                    or (use_i and 0.5 * m * x_i @ s_i @ x_i > h_i
+                    or (use_i and 0.5 * m * w_i @ s_i @ w_i > h_i
                         and math.hypot(*(x_i / self._sd_i)) > frac_i))
 
         # Twice the significance of a quiet state: after a large change the

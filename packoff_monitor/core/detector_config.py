@@ -118,6 +118,14 @@ class DetectorConfig:
         S of eq. (7): ``'sample'`` (the paper: covariance of the estimates)
         or ``'window'`` (M × covariance of the M-sample moving means, i.e.
         the long-run covariance of the autocorrelated estimates).
+    noise_scaling : str
+        How S follows the operating point: ``'friction'`` scales each
+        friction parameter's part of S by the square of
+        max(1, f_j(q_ref) / f_j(q)) at the low-passed pump flow q (θ̂_j is a
+        pressure residual divided by f_j, so its noise grows as the flow and
+        the friction drop; never below the baseline's, since pump noise grows
+        with the flow), Δq̂'s by that of the annulus; ``'none'``, S is the
+        baseline's at every flow (the paper).
     directions : dict of str to tuple of 4 float
         Columns of Υ_D per incident (see :data:`DEFAULT_DIRECTIONS`).
     """
@@ -145,6 +153,7 @@ class DetectorConfig:
     on_top_fraction: float = 0.05
     steady_after_s: float = 1800.0
     covariance: str = 'sample'
+    noise_scaling: str = 'friction'
     directions: dict = field(default_factory=lambda: dict(DEFAULT_DIRECTIONS))
 
 

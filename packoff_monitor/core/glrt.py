@@ -203,13 +203,17 @@ def fit_weibull(g) -> WeibullFit:
     return WeibullFit(float(shape), float(scale))
 
 
-def g_many(sums, window: int, ref, mu0, s_inv) -> np.ndarray:
+def g_many(sums, window: int, ref, mu0, s_inv, scale=None) -> np.ndarray:
     """:meth:`MovingGlrt.g` for many samples: sums (n, r) from :meth:`MovingGlrt.push_many`.
 
-    ``mu0`` shape (r,) or (n, r). Returns g, shape (n,) (the caller zeroes the
-    samples whose window is not full).
+    ``mu0`` shape (r,) or (n, r). ``scale`` (n, r), if given: the standard
+    deviations of S are this many times larger at each sample (the shift is
+    divided by it). Returns g, shape (n,) (the caller zeroes the samples whose
+    window is not full).
     """
     d = np.asarray(sums) / window + ref - mu0
+    if scale is not None:
+        d = d / scale
     if len(d) == 1:
         # One row: MovingGlrt.g's 1-D products (what the stacked ones equal row by row).
         d0 = d[0]

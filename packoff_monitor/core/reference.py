@@ -354,3 +354,60 @@ def marginal_g(delta, beyond, s_inv, window: int, cache=None) -> np.ndarray:
         d = delta[rows][:, u]
         g[rows] = 0.5 * window * np.einsum('ij,jk,ik->i', d, k, d)
     return g
+
+
+class FlowNoise:
+    """How many times the fault-free noise of Θ_D and Θ_I at a flow exceeds the baseline's.
+
+    Parameters
+    ----------
+    model : HydraulicsModel
+        ``friction_pa`` of every term.
+    config : DetectorConfig
+        ``noise_scaling`` (``'friction'`` or ``'none'``).
+    baseline : Baseline
+        The flow S was learned at.
+
+    Notes
+    -----
+    θ̂_j is a pressure residual divided by the friction f_j(q) it scales
+    (eq. 1-2), so with the noise of the pressures unchanged its noise grows
+    as f_j(q_ref) / f_j(q) when the pump slows (departure from the paper,
+    whose S is fixed). Measured on the development wells, the noise of
+    10 s means at 1120 L/min against a baseline at 1430 L/min was 1.2-1.4 ×
+    (the friction ratio: 1.6 ×), and the baseline's S read that noise as
+    g above h on a tenth of the samples for half an hour. The scale is never
+    below 1: at flows above the baseline's the pump's own noise grows, and
+    on one development well the noise rose 1.3-1.6 × at higher flows where
+    the friction predicted 0.7-0.9 ×. Δq̂, estimated from the same pressures
+    through the annulus balance, takes the annulus scale; Θ_I, whose
+    components may be merged segments, the largest of its segments'.
+    Element-wise in the samples: the same floats for any n.
+    """
+
+    def __init__(self, model, config, baseline):
+        mode = config.noise_scaling
+        if mode not in ('none', 'friction'):
+            raise ValueError(f"noise_scaling must be 'none' or 'friction', got {mode!r}")
+        self.enabled = mode == 'friction'
+        self.model = model
+        self.f_ref = np.asarray(model.friction_pa(float(baseline.flow_ref_m3_s)), dtype=float)
+
+    def scales(self, levels) -> tuple:
+        """Return the scales of n samples at low-passed pump flows ``levels`` (m³/s).
+
+        Returns
+        -------
+        scale_d : ndarray, shape (n, 4), or None
+            Per component of Θ_D (None when disabled: 1 everywhere).
+        scale_i : ndarray, shape (n, 1), or None
+            For every component of Θ_I.
+        """
+        if not self.enabled:
+            return None, None
+        f = self.model.friction_pa(np.asarray(levels, dtype=float))
+        f_ref = self.f_ref
+        # Pump off: the friction vanishes; the ratio is capped (the sample is held then).
+        r = np.maximum(1.0, f_ref / np.maximum(f, 1.0e-3 * np.abs(f_ref)))
+        scale_d = np.column_stack([r[:, 0], r[:, 1], r[:, 2], r[:, 2]])
+        return scale_d, r[:, 3:].max(axis=1)[:, None]

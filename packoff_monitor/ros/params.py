@@ -164,6 +164,10 @@ DETECTOR = COMMON + (
               0.0, 86400.0),
     ParamSpec('rereference_spread', _DET.rereference_spread,
               'the bound of rereference=calibrated in calibration spreads [-]', 0.0, 100.0),
+    ParamSpec('noise_scaling', _DET.noise_scaling,
+              'the fault-free noise of the friction parameters follows the flow: friction '
+              '(grown by the friction ratio below the baseline flow) or none',
+              choices=('friction', 'none')),
     ParamSpec('significance_sigma', _DET.significance_sigma,
               'a mean shift counts as changed beyond this many fault-free std [-]',
               0.0, 1000.0),
