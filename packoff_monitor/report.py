@@ -24,7 +24,8 @@ from packoff_monitor.text import bar, l_min
 
 INCIDENT_ORDER = ('none', 'lost_circulation', 'drillstring_washout', 'gas_influx',
                   'bit_nozzle_plugging', 'pack_off')
-_MAX_POINTS = 6000
+#: Time buckets a trace is reduced to: more than the figure's pixel columns (13 in at 90 dpi).
+_BUCKETS = 2000
 
 
 @dataclass(frozen=True)
@@ -157,9 +158,50 @@ def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
-def _thin(n: int) -> slice:
-    """Stride that keeps at most about ``_MAX_POINTS`` points of ``n``."""
-    return slice(None, None, max(1, n // _MAX_POINTS))
+def _envelope(t, y, buckets: int = _BUCKETS) -> tuple:
+    """Reduce a trace to the lowest and the highest sample of each of ``buckets`` time buckets.
+
+    A bucket is narrower than a pixel column, so the line drawn through
+    these samples (in time order, at their own times) covers the same pixels
+    as through all of them: a 24 h, 10 Hz trace (864 000 samples) becomes
+    4000 points, a spike of one sample stays (which a stride would drop),
+    and a bucket without a finite value leaves the same gap.
+
+    Returns
+    -------
+    t, y : ndarray
+        The kept samples' times and values (the trace itself when short).
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n = len(y)
+    if n <= 2 * buckets:
+        return t, y
+    width = -(-n // buckets)
+    rows = -(-n // width)
+    pad = np.full(rows * width, np.nan)
+    pad[:n] = y
+    grid = pad.reshape(rows, width)
+    gap = np.isnan(grid)
+    first = np.arange(rows) * width
+    lo = first + np.argmin(np.where(gap, np.inf, grid), axis=1)
+    hi = first + np.argmax(np.where(gap, -np.inf, grid), axis=1)
+    keep = np.minimum(np.column_stack([np.minimum(lo, hi), np.maximum(lo, hi)]).ravel(), n - 1)
+    return t[keep], y[keep]
+
+
+def _changes(t, y) -> tuple:
+    """Reduce a step trace (``where='post'``) to the samples where it changes, and the last.
+
+    Drawn as steps, these give the very same line as all the samples.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y)
+    if len(y) < 3:
+        return t, y
+    keep = np.flatnonzero(np.concatenate([[True], y[1:] != y[:-1]]))
+    keep = np.union1d(keep, [len(y) - 1])
+    return t[keep], y[keep]
 
 
 def _spans(mask: np.ndarray, t: np.ndarray):
@@ -175,18 +217,21 @@ def plot_report(path, data: ReportData) -> None:
     """Draw the review figure and save it as PNG at ``path``."""
     import matplotlib
     matplotlib.use('Agg')
+    from matplotlib.layout_engine import TightLayoutEngine
     import matplotlib.pyplot as plt
 
     t_min = np.asarray(data.t_s) / 60.0
-    s = _thin(len(t_min))
-    tt = t_min[s]
+
+    def trace(y):
+        """Return ``y`` against time in minutes, reduced to its envelope (:func:`_envelope`)."""
+        return _envelope(t_min, y)
     fig, axes = plt.subplots(10, 1, figsize=(13, 27), sharex=True,
                              gridspec_kw={'height_ratios': [1.0, 1.2, 1.3, 1, 1.1, 1.1, 1.1,
                                                             1.1, 0.8, 1]})
     (ax_al, ax_dev, ax_p, ax_q, ax_td, ax_ti, ax_gd, ax_gi, ax_iso, ax_mag) = axes
     _timeline(ax_al, data, t_min[-1] if len(t_min) else 0.0)
     for name, dev in (data.deviations_pa or {}).items():
-        ax_dev.plot(tt, bar(_moving_mean(np.asarray(dev, dtype=float), 51)[s]), lw=0.8,
+        ax_dev.plot(*trace(bar(_moving_mean(np.asarray(dev, dtype=float), 51))), lw=0.8,
                     label=name)
     ax_dev.axhline(0.0, color='k', lw=0.6)
     ax_dev.set_ylabel('deviation [bar]')
@@ -196,24 +241,24 @@ def plot_report(path, data: ReportData) -> None:
                      'measured flow (5 s mean)', fontsize=9, loc='left')
 
     for name, p in data.pressures_pa.items():
-        ax_p.plot(tt, bar(np.asarray(p)[s]), lw=0.7, label=name)
-    ax_p.plot(tt, bar(np.asarray(data.pump_pressure_hat_pa)[s]), 'k--', lw=0.8,
+        ax_p.plot(*trace(bar(np.asarray(p))), lw=0.7, label=name)
+    ax_p.plot(*trace(bar(np.asarray(data.pump_pressure_hat_pa))), 'k--', lw=0.8,
               label='p̂_p (observer)')
     ax_p.set_ylabel('pressure [bar]')
     ax_p.legend(fontsize=7, ncol=4, loc='upper left')
     ax_p.set_title('Measured and estimated pressures', fontsize=9, loc='left')
 
     for name, q in data.flows_m3_s.items():
-        ax_q.plot(tt, l_min(np.asarray(q)[s]), lw=0.7, label=name)
+        ax_q.plot(*trace(l_min(np.asarray(q))), lw=0.7, label=name)
     ax_q.set_ylabel('flow [L/min]')
     ax_q.legend(fontsize=7, ncol=4, loc='upper left')
     ax_q.set_title('Flows', fontsize=9, loc='left')
 
     for name, th in data.theta.items():
-        ax_td.plot(tt, np.asarray(th)[s], lw=0.8, label=name)
+        ax_td.plot(*trace(th), lw=0.8, label=name)
     ax_td.set_ylabel('θ̂ [-]')
     ax_dq = ax_td.twinx()
-    ax_dq.plot(tt, l_min(np.asarray(data.delta_q_m3_s)[s]), color='C4', lw=0.4, alpha=0.35,
+    ax_dq.plot(*trace(l_min(np.asarray(data.delta_q_m3_s))), color='C4', lw=0.4, alpha=0.35,
                label='Δq̂')
     ax_td.set_zorder(ax_dq.get_zorder() + 1)
     ax_td.patch.set_visible(False)
@@ -226,7 +271,7 @@ def plot_report(path, data: ReportData) -> None:
 
     seg = np.asarray(data.theta_segments)
     for i in range(seg.shape[1]):
-        ax_ti.plot(tt, seg[s, i], lw=0.8, label=f'θ̂_a,{i + 1}')
+        ax_ti.plot(*trace(seg[:, i]), lw=0.8, label=f'θ̂_a,{i + 1}')
     ax_ti.set_ylabel('θ̂_a,i [-]')
     ax_ti.legend(fontsize=7, ncol=6, loc='upper left')
     ax_ti.set_title('Θ_I: annulus segment estimates used for localisation', fontsize=9,
@@ -234,22 +279,25 @@ def plot_report(path, data: ReportData) -> None:
 
     for ax, g, h, name in ((ax_gd, data.g_d, data.h_d, 'detection g(k; Θ_D)'),
                            (ax_gi, data.g_i, data.h_i, 'location g(k; Θ_I)')):
-        gg = np.asarray(g, dtype=float)[s]
-        ax.semilogy(tt, np.clip(gg, 1e-2, None), lw=0.7, color='C0', label='g')
+        ax.semilogy(*trace(np.clip(np.asarray(g, dtype=float), 1e-2, None)), lw=0.7,
+                    color='C0', label='g')
         ax.axhline(h[0], color='C3', lw=1.0, label=f'h Weibull = {h[0]:.1f}')
         ax.axhline(h[1], color='C2', lw=1.0, ls='--', label=f'h χ² = {h[1]:.1f}')
         ax.set_ylabel('g [-]')
         ax.legend(fontsize=7, loc='upper left')
         ax.set_title(name, fontsize=9, loc='left')
 
+    # The few distinct incident names are looked up once each, not once per sample.
+    names, inv = np.unique(np.asarray(data.incident, dtype=str), return_inverse=True)
     codes = np.array([INCIDENT_ORDER.index(i) if i in INCIDENT_ORDER else 0
-                      for i in data.incident])
+                      for i in names.tolist()], dtype=np.int64)[inv.reshape(-1)]
     level = np.asarray(data.level)
     shown = np.where(level > 0, codes, 0)
-    ax_iso.step(t_min, shown, where='post', color='C0', lw=1.0, label='isolated (warn/error)')
+    ax_iso.step(*_changes(t_min, shown), where='post', color='C0', lw=1.0,
+                label='isolated (warn/error)')
     confirmed = level >= 2
-    ax_iso.fill_between(t_min, 0, np.where(confirmed, shown, 0), step='post', color='C3',
-                        alpha=0.35, label='confirmed alarm')
+    ax_iso.fill_between(*_changes(t_min, np.where(confirmed, shown, 0)), 0, step='post',
+                        color='C3', alpha=0.35, label='confirmed alarm')
     segs = np.asarray(data.segment, dtype=float)
     has = np.isfinite(segs) & confirmed
     for a, b in _spans(has, t_min):
@@ -262,12 +310,11 @@ def plot_report(path, data: ReportData) -> None:
     ax_iso.legend(fontsize=7, loc='center left')
     ax_iso.set_title('Isolated incident and located segment', fontsize=9, loc='left')
 
-    ax_mag.plot(tt, bar(np.asarray(data.magnitude_pa, dtype=float)[s]), color='C0', lw=0.9,
+    ax_mag.plot(*trace(bar(np.asarray(data.magnitude_pa, dtype=float))), color='C0', lw=0.9,
                 label='F̂_po estimate (eq. 15)')
     if data.truth_magnitude is not None:
         tm, vm = data.truth_magnitude
-        ts = _thin(len(tm))
-        ax_mag.plot(np.asarray(tm)[ts] / 60.0, bar(np.asarray(vm)[ts]), color='C3', lw=0.9,
+        ax_mag.plot(*_envelope(np.asarray(tm) / 60.0, bar(np.asarray(vm))), color='C3', lw=0.9,
                     label='true pack-off pressure drop')
     ax_mag.set_ylabel('magnitude [bar]')
     ax_mag.legend(fontsize=7, loc='upper left')
@@ -290,6 +337,8 @@ def plot_report(path, data: ReportData) -> None:
         ax_p.text(span.start_s / 60.0, ax_p.get_ylim()[0], label, fontsize=7, va='bottom',
                   rotation=90, color='0.3')
     fig.suptitle(data.title, fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 0.985))
+    # The tight layout's subplot parameters, set once: fig.tight_layout() would leave a
+    # layout engine on the figure, for which savefig draws the whole figure once more.
+    TightLayoutEngine(rect=(0, 0, 1, 0.985)).execute(fig)
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -277,3 +277,59 @@ def test_diagnostic_array_encoder_equals_rosbags_serialiser(statuses):
         back = TYPESTORE.deserialize_cdr(ours, DIAGNOSTIC_ARRAY)
         assert [(s.level, s.name, s.message) for s in back.status] == [
             (s.level, s.name, s.message) for s in statuses]
+
+
+def _random_texts(rng, m, letters='abcµ–xyz'):
+    """Texts of 0-8 characters, some multi-byte in UTF-8 (odd and even byte lengths)."""
+    return [''.join(rng.choice(list(letters), size=int(rng.integers(0, 9)))) for _ in range(m)]
+
+
+def test_diagnostic_arrays_in_bulk_equal_rosbags_serialiser():
+    """Many messages at once: each one's bytes are rosbags' own for that message alone.
+
+    Levels, texts and a key some messages leave out change from message to
+    message (the padding before every uint32 with them); one status stays the
+    same throughout (encoded as one run).
+    """
+    from packoff_monitor.bag.codec import encode_diagnostic_arrays, StatusColumns
+
+    rng = np.random.default_rng(SEED)
+    m = 60
+    levels = rng.integers(0, 4, m)
+    texts, values = _random_texts(rng, m), _random_texts(rng, m)
+    present = rng.random(m) < 0.5
+    stamps = 1_700_000_000_000_000_000 + rng.integers(0, 10**12, m)
+    cols = [StatusColumns('packoff_monitor/observer/input/rig/pump_pressure', 'rig', levels,
+                          texts, (('topic', '/rig/pump_pressure', None), ('v', values, None),
+                                  ('age_s', values[::-1], present), ('qos', 'ok', None))),
+            StatusColumns('packoff_monitor/detector/sensors', '', np.zeros(m, int),
+                          'all annulus sensors in use', (('annulus_sensors_out', '', None),))]
+    ours = encode_diagnostic_arrays(stamps, cols)
+    assert len(set(ours)) == m
+    for i in range(m):
+        kv = (('topic', '/rig/pump_pressure'), ('v', values[i]))
+        kv += (('age_s', values[::-1][i]),) if present[i] else ()
+        statuses = [Status(int(levels[i]), cols[0].name, texts[i], 'rig', kv + (('qos', 'ok'),)),
+                    Status(0, cols[1].name, cols[1].message, '', (('annulus_sensors_out', ''),))]
+        theirs = TYPESTORE.serialize_cdr(_typestore_diagnostic_array(stamps[i], statuses),
+                                         DIAGNOSTIC_ARRAY)
+        assert ours[i] == bytes(theirs), i
+        assert codec.encode_diagnostic_array(stamps[i], statuses) == ours[i]
+
+
+def test_diagnostics_of_a_list_are_encoded_in_order():
+    """Messages of different statuses, mixed: each keeps its bytes and its place."""
+    from packoff_monitor.bag.write import diagnostics_cdr
+
+    rng = np.random.default_rng(SEED + 2)
+    items = []
+    for i in range(40):
+        kind = int(rng.integers(0, 3))
+        statuses = [Status(kind, f'status/{kind}', t, 'rig',
+                           tuple((f'k{j}', v) for j, v in enumerate(_random_texts(rng, kind))))
+                    for t in _random_texts(rng, 1 + kind)]
+        items.append((0.5 * i, statuses))
+    got = diagnostics_cdr(10**18, items)
+    assert [t for t, _ in got] == [10**18 + 500_000_000 * i for i in range(40)]
+    assert [raw for _, raw in got] == [codec.encode_diagnostic_array(t, s)
+                                       for t, (_, s) in zip((t for t, _ in got), items)]

@@ -18,6 +18,7 @@ size counted from the end of the encapsulation header.
 """
 
 import struct
+from typing import NamedTuple
 
 import numpy as np
 from packoff_monitor.rig import FLOAT64, FLUID_PRESSURE
@@ -262,32 +263,204 @@ def encode_diagnostic_array(stamp_ns: int, statuses, frame_id: str = '') -> byte
     4 from the end of the encapsulation header. The review writes thousands of
     these per hour of bag; this is several times faster than a typestore's
     generic serialiser, and equal to it byte for byte (``test/test_bagio.py``).
+    One message of :func:`encode_diagnostic_arrays`, the one encoder.
     """
-    out = bytearray(b'\x00\x01\x00\x00')
-    pack_u32 = _U32_LE.pack
+    cols = [StatusColumns(s.name, s.hardware_id, np.array([s.level]), [s.message],
+                          tuple((k, [v], None) for k, v in s.values)) for s in statuses]
+    return encode_diagnostic_arrays([stamp_ns], cols, frame_id)[0]
 
-    def u32(v: int) -> None:
-        out.extend(b'\x00' * ((-(len(out) - ENCAPSULATION_BYTES)) % 4))
-        out.extend(pack_u32(v))
 
-    def string(text: str) -> None:
-        b = text.encode('utf-8')
-        u32(len(b) + 1)
-        out.extend(b)
-        out.append(0)
+class StatusColumns(NamedTuple):
+    """One DiagnosticStatus in each of ``m`` DiagnosticArrays, column by column.
 
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    out.extend(_I32_LE.pack(sec))
-    out.extend(pack_u32(nsec))
-    string(frame_id)
-    u32(len(statuses))
+    Attributes
+    ----------
+    name, hardware_id : str
+        The same in every message.
+    level : ndarray of int, shape (m,)
+        Level byte per message.
+    message : str or list of str
+        One text for every message or one per message.
+    values : sequence of (str, str or list of str, ndarray or None)
+        The KeyValues in order: key, value (one text or one per message) and
+        ``present`` (None: in every message; else bool per message, the pair
+        left out where False).
+    """
+
+    name: str
+    hardware_id: str
+    level: np.ndarray
+    message: object
+    values: tuple
+
+
+class _Layout:
+    """Where each field of ``m`` messages goes: offsets first, bytes written after.
+
+    Fields the same in every message (a status name, a key, a value that does
+    not change within the block) are gathered into runs: a run's bytes,
+    padding included, depend only on where it starts modulo 4, so each run is
+    encoded four times at most and copied whole into every message. Only the
+    fields that differ between messages are placed one by one.
+    """
+
+    def __init__(self, m: int):
+        """Start ``m`` messages after their encapsulation header."""
+        self.m = m
+        self.end = np.full(m, ENCAPSULATION_BYTES, np.int64)
+        self.fields = []          # (offset per message, bytes as uint8 (m, k) or ragged)
+        self._run = []            # the constant fields not placed yet: (aligned, bytes)
+
+    def _flush(self) -> None:
+        """Place the pending run of constant fields."""
+        if not self._run:
+            return
+        variants = []
+        for mod in range(4):
+            out = bytearray()
+            for align, data in self._run:
+                if align:
+                    out.extend(bytes((-(mod + len(out))) % 4))
+                out.extend(data)
+            variants.append(np.frombuffer(bytes(out), np.uint8))
+        self._run = []
+        at = self.end
+        self.fields.append((at, variants, None))
+        self.end = at + np.array([len(v) for v in variants])[at % 4]
+
+    def u32(self, values, present=None, fmt='<u4') -> None:
+        """Add a uint32 (or ``fmt``: another 4-byte integer), one for all or one per message."""
+        raw = np.asarray(values).astype(fmt)
+        if present is None and (raw.ndim == 0 or (raw == raw[0]).all()):
+            self._run.append((True, raw.reshape(-1)[:1].tobytes()))
+            return
+        self._flush()
+        at = aligned(self.end, 4)
+        at = at if present is None else np.where(present, at, self.end)
+        if raw.ndim == 0:
+            raw = np.broadcast_to(np.frombuffer(raw.tobytes(), np.uint8), (self.m, 4))
+        else:
+            raw = np.ascontiguousarray(raw).view(np.uint8).reshape(self.m, 4)
+        self.fields.append((at, raw, present))
+        self.end = at + 4 if present is None else np.where(present, at + 4, self.end)
+
+    def u8(self, values) -> None:
+        """Add one byte per message."""
+        raw = np.broadcast_to(np.asarray(values).astype(np.uint8), (self.m,))
+        if (raw == raw[0]).all():
+            self._run.append((False, raw[:1].tobytes()))
+            return
+        self._flush()
+        self.fields.append((self.end, raw.reshape(self.m, 1), None))
+        self.end = self.end + 1
+
+    def string(self, text, present=None) -> None:
+        """Add a string: its uint32 length with the NUL, its UTF-8 bytes and the NUL."""
+        if present is not None:
+            present = np.asarray(present, bool)
+            if present.all():
+                present = None
+            elif not present.any():
+                return
+        if not isinstance(text, str) and present is None and len(set(text)) == 1:
+            text = text[0]
+        if isinstance(text, str) and present is None:
+            b = text.encode('utf-8') + b'\0'
+            self._run.append((True, _U32_LE.pack(len(b)) + b))
+            return
+        if isinstance(text, str):
+            text = [text] * self.m
+        # Many texts: joined with NULs and encoded in one call; each ends at its NUL.
+        joined = np.frombuffer(('\0'.join(text) + '\0').encode('utf-8'), np.uint8)
+        ends = np.flatnonzero(joined == 0)
+        if len(ends) != self.m:      # a text holding a NUL itself: one at a time
+            parts = [t.encode('utf-8') + b'\0' for t in text]
+            joined = np.frombuffer(b''.join(parts), np.uint8)
+            ends = np.cumsum([len(p) for p in parts]) - 1
+        lengths = np.diff(ends, prepend=-1)
+        self.u32(lengths, present)
+        self._flush()                # the length may have joined the run: place it first
+        used = lengths if present is None else np.where(present, lengths, 0)
+        self.fields.append((self.end, (joined, ends + 1 - lengths, used), present))
+        self.end = self.end + used
+
+    def write(self) -> list:
+        """Return the messages' bytes."""
+        self._flush()
+        size = self.end
+        starts = np.concatenate([[0], np.cumsum(size)[:-1]])
+        buf = np.zeros(int(size.sum()), np.uint8)
+        buf[starts + ENDIANNESS_AT] = CDR_LE
+        for at, raw, present in self.fields:
+            if isinstance(raw, list):        # a run: the variant for where it starts
+                mod = at % 4
+                for k, variant in enumerate(raw):
+                    rows = np.flatnonzero(mod == k)
+                    _put(buf, starts[rows] + at[rows],
+                         np.broadcast_to(variant, (len(rows), len(variant))))
+                continue
+            rows = slice(None) if present is None else np.flatnonzero(present)
+            dst = starts[rows] + at[rows]
+            if isinstance(raw, tuple):       # ragged: texts of their own lengths
+                joined, src, used = raw
+                used, src = used[rows], src[rows]
+                for k in np.unique(used).tolist():   # the few lengths, each in one copy
+                    same = used == k
+                    _put(buf, dst[same], _windows(joined, k)[src[same]])
+            else:
+                _put(buf, dst, raw[rows])
+        return [buf[a:a + s].tobytes() for a, s in zip(starts.tolist(), size.tolist())]
+
+
+def _windows(buf: np.ndarray, k: int) -> np.ndarray:
+    """Return the ``k`` bytes from each offset of ``buf`` as rows (a view, no copy)."""
+    return np.lib.stride_tricks.as_strided(buf, shape=(len(buf) - k + 1, k),
+                                           strides=(buf.strides[0], buf.strides[0]))
+
+
+def _put(buf: np.ndarray, dst: np.ndarray, rows: np.ndarray) -> None:
+    """Copy each row of ``rows`` (shape (r, k)) to ``buf`` at its offset of ``dst``.
+
+    Row by row through overlapping windows of ``buf``: numpy copies whole
+    rows, several times faster than indexing every byte, and the
+    destinations never overlap (one field of each message).
+    """
+    if len(dst) and rows.shape[1]:
+        _windows(buf, rows.shape[1])[dst] = rows
+
+
+def encode_diagnostic_arrays(stamp_ns, statuses, frame_id: str = '') -> list:
+    """Return the CDR of ``m`` DiagnosticArrays at once, message ``i`` stamped ``stamp_ns[i]``.
+
+    The bytes of :func:`encode_diagnostic_array` (the layout documented
+    there), built with numpy for all messages together: the offset of every
+    field from the lengths of the ones before it, message by message, then
+    every field's bytes put in place at once. Message ``i`` holds, in order,
+    row ``i`` of each :class:`StatusColumns` of ``statuses``. A review writes a
+    DiagnosticArray per second of bag; this is what makes that cheap.
+    """
+    stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
+    m = len(stamp_ns)
+    if m == 0:
+        return []
+    lay = _Layout(m)
+    sec, nsec = np.divmod(stamp_ns, 1_000_000_000)
+    lay.u32(sec, fmt='<i4')
+    lay.u32(nsec)
+    lay.string(frame_id)
+    lay.u32(len(statuses))
     for s in statuses:
-        out.append(int(s.level) & 0xFF)
-        string(s.name)
-        string(s.message)
-        string(s.hardware_id)
-        u32(len(s.values))
-        for k, v in s.values:
-            string(k)
-            string(v)
-    return bytes(out)
+        lay.u8(s.level)
+        lay.string(s.name)
+        lay.string(s.message)
+        lay.string(s.hardware_id)
+        count = np.full(m, len(s.values), np.int64)
+        for _, _, present in s.values:
+            if present is not None:
+                count -= ~np.asarray(present, bool)
+        lay.u32(count)
+        for key, value, present in s.values:
+            present = None if present is None else np.asarray(present, bool)
+            lay.string(key, present)
+            lay.string(value, present)
+    return lay.write()

@@ -10,8 +10,9 @@ the others by rosbags' typestore.
 from pathlib import Path
 
 import numpy as np
-from packoff_monitor.bag.codec import (DIAGNOSTIC_ARRAY, encode_diagnostic_array, encode_values,
-                                       FLOAT64_MULTI_ARRAY, multiarray_prefix)
+from packoff_monitor.bag.codec import (DIAGNOSTIC_ARRAY, encode_diagnostic_arrays,
+                                       encode_values, FLOAT64_MULTI_ARRAY, multiarray_prefix,
+                                       StatusColumns)
 from packoff_monitor.bag.errors import BagError
 from packoff_monitor.bag.topics import absolute
 from packoff_monitor.bag.typestore import TYPESTORE
@@ -139,8 +140,8 @@ def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
         ``packoff/magnitude`` samples, s and Pa.
     alarms, locations : list of (t_s, Status)
         ``packoff/alarm`` and ``packoff/location`` messages (on change and at 1 Hz).
-    diagnostics : list of (t_s, list of Status)
-        ``/diagnostics`` messages.
+    diagnostics : list of (t_s, list of Status), or a table of status columns
+        ``/diagnostics`` messages (:func:`diagnostics_cdr`).
     compress : bool
         zstd chunk compression.
     single_file : bool
@@ -187,11 +188,62 @@ def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
         for topic, times, raws in streams:
             for t_ns, raw in zip(times, raws):
                 bag.write_raw(topic, t_ns, raw)
-        for topic, items in (('/packoff/alarm', alarms), ('/packoff/location', locations)):
-            for t, status in items:
-                t_ns = start_ns + int(round(t * 1e9))
-                bag.write_raw(topic, t_ns, encode_diagnostic_array(t_ns, [status]))
-        for t, statuses in diagnostics:
-            t_ns = start_ns + int(round(t * 1e9))
-            bag.write_raw('/diagnostics', t_ns, encode_diagnostic_array(t_ns, statuses))
+        for topic, items in (('/packoff/alarm', [(t, [s]) for t, s in alarms]),
+                             ('/packoff/location', [(t, [s]) for t, s in locations]),
+                             ('/diagnostics', diagnostics)):
+            for t_ns, raw in diagnostics_cdr(start_ns, items):
+                bag.write_raw(topic, t_ns, raw)
     return Path(path)
+
+
+#: Messages encoded together (bounds the memory of one block to tens of MB).
+_BLOCK = 2048
+
+
+def _stamps_ns(start_ns: int, t_s) -> list:
+    """Log times, ns, of messages at ``t_s`` (as each message's ``int(round(t * 1e9))``)."""
+    return [start_ns + int(round(t * 1e9)) for t in np.asarray(t_s, dtype=float).tolist()]
+
+
+def diagnostics_cdr(start_ns: int, diagnostics) -> list:
+    """Return ``(t_ns, CDR bytes)`` of DiagnosticArrays, encoded in blocks of messages.
+
+    ``diagnostics``: a list of ``(t_s, [Status, ...])``, or a table with
+    ``t_s`` and ``statuses`` (one :class:`packoff_monitor.health.Statuses` per
+    status, as :func:`packoff_monitor.review.messages.health_messages` builds),
+    whose value columns are formatted block by block as they are encoded
+    (:func:`~packoff_monitor.bag.codec.encode_diagnostic_arrays`). A list's
+    messages are grouped by their statuses' names and keys and each group
+    encoded as columns.
+    """
+    if hasattr(diagnostics, 'statuses'):
+        stamps = _stamps_ns(start_ns, diagnostics.t_s)
+        out = []
+        for a in range(0, len(stamps), _BLOCK):
+            rows = slice(a, a + _BLOCK)
+            cols = [StatusColumns(s.name, s.hardware_id, *s.texts(rows))
+                    for s in diagnostics.statuses]
+            out.extend(zip(stamps[rows], encode_diagnostic_arrays(stamps[rows], cols)))
+        return out
+    items = list(diagnostics)
+    stamps = _stamps_ns(start_ns, [t for t, _ in items])
+    groups = {}
+    for i, (_, statuses) in enumerate(items):
+        key = tuple((s.name, s.hardware_id, tuple(k for k, _ in s.values)) for s in statuses)
+        groups.setdefault(key, []).append(i)
+    raws = [b''] * len(items)
+    for key, idx in groups.items():
+        for a in range(0, len(idx), _BLOCK):
+            block = idx[a:a + _BLOCK]
+            cols = []
+            for p, (name, hardware_id, keys) in enumerate(key):
+                rows = [items[i][1][p] for i in block]
+                cols.append(StatusColumns(
+                    name, hardware_id, np.array([s.level for s in rows], np.int64),
+                    [s.message for s in rows],
+                    tuple((k, [s.values[v][1] for s in rows], None)
+                          for v, k in enumerate(keys))))
+            for i, raw in zip(block, encode_diagnostic_arrays([stamps[i] for i in block],
+                                                              cols)):
+                raws[i] = raw
+    return list(zip(stamps, raws))

@@ -31,6 +31,13 @@ def friction_deviations(model, well, series) -> dict:
     return {n: dev[:, j] for j, n in enumerate(names[:dev.shape[1]])}
 
 
+def _level_codes(levels) -> np.ndarray:
+    """0 ok, 1 warn, 2 error per sample (the few distinct level names looked up once each)."""
+    names, inv = np.unique(np.asarray(levels, dtype=str), return_inverse=True)
+    return np.array([{'ok': 0, 'warn': 1, 'error': 2}[v] for v in names.tolist()],
+                    dtype=np.int64)[inv.reshape(-1)]
+
+
 def alarm_spans(records, t_end_s: float) -> list:
     """Timeline bars of the raised alarms of ``events.jsonl`` records."""
     from packoff_monitor.report import AlarmSpan
@@ -91,7 +98,7 @@ def write_report(path, name, well, series, diag, truth, choice, records, warning
         theta_segments=np.column_stack([col(f'theta_a{i + 1}') for i in range(n)]),
         g_d=run.g_d, g_i=run.g_i, h_d=(base.h_d, base.chi2_d), h_i=(base.h_i, base.chi2_i),
         incident=run.incident, segment=seg,
-        level=np.array([{'ok': 0, 'warn': 1, 'error': 2}[str(v)] for v in run.level]),
+        level=_level_codes(run.level),
         magnitude_pa=run.magnitude_pa, truth=spans, truth_magnitude=truth_mag,
         alarms=alarm_spans(records, float(est.t_s[-1]) if len(est.t_s) else 0.0),
         deviations_pa=None if model is None else friction_deviations(model, well, series),
