@@ -62,6 +62,7 @@
     rereference: calibrated         # mu0 after a change: calibrated | none
     rereference_settle_s: 300.0     # s, mu0 follows until this long after a hold
     rereference_spread: 2.0         # [-], bound in calibration spreads
+    raise_explained: true           # raise only a change that fits an incident
     noise_scaling: friction         # noise of theta at a lower flow: friction | none
     significance_sigma: 3.0         # [-]
     magnitude_time_constant_s: 10.0 # s, low-pass of the pack-off magnitude

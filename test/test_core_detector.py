@@ -419,3 +419,29 @@ def test_noise_scaled_with_the_friction_at_a_lower_flow(model):
     assert [e.event for e in runs['friction'].events] == []
     with pytest.raises(ValueError, match='noise_scaling'):
         Detector(model, DetectorConfig(noise_scaling='rms'), b)
+
+
+def test_a_change_no_incident_explains_is_a_warning_not_an_alarm(model):
+    """θ̂_d alone moving (no incident moves only it) warns; with the old rule it was raised.
+
+    From a quiet state the alarm needs half a confirmation of plausibly
+    isolated samples (``raise_explained``); a pack-off's θ̂_a rise meanwhile
+    is raised within the confirmation.
+    """
+    est = _iid_estimates(6000, SEED + 50)
+    b = learn_baseline(est, 0.0, 200.0)
+    on = (est.t_s >= 300) & (est.t_s < 400)
+    est.values[on, 0] += 0.05      # θ̂_d, 5 σ
+    runs = {x: Detector(model, DetectorConfig(raise_explained=x), b).run(est)
+            for x in (True, False)}
+    assert [e.event for e in runs[False].events][:1] == ['raised']
+    assert [e.event for e in runs[True].events] == []
+    during = (est.t_s >= 320) & (est.t_s < 400)
+    assert (runs[True].level[during] == 'warn').all()
+    assert set(runs[True].incident[during]) == {'none'}
+    est.values[on, 2] += 0.05      # ... and θ̂_a, θ̂_a2 with it: a pack-off in segment 2
+    est.values[on, 4] += 0.05
+    run = Detector(model, DetectorConfig(), b).run(est)
+    raised = [e for e in run.events if e.event == 'raised']
+    assert [(e.incident, e.segment) for e in raised] == [('pack_off', 2)]
+    assert raised[0].t_s < 300 + 2 * DetectorConfig().confirm_samples * DT

@@ -13,7 +13,11 @@ threshold outside a hold raise the alarm (the paper's 100 samples = 10 s);
 count, samples above h restart it). The incident raised is the majority of
 the *plausible* isolations over the run (samples where no incident is
 plausible do not vote; if none voted, the current sample's best score is
-taken). While the alarm is active and the run continues, the type is revised
+taken). With ``explained`` (the detector's ``raise_explained``, not in the
+paper) the alarm is raised only once half a confirmation of the run's
+samples was plausibly isolated as one type, as a change on top of a standing
+alarm is; a run above threshold that fits no incident stays a warning
+without a type. While the alarm is active and the run continues, the type is revised
 to the run's majority once that has more than 2 × ``confirm_samples`` votes,
 and a pack-off's segment to the majority segment, with a ``reclassified``
 event; the ``raised`` event keeps the type at confirmation. Before
@@ -109,13 +113,14 @@ class Confirmation:
         :class:`DetectorConfig` ``confirm_samples`` and ``clear_samples``.
     """
 
-    __slots__ = ('confirm', 'clear', 'run', 'onset_s', 'counts', 'seg_counts', 'active',
-                 'quiet', 'restore_pending', 'anchored', 'top_run', 'top_onset_s',
+    __slots__ = ('confirm', 'clear', 'explained', 'run', 'onset_s', 'counts', 'seg_counts',
+                 'active', 'quiet', 'restore_pending', 'anchored', 'top_run', 'top_onset_s',
                  'top_counts', 'top_seg_counts')
 
-    def __init__(self, confirm_samples: int, clear_samples: int):
+    def __init__(self, confirm_samples: int, clear_samples: int, explained: bool = False):
         self.confirm = int(confirm_samples)
         self.clear = int(clear_samples)
+        self.explained = bool(explained)
         self.run = 0                  # consecutive samples above outside a hold
         self.onset_s = None           # first sample of the run
         self.counts = {}              # incident -> plausible isolations in the run
@@ -217,7 +222,7 @@ class Confirmation:
             self.counts, self.seg_counts = {}, {}
         act = self.active
         if act is None:
-            if self.run >= self.confirm:
+            if self.run >= self.confirm and (not self.explained or self._fits()):
                 inc = _majority(self.counts) if self.counts else now_inc
                 seg = None
                 if inc == 'pack_off':
@@ -263,6 +268,10 @@ class Confirmation:
             self.top_run = 0
             return Verdict('ok', act.incident, act.segment, act.onset_s, 'cleared')
         return Verdict('error', act.incident, act.segment, act.onset_s, anchor=move_anchor)
+
+    def _fits(self) -> bool:
+        """Tell whether half a confirmation of the run was plausibly isolated as one type."""
+        return bool(self.counts) and 2 * max(self.counts.values()) >= self.confirm
 
     def _on_top(self, t_s: float, act: Alarm, top: OnTop):
         """Count the on-top run; on its confirmation raise a new call or move the anchor.

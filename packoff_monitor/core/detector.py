@@ -191,7 +191,8 @@ class Detector:
         """Use ``baseline`` (or None) from now on; resets the detection state."""
         self.baseline = b = baseline
         cfg = self.config
-        self._confirm = Confirmation(cfg.confirm_samples, cfg.clear_samples)
+        self._confirm = Confirmation(cfg.confirm_samples, cfg.clear_samples,
+                                     cfg.raise_explained)
         self._holds = self._hold_rule.new_state()
         self._topology = SegmentTopology.of(self.model.well.segments)
         self._mag_state = self._magnitude.new_state()

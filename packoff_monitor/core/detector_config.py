@@ -118,6 +118,10 @@ class DetectorConfig:
         S of eq. (7): ``'sample'`` (the paper: covariance of the estimates)
         or ``'window'`` (M × covariance of the M-sample moving means, i.e.
         the long-run covariance of the autocorrelated estimates).
+    raise_explained : bool
+        From a quiet state, raise only once half a confirmation of the run's
+        samples was plausibly isolated as one type (as a change on top of a
+        standing alarm is); until then the change is a warning.
     noise_scaling : str
         How S follows the operating point: ``'friction'`` scales each
         friction parameter's part of S by the square of
@@ -153,6 +157,7 @@ class DetectorConfig:
     on_top_fraction: float = 0.05
     steady_after_s: float = 1800.0
     covariance: str = 'sample'
+    raise_explained: bool = True
     noise_scaling: str = 'friction'
     directions: dict = field(default_factory=lambda: dict(DEFAULT_DIRECTIONS))
 

@@ -164,6 +164,9 @@ DETECTOR = COMMON + (
               0.0, 86400.0),
     ParamSpec('rereference_spread', _DET.rereference_spread,
               'the bound of rereference=calibrated in calibration spreads [-]', 0.0, 100.0),
+    ParamSpec('raise_explained', _DET.raise_explained,
+              'from a quiet state raise only a change that half a confirmation isolated '
+              'plausibly as one incident; until then it is a warning'),
     ParamSpec('noise_scaling', _DET.noise_scaling,
               'the fault-free noise of the friction parameters follows the flow: friction '
               '(grown by the friction ratio below the baseline flow) or none',
