@@ -333,3 +333,33 @@ def test_diagnostics_of_a_list_are_encoded_in_order():
     assert [t for t, _ in got] == [10**18 + 500_000_000 * i for i in range(40)]
     assert [raw for _, raw in got] == [codec.encode_diagnostic_array(t, s)
                                        for t, (_, s) in zip((t for t, _ in got), items)]
+
+
+def test_writing_many_at_once_gives_the_same_bag(tmp_path):
+    """write_raw_many writes the file write_raw writes one message at a time, byte for byte.
+
+    Enough messages of varying lengths for several 1 MiB chunks (and a chunk
+    closed in the middle of a call).
+    """
+    rng = np.random.default_rng(SEED + 3)
+    n = 9_000
+    t_ns = (10**18 + np.cumsum(rng.integers(1, 10**8, n))).tolist()
+    datas = [bytes(rng.integers(0, 256, int(k), dtype=np.uint8)) for k in
+             rng.integers(20, 300, n)]
+    files = []
+    for name, many in (('one', False), ('many', True)):
+        with BagWriter(tmp_path / name / 'bag') as bag:   # one file name: it is in the file
+            bag.add_connection('/a', FLOAT64)
+            bag.add_connection('/b', FLOAT64)
+            for topic, part in (('/a', slice(0, n // 3)), ('/b', slice(n // 3, n)),
+                                ('/a', slice(n // 3, n))):
+                if many:
+                    bag.write_raw_many(topic, t_ns[part], datas[part])
+                else:
+                    for t, d in zip(t_ns[part], datas[part]):
+                        bag.write_raw(topic, t, d)
+        files.append([(tmp_path / name / 'bag' / f).read_bytes()
+                      for f in ('bag.mcap', 'metadata.yaml')])
+    assert len(files[0][0]) > 2 * 2**20 and files[0] == files[1]
+    got = [(topic, t, raw) for topic, _, t, raw in iter_raw(tmp_path / 'many' / 'bag')]
+    assert len(got) == n + n - n // 3

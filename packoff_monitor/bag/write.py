@@ -8,6 +8,7 @@ the others by rosbags' typestore.
 """
 
 from pathlib import Path
+import struct
 
 import numpy as np
 from packoff_monitor.bag.codec import (DIAGNOSTIC_ARRAY, encode_diagnostic_arrays,
@@ -28,6 +29,13 @@ LATCHED_QOS = Qos(history=QosHistory.KEEP_LAST, depth=1, reliability=QosReliabil
                   durability=QosDurability.TRANSIENT_LOCAL, deadline=_NO_TIME,
                   lifespan=_NO_TIME, liveliness=QosLiveliness.AUTOMATIC,
                   liveliness_lease_duration=_NO_TIME, avoid_ros_namespace_conventions=False)
+
+
+#: An MCAP message record up to its data: opcode, record length, channel id,
+#: sequence, log time and publish time (rosbags writes 0 and the log time twice).
+_RECORD_HEAD = struct.Struct('<BQHIQQ')
+#: rosbags' MCAP chunk size: a chunk is closed once it holds more.
+_CHUNK_BYTES = 2**20
 
 
 class BagWriter:
@@ -75,6 +83,58 @@ class BagWriter:
     def write_raw(self, topic: str, t_ns: int, data: bytes) -> None:
         """Write one message's CDR bytes at log time ``t_ns``."""
         self._writer.write(self._connections[topic], int(t_ns), data)
+
+    def write_raw_many(self, topic: str, t_ns, datas) -> None:
+        """Write many messages of ``topic`` in order: log times ``t_ns`` (int), CDR bytes.
+
+        The bag :meth:`write_raw` one by one writes, byte for byte (the same
+        records, chunks and indexes), with the MCAP message records framed
+        here a chunk at a time instead of through rosbags' writer a message
+        at a time (which costs several microseconds each: a review's
+        ``packoff/estimates`` of a 24 h bag are 864 000). Needs rosbags' MCAP
+        storage writer as ``rosbags`` 0.11 has it; any other goes one by one.
+        """
+        from rosbags.rosbag2.storage_mcap import McapWriter
+
+        conn = self._connections[topic]
+        times = [int(t) for t in t_ns]
+        datas = list(datas)
+        if len(times) != len(datas):
+            raise ValueError(f'{topic}: {len(times)} log times for {len(datas)} messages')
+        writer = self._writer
+        storage = getattr(writer, 'storage', None)
+        if (type(storage) is not McapWriter or writer.compression_mode == CompressionMode.MESSAGE
+                or conn not in writer.connections):
+            for t, data in zip(times, datas):
+                writer.write(conn, t, data)
+            return
+        cid = conn.id
+        sizes = np.fromiter((_RECORD_HEAD.size + len(d) for d in datas), np.int64, len(datas))
+        a = 0
+        while a < len(times):
+            chunk = storage.chunk
+            at = chunk.bio.tell()
+            # rosbags closes a chunk after the message that takes it past 1 MiB.
+            ends = at + np.cumsum(sizes[a:])
+            b = a + min(int(np.searchsorted(ends, _CHUNK_BYTES, side='right')) + 1,
+                        len(times) - a)
+            run = times[a:b]
+            starts = (ends[:b - a] - sizes[a:b]).tolist()
+            chunk.bio.write(b''.join([_RECORD_HEAD.pack(5, len(d) + 22, cid, 0, t, t) + d
+                                      for t, d in zip(run, datas[a:b])]))
+            chunk.msgs[cid].extend(zip(run, starts))
+            lo, hi = min(run), max(run)
+            chunk.message_start_time = min(lo, chunk.message_start_time)
+            chunk.message_end_time = max(hi, chunk.message_end_time)
+            storage.message_start_time = min(lo, storage.message_start_time)
+            storage.message_end_time = max(hi, storage.message_end_time)
+            storage.channel_stats[cid] += b - a
+            writer.counts[cid] += b - a
+            writer.min_timestamp = min(lo, writer.min_timestamp)
+            writer.max_timestamp = max(hi, writer.max_timestamp)
+            if chunk.bio.tell() > _CHUNK_BYTES:
+                storage.close_chunk()
+            a = b
 
 
 def write_rig_bag(path, series: RigSeries, *, frame_id: str = '', extra=None,
@@ -186,13 +246,12 @@ def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
         bag.add_connection('/packoff/magnitude', FLOAT64)
         bag.add_connection('/diagnostics', DIAGNOSTIC_ARRAY)
         for topic, times, raws in streams:
-            for t_ns, raw in zip(times, raws):
-                bag.write_raw(topic, t_ns, raw)
+            bag.write_raw_many(topic, times, raws)
         for topic, items in (('/packoff/alarm', [(t, [s]) for t, s in alarms]),
                              ('/packoff/location', [(t, [s]) for t, s in locations]),
                              ('/diagnostics', diagnostics)):
-            for t_ns, raw in diagnostics_cdr(start_ns, items):
-                bag.write_raw(topic, t_ns, raw)
+            encoded = diagnostics_cdr(start_ns, items)
+            bag.write_raw_many(topic, [t for t, _ in encoded], [raw for _, raw in encoded])
     return Path(path)
 
 
