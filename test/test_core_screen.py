@@ -88,6 +88,20 @@ def test_stream_equals_batch_masks_and_events():
     assert a[3] + b[3] == ev_b
 
 
+def test_mad_of_a_sorted_window_is_the_partition_value():
+    """The spike test's MAD (a bisection in the sorted window) equals |w - med| partitioned."""
+    from packoff_monitor.core.screen import _mad
+    rng = np.random.default_rng(3)
+    for k in range(20000):
+        w = (3, 5, 31)[k % 3]
+        x = (rng.standard_normal(w) if k % 2 else rng.integers(0, 4, w).astype(float)) * 1e5
+        half = w // 2
+        med = np.partition(x, half)[half]
+        dev = np.abs(x - med)
+        dev.partition(half)
+        assert _mad(sorted(x.tolist()), half) == dev[half]
+
+
 def test_each_fault_is_masked_for_its_reason():
     """Spike, burst, frozen, missing, bar-for-Pa and inf: masked; a real step passes."""
     t, m = _faulty_rows()

@@ -227,7 +227,7 @@ def _first_count_above(dt: float, limit: float) -> int:
 
 
 def _quotient(x: float, y: float) -> float:
-    """Return x / y as IEEE arithmetic (and numpy) gives it, also for y = ±0 (Python raises)."""
+    """Return x / ±0 as IEEE arithmetic (and numpy) gives it, where Python raises."""
     if y:
         return x / y
     if x != x or not x:
@@ -348,8 +348,7 @@ class AdaptiveObserver:
             up[3 + i, 1:1 + i] = 1.0
             up[3 + i, 1 + i] = 0.5
         self._upstream = up
-        self._lin, offset = self._linear_rows()
-        self._lin_offset = offset.tolist()
+        self._lin, self._lin_offset = self._linear_rows()
         self._layouts = {}
         self.reset()
 
@@ -522,8 +521,9 @@ class AdaptiveObserver:
         # Linear in the sample: the regressands y_j (eq. 1e-1h), q_c - q_bpp - q_p, the
         # stored volume Σ (V/β) p̄, the measured parts u_p, u_c, u_q of eq. (3a), and
         # p_p, p_c, q_p (where x̂ restarts).
-        lin = [[x + c for x, c in zip(row, self._lin_offset)]
-               for row in np.matmul(self._lin, clean[:, :, None])[:, :, 0].tolist()]
+        lin = np.matmul(self._lin, clean[:, :, None])[:, :, 0]
+        lin += self._lin_offset
+        lin = lin.tolist()
         q_p = q_p.tolist()
         k1, k2 = self._k1, self._k2
         if self.config.local_flow:
@@ -541,7 +541,7 @@ class AdaptiveObserver:
                 lp = now
             path_lp = np.array(lp)
             drawn = np.matmul(self._upstream, np.array(rate)[:, :, None])[:, :, 0].tolist()
-            f = [[(q - u) * (q - u) * b + a for u, b, a in zip(up, k2, k1)]
+            f = [[(x := q - u) * x * b + a for u, b, a in zip(up, k2, k1)]
                  for q, up in zip(q_p, drawn)]
         else:
             # Friction at q_b := q_p (the paper's assumption: bit flow is not measured).
@@ -573,7 +573,7 @@ class AdaptiveObserver:
                 a = g_dt * ft * ft
                 if a > 1.0:                       # (NaN stays NaN, as np.minimum)
                     a = 1.0
-                law.append((1.0 - a) * th + _quotient(a * yk, fk))
+                law.append((1.0 - a) * th + (a * yk / fk if fk else _quotient(a * yk, fk)))
             theta = law
             thetas.append(law)
         if not lay.identity:
