@@ -465,12 +465,12 @@ class AdaptiveObserver:
         values[:, nh + 3] = lay.sensors_out
         # Per sample, a few array calls on the whole block and the counts in Python (numpy
         # costs µs per call: this runs once per sample on the nodes' path).
-        good = _all_rows(finite, axis=1, where=lay.need)
-        good &= m[:, col['pump_flow_m3_s']] >= cfg.min_flow_m3_s
-        n_good, k_warm = state.n_good, self._n_warm
-        good_list = good.tolist()
+        q_min, n_good, k_warm = cfg.min_flow_m3_s, state.n_good, self._n_warm
+        good_list = [ok and q >= q_min for ok, q in zip(
+            _all_rows(finite, axis=1, where=lay.need).tolist(),
+            m[:, col['pump_flow_m3_s']].tolist())]
         valid = np.array([g and (n_good := n_good + 1) >= k_warm for g in good_list],
-                         dtype=bool).reshape(n)
+                         dtype=bool)
         if n > 1 and cfg.momentum_gain_1_s > 0.0:
             # The q_b row couples θ̂ and x̂ within a sample: one sample at a time.
             for i in range(n):
@@ -485,6 +485,7 @@ class AdaptiveObserver:
             values[:, :nh] = held
             return state, values, valid
         block = np.empty((n_good - state.n_good, nh))
+        good = np.array(good_list)
         with np.errstate(all='ignore'):
             state = self._advance_good(state, lay, m[good], clean[good], finite[good], block)
         values[:, :nh] = np.vstack([held[None, :], block])[np.cumsum(good)]
