@@ -69,16 +69,16 @@ def fmt_column(values) -> list:
 
 
 def _fmt_object(value) -> str:
-    """Format one value of an object column: by its numpy kind, or ``str`` if it has none."""
+    """Format one value by its numpy kind (:func:`fmt_column`), or ``str`` if it has none."""
     if value is None:
         return ''
     a = np.asarray([value])
-    return str(value) if a.dtype.kind == 'O' else fmt_column(a)[0]
+    return str(value) if a.dtype.kind == 'O' or a.ndim != 1 else fmt_column(a)[0]
 
 
 def fmt(value) -> str:
-    """Format a value for a KeyValue (:func:`fmt_column` of the one value)."""
-    return fmt_column([value])[0] if value is not None else ''
+    """Format a value for a KeyValue: :func:`fmt_column` of the one value."""
+    return _fmt_object(value)
 
 
 @dataclass(frozen=True)

@@ -346,11 +346,18 @@ def test_writing_many_at_once_gives_the_same_bag(tmp_path):
     t_ns = (10**18 + np.cumsum(rng.integers(1, 10**8, n))).tolist()
     datas = [bytes(rng.integers(0, 256, int(k), dtype=np.uint8)) for k in
              rng.integers(20, 300, n)]
+    rows = rng.integers(0, 256, (n, 12), dtype=np.uint8)
     files = []
     for name, many in (('one', False), ('many', True)):
         with BagWriter(tmp_path / name / 'bag') as bag:   # one file name: it is in the file
             bag.add_connection('/a', FLOAT64)
             bag.add_connection('/b', FLOAT64)
+            bag.add_connection('/c', FLOAT64)             # messages of one length, as rows
+            if many:
+                bag.write_raw_many('/c', t_ns[:n // 2], rows[:n // 2])
+            else:
+                for t, row in zip(t_ns[:n // 2], rows[:n // 2]):
+                    bag.write_raw('/c', t, row.tobytes())
             for topic, part in (('/a', slice(0, n // 3)), ('/b', slice(n // 3, n)),
                                 ('/a', slice(n // 3, n))):
                 if many:
@@ -362,4 +369,4 @@ def test_writing_many_at_once_gives_the_same_bag(tmp_path):
                       for f in ('bag.mcap', 'metadata.yaml')])
     assert len(files[0][0]) > 2 * 2**20 and files[0] == files[1]
     got = [(topic, t, raw) for topic, _, t, raw in iter_raw(tmp_path / 'many' / 'bag')]
-    assert len(got) == n + n - n // 3
+    assert len(got) == n + n - n // 3 + n // 2

@@ -98,7 +98,9 @@ class BagWriter:
 
         conn = self._connections[topic]
         times = [int(t) for t in t_ns]
-        datas = list(datas)
+        fixed = isinstance(datas, np.ndarray)       # rows of one length: framed by numpy
+        if not fixed:
+            datas = list(datas)
         if len(times) != len(datas):
             raise ValueError(f'{topic}: {len(times)} log times for {len(datas)} messages')
         writer = self._writer
@@ -106,10 +108,15 @@ class BagWriter:
         if (type(storage) is not McapWriter or writer.compression_mode == CompressionMode.MESSAGE
                 or conn not in writer.connections):
             for t, data in zip(times, datas):
-                writer.write(conn, t, data)
+                writer.write(conn, t, data.tobytes() if fixed else data)
             return
         cid = conn.id
-        sizes = np.fromiter((_RECORD_HEAD.size + len(d) for d in datas), np.int64, len(datas))
+        if fixed:
+            records = _records(cid, times, datas)
+            sizes = np.full(len(times), records.shape[1], np.int64)
+        else:
+            sizes = np.fromiter((_RECORD_HEAD.size + len(d) for d in datas), np.int64,
+                                len(datas))
         a = 0
         while a < len(times):
             chunk = storage.chunk
@@ -120,8 +127,9 @@ class BagWriter:
                         len(times) - a)
             run = times[a:b]
             starts = (ends[:b - a] - sizes[a:b]).tolist()
-            chunk.bio.write(b''.join([_RECORD_HEAD.pack(5, len(d) + 22, cid, 0, t, t) + d
-                                      for t, d in zip(run, datas[a:b])]))
+            chunk.bio.write(records[a:b].tobytes() if fixed else b''.join(
+                [_RECORD_HEAD.pack(5, len(d) + 22, cid, 0, t, t) + d
+                 for t, d in zip(run, datas[a:b])]))
             chunk.msgs[cid].extend(zip(run, starts))
             lo, hi = min(run), max(run)
             chunk.message_start_time = min(lo, chunk.message_start_time)
@@ -135,6 +143,19 @@ class BagWriter:
             if chunk.bio.tell() > _CHUNK_BYTES:
                 storage.close_chunk()
             a = b
+
+
+def _records(cid: int, times: list, datas: np.ndarray) -> np.ndarray:
+    """MCAP message records of messages of one length (rows of ``datas``), one row each."""
+    n, length = datas.shape
+    head = np.zeros(n, np.dtype([('op', 'u1'), ('length', '<u8'), ('channel', '<u2'),
+                                 ('sequence', '<u4'), ('log', '<u8'), ('publish', '<u8')]))
+    head['op'] = 5
+    head['length'] = length + _RECORD_HEAD.size - 9      # what follows opcode and length
+    head['channel'] = cid
+    head['log'] = head['publish'] = np.asarray(times, dtype=np.uint64)
+    return np.concatenate([head.view(np.uint8).reshape(n, _RECORD_HEAD.size),
+                           np.asarray(datas, np.uint8)], axis=1)
 
 
 def write_rig_bag(path, series: RigSeries, *, frame_id: str = '', extra=None,
@@ -235,9 +256,14 @@ def write_diagnosis_bag(path, *, start_ns: int, t_s, labels, values, magnitude,
     mag_t, mag_v = magnitude
     mag_ns = start_ns + np.round(np.asarray(mag_t) * 1e9).astype(np.int64)
     mag_raw = encode_values(FLOAT64, mag_ns, np.asarray(mag_v, dtype=float))
+    # Every estimate has one length: all of them as rows of one array (no bytes each).
+    estimates = np.concatenate([np.broadcast_to(np.frombuffer(prefix, np.uint8),
+                                                (len(vals), len(prefix))),
+                                vals.view(np.uint8).reshape(len(vals), 8 * len(labels))],
+                               axis=1)
     streams = [
-        ('/packoff/estimates', stamps.tolist(), (prefix + row.tobytes() for row in vals)),
-        ('/packoff/magnitude', mag_ns.tolist(), iter(mag_raw)),
+        ('/packoff/estimates', stamps.tolist(), estimates),
+        ('/packoff/magnitude', mag_ns.tolist(), mag_raw),
     ]
     with BagWriter(path, compress=compress) as bag:
         bag.add_connection('/packoff/estimates', FLOAT64_MULTI_ARRAY)
