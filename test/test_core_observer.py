@@ -90,33 +90,6 @@ def test_first_order_loop_orders_agree():
                                   one)
 
 
-def test_python_float_quotient_is_numpys():
-    """The step's Python-float division gives numpy's result, also by ±0 (Python raises)."""
-    from packoff_monitor.core.observer import _quotient
-    xs = [1.5, -2.0, 0.0, -0.0, np.inf, -np.inf, np.nan]
-    ys = [0.0, -0.0, 3.0, -np.inf]
-    with np.errstate(all='ignore'):
-        for x in xs:
-            for y in ys:
-                want = np.float64(x) / np.float64(y)
-                got = _quotient(x, y)
-                assert np.isnan(want) == np.isnan(got), (x, y)
-                if not np.isnan(want):
-                    assert got == want and np.signbit(got) == np.signbit(want), (x, y)
-
-
-def test_warmup_count_is_the_product_test():
-    """The warm-up as a count of good samples: n Δt > warmup_s exactly where it was tested."""
-    from packoff_monitor.core.observer import _first_count_above
-    for rate in (1.0, 3.0, 7.0, 10.0, 50.0):
-        dt = 1.0 / rate
-        for warmup in (0.0, 0.3, 1.0, 59.9, 60.0, 60.1, 600.0, -1.0):
-            k = _first_count_above(dt, warmup)
-            assert k * dt > warmup and (k == 0 or not (k - 1) * dt > warmup), (rate, warmup)
-    assert _first_count_above(0.1, np.inf) > 1 << 60
-    assert _first_count_above(0.1, np.nan) > 1 << 60
-
-
 @pytest.mark.parametrize('config', [ObserverConfig(), ObserverConfig(momentum_gain_1_s=0.5),
                                     ObserverConfig(storage='choke')],
                          ids=['default', 'momentum', 'choke storage'])

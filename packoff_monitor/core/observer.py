@@ -194,45 +194,24 @@ class _Layout:
 
     ``law_terms[l]``: the terms (θ̂ indices) adapted as one parameter by law
     ``l`` (its first term ``first[l]``, the others as (law, term) in
-    ``extra``), ``term_law[j]``: the law of term j; ``f_nom`` and
-    ``gamma_dt`` per law; ``need``: True at the columns a good sample must
-    have finite; ``fill``: (column, below, above, weight) of each out-of-use
-    sensor's pressure, interpolated by depth. Lists, not arrays: the step
-    reads them per sample in Python floats.
+    ``extra``), ``term_law[j]``: the law of term j; ``need``: the columns a
+    good sample must have finite; ``fill``: (column, below, above, weight) of
+    each out-of-use sensor's pressure, interpolated by depth.
     """
 
     sensors_out: int
     law_terms: tuple
-    term_law: list
+    term_law: np.ndarray
     identity: bool
-    first: list
+    first: np.ndarray
     extra: tuple
-    f_nom: list
-    gamma_dt: list
+    f_nom: np.ndarray
+    gamma_dt: np.ndarray
     need: np.ndarray
     fill: tuple
 
 
 _all_rows = np.logical_and.reduce
-
-
-def _first_count_above(dt: float, limit: float) -> int:
-    """Return the smallest count n ≥ 0 with ``n * dt > limit`` (2**62 when there is none)."""
-    if not limit < math.inf:              # +inf or NaN: never
-        return 1 << 62
-    n = max(0, int(limit / dt) - 2)
-    while not n * dt > limit:
-        n += 1
-    return n
-
-
-def _quotient(x: float, y: float) -> float:
-    """Return x / ±0 as IEEE arithmetic (and numpy) gives it, where Python raises."""
-    if y:
-        return x / y
-    if x != x or not x:
-        return math.nan
-    return math.copysign(math.inf, x) * math.copysign(1.0, y)
 
 
 def first_order(c: np.ndarray, d: np.ndarray, y0: np.ndarray) -> np.ndarray:
@@ -287,19 +266,15 @@ class AdaptiveObserver:
         self._lab = lab
         n_terms = len(model.terms)
         self._n_terms = n_terms
-        # The estimate is θ̂, Δq̂, x̂ (what a bad sample holds: the first _n_held columns),
-        # then the inputs it repeats, q_p and u_c as measured and q_bpp as used, and
-        # sensors_out (estimate_labels): written as slices, not gathered per call.
-        self._n_held = n_terms + 4
-        assert [lab[k] - self._n_held for k in ('q_p_m3_s', 'u_c_pct', 'q_bpp_m3_s',
-                                                'sensors_out')] == [0, 1, 2, 3]
-        self._measured = [self._col['pump_flow_m3_s'], self._col['choke_opening_pct']]
+        # (estimate column, sample column) of the inputs the estimate repeats.
+        self._inputs = ((lab['q_p_m3_s'], self._col['pump_flow_m3_s']),
+                        (lab['u_c_pct'], self._col['choke_opening_pct']),
+                        (lab['q_bpp_m3_s'], self._col['backpressure_pump_flow_m3_s']))
+        # Columns of θ̂, Δq̂, x̂ in the estimate: what a bad sample holds.
+        self._held_cols = np.array([lab[name] for name in self.labels[:n_terms]]
+                                   + [lab['delta_q_m3_s'], lab['p_p_hat_pa'],
+                                      lab['p_c_hat_pa'], lab['q_b_hat_m3_s']])
         self._dt = 1.0 / config.sample_rate_hz
-        # Warm-up: the first count of good samples n with n Δt > warmup_s, found once with
-        # the step's own product (n Δt rises with n), so that a call compares integers.
-        self._n_warm = _first_count_above(self._dt, config.warmup_s)
-        self._k1 = np.asarray(model.k1_pa, dtype=float).tolist()
-        self._k2 = np.asarray(model.k2_pa_s2_m6, dtype=float).tolist()
         self._f_nom = np.asarray(model.friction_pa(config.nominal_flow_m3_s), dtype=float)
         if np.any(self._f_nom <= 0):
             bad = model.terms[int(np.argmin(self._f_nom))]
@@ -431,10 +406,8 @@ class AdaptiveObserver:
             fill.append((self._annulus[i], self._annulus[below], col_a,
                          (d_b - d_i) / (d_b - d_a)))
         extra = tuple((k, int(j)) for k, t in enumerate(law_terms) for j in t[1:])
-        need_mask = np.zeros(self._width, dtype=bool)
-        need_mask[need] = True
-        layout = _Layout(sensors_out, law_terms, term_law.tolist(), not extra, first, extra,
-                         f_nom.tolist(), self._gamma_dt[first].tolist(), need_mask, tuple(fill))
+        layout = _Layout(sensors_out, law_terms, term_law, not extra, np.array(first), extra,
+                         f_nom, self._gamma_dt[first], np.array(need), tuple(fill))
         self._layouts[sensors_out] = layout
         return layout
 
@@ -449,64 +422,55 @@ class AdaptiveObserver:
         Calling it on a series in pieces, carrying the state, gives the same
         floats as one call.
         """
-        cfg = self.config
+        cfg, col = self.config, self._col
         lay = self._layout_for(state.sensors_out)
-        n, nh, col = len(m), self._n_held, self._col
+        n = len(m)
         values = np.empty((n, len(self.labels)))
+        for lab_j, col_j in self._inputs:
+            values[:, lab_j] = m[:, col_j]
+        # A back-pressure pump flow not measured is 0 in the step: the value used.
+        bpp = values[:, self._lab['q_bpp_m3_s']]
+        bpp[~np.isfinite(bpp)] = 0.0
+        values[:, self._lab['sensors_out']] = lay.sensors_out
         finite = np.isfinite(m)
-        # Missing optional channels (choke flow, back-pressure pump flow) are 0 in the
-        # regressands and the storage term (0 x NaN would be NaN), and a back-pressure
-        # pump flow not measured is 0 in the estimate too: the value used.
-        clean = np.zeros(m.shape)
-        np.copyto(clean, m, where=finite)
-        values[:, nh] = m[:, col['pump_flow_m3_s']]
-        values[:, nh + 1] = m[:, col['choke_opening_pct']]
-        values[:, nh + 2] = clean[:, col['backpressure_pump_flow_m3_s']]
-        values[:, nh + 3] = lay.sensors_out
-        # Per sample, a few array calls on the whole block and the counts in Python (numpy
-        # costs µs per call: this runs once per sample on the nodes' path).
-        q_min, n_good, k_warm = cfg.min_flow_m3_s, state.n_good, self._n_warm
-        good_list = [ok and q >= q_min for ok, q in zip(
-            _all_rows(finite, axis=1, where=lay.need).tolist(),
-            m[:, col['pump_flow_m3_s']].tolist())]
-        valid = np.array([g and (n_good := n_good + 1) >= k_warm for g in good_list],
-                         dtype=bool)
+        # (ufunc reductions and array methods, not the np.* wrappers: this runs per sample)
+        good = (_all_rows(finite[:, lay.need], axis=1)
+                & (m[:, col['pump_flow_m3_s']] >= cfg.min_flow_m3_s))
+        n_good = good.cumsum()
+        n_good += state.n_good
+        valid = good & (n_good * self._dt > cfg.warmup_s)
         if n > 1 and cfg.momentum_gain_1_s > 0.0:
             # The q_b row couples θ̂ and x̂ within a sample: one sample at a time.
             for i in range(n):
                 state, values[i:i + 1], valid[i:i + 1] = self.advance(state, m[i:i + 1])
             return state, values, valid
-        if all(good_list):
+        if _all_rows(good):
             with np.errstate(all='ignore'):   # a non-finite θ̂ or x̂ is handled, not raised
-                state = self._advance_good(state, lay, m, clean, finite, values)
+                state, values[:, self._held_cols] = self._advance_good(state, lay, m, finite)
             return state, values, valid
         held = np.concatenate([state.theta, [state.delta_q_m3_s], state.x_hat])
-        if not any(good_list):
-            values[:, :nh] = held
+        if not good.any():
+            values[:, self._held_cols] = held
             return state, values, valid
-        block = np.empty((n_good - state.n_good, nh))
-        good = np.array(good_list)
         with np.errstate(all='ignore'):
-            state = self._advance_good(state, lay, m[good], clean[good], finite[good], block)
-        values[:, :nh] = np.vstack([held[None, :], block])[np.cumsum(good)]
+            state, block = self._advance_good(state, lay, m[good], finite[good])
+        values[:, self._held_cols] = np.vstack([held[None, :], block])[np.cumsum(good)]
         return state, values, valid
 
     def _advance_good(self, state: ObserverState, lay: _Layout, g: np.ndarray,
-                      clean: np.ndarray, finite: np.ndarray, out: np.ndarray):
-        """Advance over good samples ``g``; write (θ̂, Δq̂, x̂) per sample into ``out``.
+                      finite: np.ndarray):
+        """Advance over good samples ``g``; return the state after and (θ̂, Δq̂, x̂) per sample.
 
-        ``clean`` is ``g`` with non-finite values 0 (written into: the
-        out-of-use sensors are interpolated), ``finite`` where ``g`` is finite.
-        Returns the state after. The linear part of each sample is one stacked
-        matrix-vector product per sample (a sample's values do not depend on
-        how many are stacked), as is the flow drawn upstream of each term; the
-        rest runs sample after sample in Python floats, the same IEEE
-        operations as element-wise arrays without numpy's cost per call on a
-        single sample: the low-passes, the frictions, the parameter law and
-        :meth:`_scan`.
+        What depends on the sample alone is computed for all samples at once
+        (element-wise, and one stacked matrix-vector product per sample, so
+        that a sample's values do not depend on how many are stacked); the
+        recursions then run in :meth:`_scan`, sample after sample.
         """
         model, col, nt = self.model, self._col, self._n_terms
-        # Out-of-use sensors are interpolated.
+        # Missing optional channels (choke flow, back-pressure pump flow) are 0 in the
+        # regressands and the storage term (0 x NaN would be NaN); out-of-use sensors
+        # are interpolated.
+        clean = np.where(finite, g, 0.0)
         for c, below, above, w in lay.fill:
             clean[:, c] = clean[:, below] + w * (clean[:, above] - clean[:, below])
         q_p = clean[:, col['pump_flow_m3_s']]
@@ -522,32 +486,29 @@ class AdaptiveObserver:
         # Linear in the sample: the regressands y_j (eq. 1e-1h), q_c - q_bpp - q_p, the
         # stored volume Σ (V/β) p̄, the measured parts u_p, u_c, u_q of eq. (3a), and
         # p_p, p_c, q_p (where x̂ restarts).
-        lin = np.matmul(self._lin, clean[:, :, None])[:, :, 0]
-        lin += self._lin_offset
-        lin = lin.tolist()
-        q_p = q_p.tolist()
-        k1, k2 = self._k1, self._k2
+        lin = np.matmul(self._lin, clean[:, :, None])[:, :, 0] + self._lin_offset
         if self.config.local_flow:
             # Departure (``local_flow``): friction at the flow through each term, the
             # pump flow less d/dt LP((V/β) p̄) of the parts upstream of it (the bit flow
             # is not measured; q_b := q_p of the paper holds only at steady flow).
-            lp = state.path_storage_lp_m3
-            lp = lin[0][nt + 8:] if lp is None else np.asarray(lp, dtype=float).tolist()
-            a_lp, dt = self._a_local, self._dt
-            c_lp = 1.0 - a_lp
-            rate = []
-            for row in lin:
-                now = [c_lp * y + a_lp * s for y, s in zip(lp, row[nt + 8:])]
-                rate.append([(b - a) / dt for a, b in zip(lp, now)])
-                lp = now
-            path_lp = np.array(lp)
-            drawn = np.matmul(self._upstream, np.array(rate)[:, :, None])[:, :, 0].tolist()
-            f = [[(x := q - u) * x * b + a for u, b, a in zip(up, k2, k1)]
-                 for q, up in zip(q_p, drawn)]
+            stored = lin[:, nt + 8:]
+            lp0 = state.path_storage_lp_m3
+            if lp0 is None:
+                lp0 = stored[0]
+            a_lp = self._a_local
+            lp = first_order(np.full_like(stored, 1.0 - a_lp), a_lp * stored,
+                             np.asarray(lp0, dtype=float))
+            rate = np.diff(np.vstack([np.asarray(lp0, dtype=float)[None], lp]), axis=0)
+            rate /= self._dt
+            q_loc = q_p[:, None] - np.matmul(self._upstream, rate[:, :, None])[:, :, 0]
+            f = q_loc * q_loc * model.k2_pa_s2_m6
+            path_lp = lp[-1].copy()
+            lin = lin[:, :nt + 8]
         else:
             # Friction at q_b := q_p (the paper's assumption: bit flow is not measured).
-            f = [[q * q * b + a for b, a in zip(k2, k1)] for q in q_p]
+            f = (q_p * q_p)[:, None] * model.k2_pa_s2_m6
             path_lp = None
+        f += model.k1_pa
         # Parameter law (eq. 3b-3c), departure: each friction term is a scalar linear
         # regression y_j = θ_j f_j(q_b) (eq. 1e-1h), and the output-error law
         # -Λ λᵀ (ẑ - z) of eq. (3b), ẑ_j = θ̂_j f_j, is the discrete normalised gradient
@@ -558,50 +519,39 @@ class AdaptiveObserver:
         # at any flow. The paper's Λ = 5e-5 acts on unscaled Pa and means nothing on
         # another well; scaling by f_nom makes the gain a time constant. Segments merged
         # by set_sensors_out are one law on the sums of their f and y.
-        first, extra, f_nom, gamma_dt = lay.first, lay.extra, lay.f_nom, lay.gamma_dt
-        theta = (state.theta if lay.identity else state.theta[first]).tolist()
-        thetas = []
-        for fs, row in zip(f, lin):
-            fl, yl = fs, row
-            if extra:
-                fl, yl = [fs[t] for t in first], [row[t] for t in first]
-                for law, term in extra:           # sums over merged terms, in a fixed order
-                    fl[law] += fs[term]
-                    yl[law] += row[term]
-            law = []
-            for th, fk, yk, nom, g_dt in zip(theta, fl, yl, f_nom, gamma_dt):
-                ft = fk / nom
-                a = g_dt * ft * ft
-                if a > 1.0:                       # (NaN stays NaN, as np.minimum)
-                    a = 1.0
-                law.append((1.0 - a) * th + (a * yk / fk if fk else _quotient(a * yk, fk)))
-            theta = law
-            thetas.append(law)
+        fl, yl = (f, lin[:, :nt]) if lay.identity else (f[:, lay.first], lin[:, lay.first])
+        for law, term in lay.extra:           # sums over merged terms, in a fixed order
+            fl[:, law] += f[:, term]
+            yl[:, law] += lin[:, term]
+        ft = fl / lay.f_nom
+        a = lay.gamma_dt * ft * ft
+        np.minimum(a, 1.0, out=a)
+        theta = first_order(1.0 - a, a * yl / fl,
+                            state.theta if lay.identity else state.theta[lay.first])
         if not lay.identity:
-            thetas = [[th[k] for k in lay.term_law] for th in thetas]
-        scan, x_hat, flow_lp, storage_lp, x_q_prev = self._scan(state, thetas, f, lin)
+            theta = theta[:, lay.term_law]
+        ff = theta[:, :3] * f[:, :3]
+        fric = ff[:, 0] + ff[:, 1] + ff[:, 2]           # F(θ̂, q_p) of eq. (1d)
+        xdq, x_hat, flow_lp, storage_lp, x_q_prev = self._scan(state, fric, lin[:, nt:])
         if self.config.momentum_gain_1_s > 0.0:
             # Eq. (3b) first term, -Γ βᵀ (x̂ - x): β (4b) is non-zero only in the q_b
             # row, so it is the q_b error, scaled to a pressure imbalance
             # M K_x (q̂_b - q_p), with q̂_b before this sample's state update (one
             # sample per call, see advance()).
             cfg = self.config
-            theta, f = np.array(thetas), np.array(f)
-            imbalance_pa = self._m * cfg.state_gain_1_s * (x_q_prev - np.array(q_p))
+            imbalance_pa = self._m * cfg.state_gain_1_s * (x_q_prev - q_p)
+            theta = theta.copy()
             theta[:, :3] += (cfg.momentum_gain_1_s * self._dt * (f[:, :3] / self._f_nom[:3])
                              * imbalance_pa[:, None] / float(np.sum(self._f_nom[:3])))
-            thetas = theta.tolist()
-        out[:, :nt + 4] = [th + s for th, s in zip(thetas, scan)]
-        return ObserverState(np.array(thetas[-1]), x_hat, state.n_good + len(g), flow_lp,
-                             storage_lp, scan[-1][0], state.sensors_out, path_lp)
+        after = ObserverState(theta[-1].copy(), x_hat, state.n_good + len(g), flow_lp,
+                              storage_lp, float(xdq[-1, 0]), state.sensors_out, path_lp)
+        return after, np.concatenate([theta, xdq], axis=1)
 
-    def _scan(self, state: ObserverState, theta: list, f: list, lin: list):
+    def _scan(self, state: ObserverState, fric: np.ndarray, lin: np.ndarray):
         """Run x̂ and the Δq̂ low-passes over the samples, in Python floats.
 
-        ``theta``, ``f`` and ``lin`` are θ̂, the frictions and the linear
-        part of :meth:`_advance_good` per sample (lists).
-        Returns [Δq̂, p̂_p, p̂_c, q̂_b] per sample (a list of lists), then x̂
-        and the two low-passes after the last sample, and q̂_b before it.
+        Returns (Δq̂, p̂_p, p̂_c, q̂_b) per sample, shape (n, 4), then x̂ and the
+        two low-passes after the last sample, and q̂_b before it.
 
         *States (eq. 3a, 4a).* x̂ = [p̂_p, p̂_c, q̂_b] by forward Euler at Δt,
         with K_x = ``state_gain_1_s`` on each state (the paper's
@@ -632,7 +582,7 @@ class AdaptiveObserver:
         Each sample's arithmetic is the same whatever the number of samples,
         so chunks and single samples give the floats of one pass.
         """
-        dt, inv_m, nt = self._dt, 1.0 / self._m, self._n_terms
+        dt, inv_m = self._dt, 1.0 / self._m
         c_x = 1.0 - dt * self.config.state_gain_1_s
         k_p, k_c = -1.0 / self._cd, 1.0 / self._ca         # q̂_b in the p̂_p, p̂_c rows
         a_lp = self._a_lp
@@ -640,13 +590,12 @@ class AdaptiveObserver:
         x0, x1, x2 = state.x_hat.tolist()
         fl, sl = state.flow_lp_m3_s, state.storage_lp_m3
         if not math.isfinite(fl + sl):
-            fl, sl = lin[0][nt], lin[0][nt + 1]
+            fl, sl = float(lin[0, 0]), float(lin[0, 1])
         isfinite = math.isfinite
         rows = []
         x_q = x2
-        for th, fs, row in zip(theta, f, lin):
-            fr = th[0] * fs[0] + th[1] * fs[1] + th[2] * fs[2]     # F(θ̂, q_p) of eq. (1d)
-            raw, stored, u_p, u_c, u_q, p_p, p_c, q_p = row[nt:nt + 8]
+        for fr, (raw, stored, u_p, u_c, u_q, p_p, p_c, q_p) in zip(
+                fric.tolist(), lin.tolist()):
             if not isfinite(x0 + x1 + x2):
                 x0, x1, x2 = p_p, p_c, q_p
             x_q = x2
@@ -655,8 +604,8 @@ class AdaptiveObserver:
             x1 = c_x * x1 + dt * (u_c + x_q * k_c)
             fl = c_lp * fl + a_lp * raw
             s_prev, sl = sl, c_lp * sl + a_lp * stored
-            rows.append([fl + (sl - s_prev) / dt, x0, x1, x2])
-        return rows, np.array([x0, x1, x2]), fl, sl, x_q
+            rows.append((fl + (sl - s_prev) / dt, x0, x1, x2))
+        return np.array(rows), np.array([x0, x1, x2]), fl, sl, x_q
 
     def _linear_rows(self):
         """Return (A, c): the linear part of a sample is A row + c (see _advance_good)."""
