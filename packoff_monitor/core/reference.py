@@ -356,6 +356,10 @@ def marginal_g(delta, beyond, s_inv, window: int, cache=None) -> np.ndarray:
     return g
 
 
+#: Friction terms whose ratio scales each component of Θ_D (θ_d, θ_b, θ_a, and θ_a's for Δq̂).
+_THETA_D_TERMS = np.array([0, 1, 2, 2])
+
+
 class FlowNoise:
     """How many times the fault-free noise of Θ_D and Θ_I at a flow exceeds the baseline's.
 
@@ -392,6 +396,7 @@ class FlowNoise:
         self.enabled = mode == 'friction'
         self.model = model
         self.f_ref = np.asarray(model.friction_pa(float(baseline.flow_ref_m3_s)), dtype=float)
+        self._floor = 1.0e-3 * np.abs(self.f_ref)
 
     def scales(self, levels) -> tuple:
         """Return the scales of n samples at low-passed pump flows ``levels`` (m³/s).
@@ -408,6 +413,5 @@ class FlowNoise:
         f = self.model.friction_pa(np.asarray(levels, dtype=float))
         f_ref = self.f_ref
         # Pump off: the friction vanishes; the ratio is capped (the sample is held then).
-        r = np.maximum(1.0, f_ref / np.maximum(f, 1.0e-3 * np.abs(f_ref)))
-        scale_d = np.column_stack([r[:, 0], r[:, 1], r[:, 2], r[:, 2]])
-        return scale_d, r[:, 3:].max(axis=1)[:, None]
+        r = np.maximum(1.0, f_ref / np.maximum(f, self._floor))
+        return r[:, _THETA_D_TERMS], r[:, 3:].max(axis=1, keepdims=True)
