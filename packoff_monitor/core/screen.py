@@ -184,7 +184,6 @@ class InputScreen:
         self._spike_was = [False] * k               # ... and whether it was a spike
         self._last = [math.nan] * n                 # last plausible value
         self._repeat = [0] * n                      # exact repeats ending there
-        self._is_frozen = [False] * n
         self._bad_run = [0] * self.n_annulus
         self._good_run = [0] * self.n_annulus
         self.sensors_out = 0
@@ -268,7 +267,7 @@ class InputScreen:
         n_frozen = self._n_frozen
         for j in self._frozen_cols:
             vj, cj = v[j], codes[j]
-            last, rep, state = self._last[j], self._repeat[j], self._is_frozen[j]
+            last, rep, state = self._last[j], self._repeat[j], bool(self.frozen[j])
             for i, x in enumerate(vj):
                 if cj[i]:                       # not plausible
                     continue
@@ -280,9 +279,8 @@ class InputScreen:
                     cj[i] = FROZEN
                 if frozen != state:
                     state = frozen
-                    self.frozen[j] = frozen
                     events.append(self._frozen_event(t_s[i], j, frozen, x))
-            self._last[j], self._repeat[j], self._is_frozen[j] = last, rep, state
+            self._last[j], self._repeat[j], self.frozen[j] = last, rep, state
 
     def _spike_test(self, v, codes) -> None:
         """Hampel test of each new reading against its channel's ``spike_window`` last ones.
