@@ -140,14 +140,22 @@ class Statuses:
                                    if present is None or present[0]))
 
 
+def level_codes(names) -> np.ndarray:
+    """Level codes (:data:`packoff_monitor.alarm.LEVELS`) of level names, one per instant.
+
+    The few distinct names are looked up once each. Returns int8, shape (n,).
+    """
+    names, inv = np.unique(np.asarray(names).astype(str), return_inverse=True)
+    return np.array([LEVELS[x] for x in names.tolist()], np.int8)[inv.reshape(-1)]
+
+
 def _level_codes(level, n: int) -> np.ndarray:
     """Level codes, shape (n,), from one level name, names per instant or codes per instant."""
     if isinstance(level, str):
         return np.full(n, LEVELS[level], np.int8)
     a = np.asarray(level)
     if a.dtype.kind in 'UO':
-        names, inv = np.unique(a.astype(str), return_inverse=True)
-        return np.array([LEVELS[x] for x in names], np.int8)[inv.reshape(-1)]
+        return level_codes(a)
     return np.broadcast_to(a.astype(np.int8), (n,))
 
 

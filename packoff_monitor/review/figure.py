@@ -1,6 +1,7 @@
 """``report.png`` of one reviewed bag: what :func:`packoff_monitor.report.plot_report` draws."""
 
 import numpy as np
+from packoff_monitor.health import level_codes
 from packoff_monitor.text import bar
 
 
@@ -29,13 +30,6 @@ def friction_deviations(model, well, series) -> dict:
     names += [f'segment {i + 1} ({depths[i]:.0f}-{depths[i + 1]:.0f} m)'
               for i in range(well.n_annulus)]
     return {n: dev[:, j] for j, n in enumerate(names[:dev.shape[1]])}
-
-
-def _level_codes(levels) -> np.ndarray:
-    """0 ok, 1 warn, 2 error per sample (the few distinct level names looked up once each)."""
-    names, inv = np.unique(np.asarray(levels, dtype=str), return_inverse=True)
-    return np.array([{'ok': 0, 'warn': 1, 'error': 2}[v] for v in names.tolist()],
-                    dtype=np.int64)[inv.reshape(-1)]
 
 
 def alarm_spans(records, t_end_s: float) -> list:
@@ -98,7 +92,7 @@ def write_report(path, name, well, series, diag, truth, choice, records, warning
         theta_segments=np.column_stack([col(f'theta_a{i + 1}') for i in range(n)]),
         g_d=run.g_d, g_i=run.g_i, h_d=(base.h_d, base.chi2_d), h_i=(base.h_i, base.chi2_i),
         incident=run.incident, segment=seg,
-        level=_level_codes(run.level),
+        level=level_codes(run.level),
         magnitude_pa=run.magnitude_pa, truth=spans, truth_magnitude=truth_mag,
         alarms=alarm_spans(records, float(est.t_s[-1]) if len(est.t_s) else 0.0),
         deviations_pa=None if model is None else friction_deviations(model, well, series),
