@@ -34,6 +34,8 @@ LATCHED_QOS = Qos(history=QosHistory.KEEP_LAST, depth=1, reliability=QosReliabil
 #: An MCAP message record up to its data: opcode, record length, channel id,
 #: sequence, log time and publish time (rosbags writes 0 and the log time twice).
 _RECORD_HEAD = struct.Struct('<BQHIQQ')
+#: ... of which the record length counts what follows the opcode and itself.
+_RECORD_LENGTH_OVER_DATA = _RECORD_HEAD.size - 9
 #: rosbags' MCAP chunk size: a chunk is closed once it holds more.
 _CHUNK_BYTES = 2**20
 
@@ -128,7 +130,7 @@ class BagWriter:
             run = times[a:b]
             starts = (ends[:b - a] - sizes[a:b]).tolist()
             chunk.bio.write(records[a:b].tobytes() if fixed else b''.join(
-                [_RECORD_HEAD.pack(5, len(d) + 22, cid, 0, t, t) + d
+                [_RECORD_HEAD.pack(5, len(d) + _RECORD_LENGTH_OVER_DATA, cid, 0, t, t) + d
                  for t, d in zip(run, datas[a:b])]))
             chunk.msgs[cid].extend(zip(run, starts))
             lo, hi = min(run), max(run)
@@ -151,7 +153,7 @@ def _records(cid: int, times: list, datas: np.ndarray) -> np.ndarray:
     head = np.zeros(n, np.dtype([('op', 'u1'), ('length', '<u8'), ('channel', '<u2'),
                                  ('sequence', '<u4'), ('log', '<u8'), ('publish', '<u8')]))
     head['op'] = 5
-    head['length'] = length + _RECORD_HEAD.size - 9      # what follows opcode and length
+    head['length'] = length + _RECORD_LENGTH_OVER_DATA
     head['channel'] = cid
     head['log'] = head['publish'] = np.asarray(times, dtype=np.uint64)
     return np.concatenate([head.view(np.uint8).reshape(n, _RECORD_HEAD.size),
