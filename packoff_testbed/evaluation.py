@@ -879,7 +879,9 @@ def isa_counts(alarms) -> dict:
 
     ``max_per_10min``: most alarms raised in any 10 min window;
     ``windows_over``: raises that make a 10 min window hold more than one;
-    ``chattering``: raises within 60 s of the previous clear.
+    ``chattering``: raises within 60 s after the previous clear (a raise on
+    top of a standing alarm is not one: it counts as a further alarm of its
+    incident, :attr:`IncidentOutcome.n_alarms`).
     """
     raised = sorted(a.raised_s for a in alarms)
     best = over = 0
@@ -890,7 +892,7 @@ def isa_counts(alarms) -> dict:
     chatter = 0
     srt = sorted(alarms, key=lambda a: a.raised_s)
     for prev, nxt in zip(srt, srt[1:]):
-        if nxt.raised_s - prev.cleared_s < CHATTER_S:
+        if 0.0 <= nxt.raised_s - prev.cleared_s < CHATTER_S:
             chatter += 1
     return {'max_per_10min': best, 'windows_over': over, 'chattering': chatter}
 

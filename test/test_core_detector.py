@@ -445,3 +445,34 @@ def test_a_change_no_incident_explains_is_a_warning_not_an_alarm(model):
     raised = [e for e in run.events if e.event == 'raised']
     assert [(e.incident, e.segment) for e in raised] == [('pack_off', 2)]
     assert raised[0].t_s < 300 + 2 * DetectorConfig().confirm_samples * DT
+
+
+def test_the_swing_past_mu0_when_a_large_shift_ends_is_no_new_alarm(model):
+    """A washout of ~180 σ ends over 30 s; θ̂_b then stands 7 σ past μ0 for 30 s.
+
+    The swing is the observer settling (seen at the end of the hand-made
+    suite's abrupt washouts and plugged nozzles, 4.4 σ after 118 σ). Read
+    against the anchor that had followed the easing down, it fitted a plugged
+    nozzle and was raised on top (it was, before the allowance); it is within
+    ``on_top_fraction`` of the largest shift the alarm stood at, so one alarm
+    is raised and cleared. The same swing after a washout of ~20 σ is a
+    change of its own.
+    """
+    est = _iid_estimates(8000, SEED + 60)
+    b = learn_baseline(est, 0.0, 200.0)
+    t = est.t_s
+    env = np.clip((530.0 - t) / 30.0, 0.0, 1.0) * (t >= 300.0)
+    swing = (t >= 530.0) & (t < 560.0)
+    washout = np.array(DEFAULT_DIRECTIONS['drillstring_washout'][:3])
+    runs = []
+    for size in (0.08, 0.01):                         # θ̂_b shift 0.16, 0.02 (σ of a mean 0.001)
+        v = est.values.copy()
+        v[:, :3] += size * env[:, None] * washout
+        v[swing, 1] += 0.007
+        x = EstimateSeries(est.t_s, v, est.labels)
+        runs.append(Detector(model, DetectorConfig(), b).run(x))
+    large, small = ([(e.event, e.incident) for e in r.events] for r in runs)
+    assert large == [('raised', 'drillstring_washout'), ('cleared', 'drillstring_washout')]
+    assert runs[0].events[1].t_s > 560.0
+    assert small == [('raised', 'drillstring_washout'), ('raised', 'bit_nozzle_plugging'),
+                     ('cleared', 'bit_nozzle_plugging')]

@@ -110,6 +110,8 @@ class _Anchor:
     z_d: np.ndarray             # ... in fault-free standard deviations of a window mean
     z_i: np.ndarray
     t_s: float                  # when it was set
+    peak_d: float = 0.0         # largest whitened norm of this alarm's anchors (Θ_D)
+    peak_i: float = 0.0         # ... (Θ_I)
 
 
 @dataclass(slots=True)
@@ -520,17 +522,34 @@ class Detector:
                                         (di - anc.delta_i) / self._sd_i)
             dd = np.where(back_d, dd, anc.delta_d)
             di = np.where(back_i, di, anc.delta_i)
-        self._anchor = _Anchor(dd, di, dd / self._isolator.sd_d, di / self._sd_i,
-                               float(t_s))
+        z_d, z_i = dd / self._isolator.sd_d, di / self._sd_i
+        peak_d, peak_i = math.hypot(*z_d), math.hypot(*z_i)
+        if anc is not None:
+            peak_d, peak_i = max(peak_d, anc.peak_d), max(peak_i, anc.peak_i)
+        self._anchor = _Anchor(dd, di, z_d, z_i, float(t_s), peak_d, peak_i)
         self._anchor_due = None
         self._confirm.anchored = True
 
     def _back(self, z_d, z_i) -> tuple:
-        """Components of a shift since the anchor (in window-mean σ) going back towards μ0."""
+        """Components of a shift since the anchor (in window-mean σ) going back towards μ0.
+
+        Back by no more than the anchor plus an overshoot allowance: the
+        larger of ``significance_sigma`` and ``on_top_fraction`` of the
+        largest shift the alarm has stood at (:attr:`_Anchor.peak_d`). When a
+        large shift ends abruptly the observer's estimates swing past μ0 for
+        some 20 s by a few per cent of it (4.4 σ after a washout of 118 σ on
+        the hand-made suite), also when the anchor has meanwhile followed the
+        easing down to a few σ; read against that anchor alone, the swing
+        past μ0 was raised as the opposite incident (a washout's end as a
+        plugged nozzle, a plugged nozzle's end as a washout).
+        """
         anc = self._anchor
-        sig = self.config.significance_sigma
-        return ((z_d * anc.z_d < 0) & (np.abs(z_d) <= np.abs(anc.z_d) + sig),
-                (z_i * anc.z_i < 0) & (np.abs(z_i) <= np.abs(anc.z_i) + sig))
+        cfg = self.config
+        sig = cfg.significance_sigma
+        over_d = max(sig, cfg.on_top_fraction * anc.peak_d)
+        over_i = max(sig, cfg.on_top_fraction * anc.peak_i)
+        return ((z_d * anc.z_d < 0) & (np.abs(z_d) <= np.abs(anc.z_d) + over_d),
+                (z_i * anc.z_i < 0) & (np.abs(z_i) <= np.abs(anc.z_i) + over_i))
 
     def _drop_anchor(self) -> None:
         self._anchor = None
@@ -544,7 +563,7 @@ class Detector:
         still there; once it has eased below h the alarm is clearing). The
         shift since the anchor is split per component, in fault-free standard
         deviations of a window mean: a component going back towards μ0 (against
-        the anchor's sign, by no more than the anchor plus ``significance_sigma``)
+        the anchor's sign, by no more than the anchor plus the allowance of :meth:`_back`)
         is the standing cause easing or settling (the Δq̂ of a pressure ramp
         returns when the ramp ends; a pack-off releases); the rest is a new
         change. The new change must be above h and at least ``on_top_fraction``

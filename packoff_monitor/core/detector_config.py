@@ -110,7 +110,9 @@ class DetectorConfig:
         A change on top of a standing alarm must also be at least this
         fraction of the standing shift (whitened norm) [-]: the estimates of
         a large lasting shift drift by a few per cent while the observer
-        settles, which the threshold alone would raise.
+        settles, which the threshold alone would raise. The same fraction of
+        the largest shift the alarm stood at bounds how far a component
+        easing back may swing past μ0 and still count as easing.
     steady_after_s : float
         A standing alarm with no further change for this long says that it
         may be an operating-point change the baseline does not know, s.
