@@ -216,10 +216,11 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
     L.append('## ISA-18.2 alarm targets')
     L.append('')
     L.append('Targets: at most 1 alarm per 10 min per operator; 0 chattering alarms (a raise '
-             'within 60 s of the previous clear). The 10 min count is taken on the nominal '
+             'within 60 s after the previous clear). The 10 min count is taken on the nominal '
              'runs (incidents in the incident runs follow one another closer than 10 min '
              'by construction); chattering on every run; and per incident, how many '
-             'alarms it raised (one is the target).')
+             'alarms it raised (one is the target; a raise on top of a standing alarm '
+             'counts here, not as chattering).')
     L.append('')
     L.append('| method | most alarms in any 10 min (nominal) | chattering (nominal / all runs) '
              '| most alarms for one incident | incidents with > 1 alarm | meets targets |')

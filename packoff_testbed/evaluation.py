@@ -106,7 +106,7 @@ TUNE_FLOOR_QUANTILE = 0.999
 CUSUM_SLACK_SIGMA = 0.5
 
 #: ISA-18.2: at most one alarm per 10 min per operator; a raise within this
-#: long of the previous clear is chattering.
+#: long after the previous clear is chattering.
 ISA_WINDOW_S = 600.0
 CHATTER_S = 60.0
 
