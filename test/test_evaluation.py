@@ -183,3 +183,11 @@ def test_an_alarm_raised_on_top_of_another_is_scored_as_its_own():
     assert [(a.raised_s, a.incident, a.segment, a.cleared_s) for a in alarms] == [
         (100.0, 'pack_off', 1, 500.0), (300.0, 'gas_influx', None, 500.0),
         (700.0, 'drillstring_washout', None, math.inf)]
+
+
+def test_a_raise_on_top_is_not_chattering_a_raise_soon_after_a_clear_is():
+    """Chattering counts raises within 60 s after the previous clear, not raises on top."""
+    on_top = [ev.Alarm(100.0, 90.0, 500.0), ev.Alarm(300.0, 290.0, 500.0)]
+    assert ev.isa_counts(on_top)['chattering'] == 0
+    soon = on_top + [ev.Alarm(530.0, 520.0, 900.0), ev.Alarm(1000.0, 990.0, math.inf)]
+    assert ev.isa_counts(soon)['chattering'] == 1
