@@ -27,7 +27,10 @@ def claim_domain(start: int = 55, stop: int = 102):
 
     Each id is an exclusive ``flock`` on ``$TMPDIR/packoff_monitor_domain_<id>.lock``,
     held until the returned file is closed (or the process ends), so that test
-    sessions running at the same time never share a domain.
+    sessions running at the same time never share a domain. The node processes
+    :func:`start` runs on the domain inherit the lock: a node left running by a
+    session that died keeps its domain claimed, so a later session does not
+    share the domain with it.
     """
     import fcntl
     import tempfile
@@ -40,11 +43,13 @@ def claim_domain(start: int = 55, stop: int = 102):
         except OSError:
             fh.close()
             continue
+        _LOCK_OF[domain_id] = fh
         return domain_id, fh
     raise RuntimeError(f'no free ROS_DOMAIN_ID in {start}-{stop - 1}')
 
 
 _CLAIMED = []
+_LOCK_OF = {}       # domain id -> its lock file, for the node processes to inherit
 
 
 def claim_test_domain() -> int:
@@ -106,8 +111,10 @@ def start(name: str, args=(), *, domain_id: int, log_path=None, extra_env=None):
     """Start ``python -m packoff_monitor NAME ARGS...``; stdout+stderr to ``log_path``."""
     cmd = [sys.executable, '-m', 'packoff_monitor', name] + [str(a) for a in args]
     out = open(log_path, 'w', encoding='utf-8') if log_path else subprocess.DEVNULL
+    lock = _LOCK_OF.get(domain_id)
+    keep = (lock.fileno(),) if lock is not None and not lock.closed else ()
     proc = subprocess.Popen(cmd, cwd=str(REPO), env=node_env(domain_id, extra_env),
-                            stdout=out, stderr=subprocess.STDOUT)
+                            stdout=out, stderr=subprocess.STDOUT, pass_fds=keep)
     proc.log_path = log_path
     return proc
 

@@ -590,3 +590,24 @@ def test_bad_values_are_named_on_diagnostics_and_raise_no_alarm(
     again = rig.watcher.events()[n_before:]
     assert [e[2:4] for e in again if e[0] == 'raised'] == [('pack_off', 2)], again
     assert '/clock went backwards' in rig.logs()
+
+
+def test_a_node_left_running_keeps_its_domain_claimed(tmp_path):
+    """A session that dies leaves its node processes on the domain: nobody else may claim it.
+
+    The node processes inherit the domain's lock (node_harness.start), so the
+    domain stays claimed after the test's own lock is closed, until they end.
+    """
+    domain_id, lock = harness.claim_domain()
+    proc = harness.start('play', [REPO / 'bags' / 'paper_packoff', '--wait-subscribers', 1,
+                                  '--wait-s', 60], domain_id=domain_id,
+                         log_path=tmp_path / 'play.log')
+    try:
+        lock.close()                                   # the session is gone; its node is not
+        with pytest.raises(RuntimeError, match='no free ROS_DOMAIN_ID'):
+            harness.claim_domain(domain_id, domain_id + 1)
+    finally:
+        harness.stop(proc, signal.SIGKILL)
+    again, lock2 = harness.claim_domain(domain_id, domain_id + 1)
+    lock2.close()
+    assert again == domain_id
