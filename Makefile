@@ -27,12 +27,13 @@ demo: $(STAMP)
 	    --calibration $(DEMO)/calibration.yaml --out $(DEMO)
 	cat $(DEMO)/paper_packoff/events.jsonl
 
+# The whole suite on every core (pytest-xdist; each node test claims its own ROS_DOMAIN_ID).
 test: $(STAMP)
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q -n auto --dist worksteal test
 
 # Everything that needs no DDS, no colcon and no other process, less the few tests marked
 # slow (minutes each; a faster test in this lane holds each one's property, named in its
-# marker's comment), on every core (pytest-xdist). `make test` runs them all, one at a time.
+# marker's comment), on every core (pytest-xdist). `make test` runs them all.
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -n auto --dist worksteal -m "not dds and not subprocess and not colcon and not slow" test
 
