@@ -608,6 +608,4 @@ def test_a_node_left_running_keeps_its_domain_claimed(tmp_path):
             harness.claim_domain(domain_id, domain_id + 1)
     finally:
         harness.stop(proc, signal.SIGKILL)
-    again, lock2 = harness.claim_domain(domain_id, domain_id + 1)
-    lock2.close()
-    assert again == domain_id
+    # (Not re-claimed here: under pytest-xdist another worker may take the freed id at once.)
