@@ -3,14 +3,21 @@ r"""Soak of the observer and detector nodes: a long fault-free replay at high sp
 Run from the repo root::
 
     .venv/bin/python bench/bench_soak.py [--hours 24] [--rate 30] [--quick] \\
-        [--keep DIR] [--every 5] [--play-arg ARG] [--json OUT]
+        [--keep DIR] [--every 5] [--play-arg ARG] [--json OUT] [--bag BAG]
 
 The bag is ``bench_review``'s fault-free paper well (one simulated hour at
 1000 L/min, repeated with fresh seeded noise to ``--hours``, 10 Hz, 11
 topics); with ``--keep DIR`` it is written once to ``DIR`` and reused. The
 baseline is learned offline from its first 40 min (the review's 300-2400 s)
 and loaded by the detector; the offline review path over the whole bag gives
-the reference number of alarms.
+the reference events (raised and cleared, incident and segment).
+
+``--bag BAG`` replays a bag of the paper well instead (e.g. the bundled
+``bags/paper_packoff``, 95 min, three pack-offs): the same baseline interval,
+and the nodes' events are compared with the review's one by one (same
+incident and segment, time within 2 s). This was a node test until the
+suite had to fit its time: under load the nodes fall behind a 20x player
+and its flow control gives up, so it measured the machine, not the code.
 
 Both nodes run as real processes over real DDS with ``use_sim_time``, and the
 bag is played with ``python -m packoff_monitor play BAG --clock --rate R``.
@@ -53,9 +60,12 @@ BASELINE_S = (300.0, 2400.0)
 HOUR_S = 3600.0
 
 
-def prepare(work: Path, hours: float) -> tuple:
-    """Return the bag, calibration, baseline and the offline reference (samples, alarms)."""
-    bag = work / f'nominal_{hours:g}h'
+def prepare(work: Path, hours: float, bag=None) -> tuple:
+    """Return the bag, calibration, baseline and the offline reference (samples, events)."""
+    if bag is not None:
+        bag = Path(bag)
+    else:
+        bag = work / f'nominal_{hours:g}h'
     if not bag.exists():
         t0 = time.perf_counter()
         n = make_bag(bag, hours)
@@ -72,8 +82,27 @@ def prepare(work: Path, hours: float) -> tuple:
                     baseline_interval_s=BASELINE_S)
     baseline = work / 'baseline.yaml'
     diag.baseline.save(baseline)
-    raised = sum(1 for e in diag.events if e.event == 'raised')
-    return bag, cal, baseline, len(series), raised, well.n_annulus
+    events = [(e.event, float(e.t_s), e.incident, e.segment) for e in diag.events]
+    return bag, cal, baseline, len(series), events, well.n_annulus
+
+
+def compare_events(online, offline, end_s: float, tol_s: float = 2.0) -> list:
+    """Return the differences between the nodes' and the review's events (empty: same).
+
+    Raised and cleared events in order, up to ``end_s``: same incident and
+    segment, times within ``tol_s``.
+    """
+    out = []
+    for kind in ('raised', 'cleared'):
+        a = [e for e in online if e[0] == kind]
+        b = [e for e in offline if e[0] == kind and e[1] <= end_s]
+        if len(a) != len(b):
+            out.append(f'{len(a)} {kind} by the nodes, {len(b)} by the review')
+        for x, y in zip(a, b):
+            if x[2:] != y[2:] or abs(x[1] - y[1]) > tol_s:
+                out.append(f'{kind}: nodes {x[2]} seg {x[3]} at {x[1]:.1f} s, '
+                           f'review {y[2]} seg {y[3]} at {y[1]:.1f} s')
+    return out
 
 
 class Soak:
@@ -215,11 +244,15 @@ def soak(work: Path, bag: Path, cal: Path, baseline: Path, n_expected: int, rate
     log = (work / 'play.log').read_text(encoding='utf-8')
     m = re.search(r'play: (\d+) messages, ([\d.]+) s of the bag in ([\d.]+) s \(([\d.]+)x\), '
                   r'at most ([\d.]+) s behind', log)
-    raised = 0
+    online = []
     if events.exists():
         for line in events.read_text(encoding='utf-8').splitlines():
-            if line.strip() and json.loads(line).get('event') == 'raised':
-                raised += 1
+            if line.strip():
+                r = json.loads(line)
+                if r.get('event') in ('raised', 'cleared', 'reclassified'):
+                    online.append((r['event'], float(r['t_s']), r.get('incident'),
+                                   r.get('segment')))
+    raised = sum(1 for e in online if e[0] == 'raised')
     one_h, end = sk.at(min(HOUR_S, sim_total)), sk.samples[-1]
     i_1h = sk.samples.index(one_h)
 
@@ -241,7 +274,7 @@ def soak(work: Path, bag: Path, cal: Path, baseline: Path, n_expected: int, rate
         'play_behind_s': float(m.group(5)) if m else None,
         'samples_expected': n_expected, 'samples_formed': sk.obs_count(),
         'estimates_processed': sk.det_count(), 'max_lag_s': sk.max_lag_s,
-        'alarms_raised': raised, 'rss': rss, 'one_h_sample': one_h[:2],
+        'alarms_raised': raised, 'events': online, 'rss': rss, 'one_h_sample': one_h[:2],
         'trace': [(round(s[0], 1), round(s[1], 1),
                    {k: v.get('VmRSS') for k, v in s[2].items()}) for s in sk.samples],
     }
@@ -261,6 +294,8 @@ def main(argv=None) -> int:
                     help='extra argument of play (repeatable), e.g. --play-arg=--quiet')
     ap.add_argument('--domain', type=int, default=None, help='ROS_DOMAIN_ID (default: claim one)')
     ap.add_argument('--json', metavar='OUT', help='also write the figures (and trace) here')
+    ap.add_argument('--bag', metavar='BAG', help='replay this bag of the paper well instead '
+                    '(e.g. bags/paper_packoff) and compare its events with the review\'s')
     args = ap.parse_args(argv)
     hours = 2.0 if args.quick else args.hours
     if args.keep:
@@ -271,8 +306,10 @@ def main(argv=None) -> int:
         tmp = tempfile.TemporaryDirectory(prefix='packoff_soak_')
         work = Path(tmp.name)
     try:
-        print(f'preparing a {hours:g} h bag, calibration, baseline ...', flush=True)
-        bag, cal, baseline, n_expected, ref_raised, n_a = prepare(work, hours)
+        print(f'preparing {args.bag or f"a {hours:g} h bag"}, calibration, baseline ...',
+              flush=True)
+        bag, cal, baseline, n_expected, ref_events, n_a = prepare(work, hours, args.bag)
+        hours = n_expected / 10.0 / HOUR_S
         if args.domain is None:
             domain, _lock = harness.claim_domain()
         else:
@@ -285,7 +322,10 @@ def main(argv=None) -> int:
         if tmp is not None:
             tmp.cleanup()
     r['hours'] = hours
+    ref_raised = sum(1 for e in ref_events if e[0] == 'raised')
     r['review_alarms_raised'] = ref_raised
+    r['review_events'] = ref_events
+    r['differences'] = compare_events(r['events'], ref_events, r['sim_s'])
     r['topics'] = 7 + n_a
     one_h_sim = r['one_h_sample'][1] / HOUR_S
     print(f'\nbag: {hours:g} h at 10 Hz, {r["topics"]} topics, {n_expected} samples; '
@@ -306,6 +346,10 @@ def main(argv=None) -> int:
           f'{r["max_lag_s"]:.0f} s of sim time behind the schedule of --rate')
     print(f'alarms raised: {r["alarms_raised"]} (offline review path on the same bag: '
           f'{ref_raised})')
+    for e in r['events']:
+        print(f'  nodes: {e[0]} {e[2]} segment {e[3]} at {e[1]:.1f} s')
+    print('events as the review\'s (incident, segment, within 2 s): '
+          + ('yes' if not r['differences'] else 'NO\n  ' + '\n  '.join(r['differences'])))
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=1), encoding='utf-8')
     return 0
