@@ -295,7 +295,7 @@ def main(argv=None) -> int:
     ap.add_argument('--domain', type=int, default=None, help='ROS_DOMAIN_ID (default: claim one)')
     ap.add_argument('--json', metavar='OUT', help='also write the figures (and trace) here')
     ap.add_argument('--bag', metavar='BAG', help='replay this bag of the paper well instead '
-                    '(e.g. bags/paper_packoff) and compare its events with the review\'s')
+                    '(e.g. bags/paper_packoff) and compare its events with those of review')
     args = ap.parse_args(argv)
     hours = 2.0 if args.quick else args.hours
     if args.keep:
@@ -348,7 +348,7 @@ def main(argv=None) -> int:
           f'{ref_raised})')
     for e in r['events']:
         print(f'  nodes: {e[0]} {e[2]} segment {e[3]} at {e[1]:.1f} s')
-    print('events as the review\'s (incident, segment, within 2 s): '
+    print('events as in the review (incident, segment, within 2 s): '
           + ('yes' if not r['differences'] else 'NO\n  ' + '\n  '.join(r['differences'])))
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=1), encoding='utf-8')

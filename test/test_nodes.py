@@ -190,7 +190,7 @@ def _part(bag, start_s, stop_s, out):
 
 @pytest.fixture(scope='module')
 def short_tail(short_bag, tmp_path_factory):
-    """The short bag from 400 s on (900 s; the pack-off at 400 s of it)."""
+    """Write the short bag from 400 s on (900 s; the pack-off at 400 s of it)."""
     return _part(short_bag, 400.0, 1.0e9, tmp_path_factory.mktemp('tail') / 'tail')
 
 
