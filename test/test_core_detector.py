@@ -123,6 +123,36 @@ def test_a_second_packoff_while_an_alarm_stands_is_raised(model, quiet):
     assert 1000.0 < run.events[2].t_s < 1075.0
 
 
+def test_the_on_top_test_of_a_block_is_that_of_each_sample(model, quiet):
+    """The on-top test done for a block of samples at once equals it done one at a time.
+
+    ``Detector._on_top`` tests the next samples of a chunk together against the anchor
+    of the moment (the review's path); a streamed sample is a block of one. On the two
+    pack-offs above, from the second's onset: the same five fields for each sample, and
+    the second pack-off is among them, on top, in its own segment.
+    """
+    from packoff_monitor.core.detector_config import INCIDENTS
+    from packoff_monitor.core.observer import EstimateSeries
+    _, b = quiet
+    t = np.arange(0.0, 1200.0, DT)
+    first, _ = _packoff_theta(model, t, 1, 650.0, 3.0e5, hold_s=3600.0)
+    second, _ = _packoff_theta(model, t, 3, 1000.0, 3.0e5, hold_s=3600.0)
+    est = AdaptiveObserver(model, SYNTHETIC).run(
+        synthetic_series(model, t, Q0, first + second - 1.0, seed=SEED + 41))
+    k = int(np.searchsorted(est.t_s, 1000.0))
+    det = Detector(model, DetectorConfig(), b)
+    det.run(EstimateSeries(est.t_s[:k], est.values[:k], est.labels, est.valid[:k]))
+    assert det._anchor is not None                     # the first pack-off stands, anchored
+    f = det.features(est.t_s[k:k + 900], est.values[k:k + 900])
+    js = np.arange(900)
+    block = det._on_top_many(f, js)
+    singles = [det._on_top_many(f, np.array([j])) for j in js]
+    for field, got in enumerate(block):
+        np.testing.assert_array_equal(got, np.concatenate([x[field] for x in singles]))
+    top, incident, _, segment, _ = block
+    assert np.any(top & (incident == INCIDENTS.index('pack_off')) & (segment == 3))
+
+
 def test_a_standing_alarm_says_it_is_steady(model, quiet):
     """A +2 bar pack-off that stays: after steady_after_s without change the message says so.
 

@@ -49,6 +49,8 @@ __all__ = ['Baseline', 'DEFAULT_DIRECTIONS', 'Detector', 'DetectorConfig', 'Dete
 
 #: Samples per internal chunk of :meth:`Detector.run` (bounds its memory).
 _CHUNK = 1 << 15
+#: Samples whose on-top test is done at once against one anchor (Detector._on_top).
+_TOP_BLOCK = 128
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,6 +203,7 @@ class Detector:
         self._peak = PeakWatch()
         self._anchor = None
         self._anchor_due = None
+        self._top = None            # on-top tests of a block of samples (_on_top)
         self._last = None
         #: (level, incident, segment) of the last output :meth:`run` kept for publishing.
         self._published_key = ('ok', 'none', None)
@@ -557,7 +560,29 @@ class Detector:
         self._confirm.anchored = False
 
     def _on_top(self, f: Features, j: int) -> OnTop:
-        """Test sample ``j`` on top of the anchor: the shift since it, tested and isolated.
+        """Return the on-top test of sample ``j`` (:meth:`_on_top_many`), done by blocks.
+
+        The anchor moves rarely while an alarm stands (on the development
+        wells about 300 times in 214 000 on-top tests), so the test is done
+        for the next :data:`_TOP_BLOCK` samples of the chunk at once against
+        the anchor of the moment and kept until the anchor, the features or
+        the baseline change. A streamed sample (n = 1) is a block of one.
+        """
+        c = self._top
+        if (c is None or c[0] is not f or c[1] is not self._anchor or c[2] is not self.baseline
+                or c[3] is not self._location or not c[4] <= j < c[5]):
+            hi = min(len(f.g_d), j + _TOP_BLOCK)
+            c = self._top = (f, self._anchor, self.baseline, self._location, j, hi,
+                             self._on_top_many(f, np.arange(j, hi)))
+        above, incident, plausible, segment, easing = (x[j - c[4]] for x in c[6])
+        return OnTop(bool(above), INCIDENTS[incident] if incident >= 0 else 'none',
+                     bool(plausible), int(segment) if segment else None, bool(easing))
+
+    def _on_top_many(self, f: Features, js) -> tuple:
+        """Test samples ``js`` of ``f`` on top of the anchor: the shift since it, tested, isolated.
+
+        Returns arrays over ``js``: (above, incident index, plausible,
+        segment (0: none), easing), the fields of :class:`OnTop`.
 
         Only while the sample is above threshold itself (the standing shift is
         still there; once it has eased below h the alarm is clearing). The
@@ -572,48 +597,70 @@ class Detector:
         as a shift from a quiet state is, with twice its significance. A shift
         that is only easing moves the anchor (``easing``).
         """
-        if not f.above[j]:
-            return OnTop(False, 'none', False, None, False)
         anc = self._anchor
         m = self.baseline.window_samples
         cfg = self.config
-        dd = f.delta_d[j] - anc.delta_d
-        di = f.delta_i[j] - anc.delta_i
-        z_d, z_i = dd / self._isolator.sd_d, di / self._sd_i
+        k = len(js)
+        top = np.zeros(k, dtype=bool)
+        incident = np.full(k, -1, dtype=np.intp)      # -1: none
+        plausible = np.zeros(k, dtype=bool)
+        segment = np.zeros(k, dtype=np.intp)
+        easing_out = np.zeros(k, dtype=bool)
+        out = (top, incident, plausible, segment, easing_out)
+        rows = np.flatnonzero(f.above[js])
+        if not len(rows):
+            return out
+        jj = js[rows]
+        dd = f.delta_d[jj] - anc.delta_d
+        di = f.delta_i[jj] - anc.delta_i
+        sd_d, sd_i = self._isolator.sd_d, self._sd_i
+        z_d, z_i = dd / sd_d, di / sd_i
         back_d, back_i = self._back(z_d, z_i)
         new_d, new_i = np.where(back_d, 0.0, dd), np.where(back_i, 0.0, di)
-        use_i = bool(f.use_i[j])
+        use_i = f.use_i[jj]
         frac_d = cfg.on_top_fraction * math.hypot(*anc.z_d)
         frac_i = cfg.on_top_fraction * math.hypot(*anc.z_i)
         h_d, h_i = self.baseline.h_d, self._location.h_i
         s_d, s_i = self._glrt_d.s_inv, self._location.s_inv
 
+        def norm(x):
+            return np.sqrt(np.einsum('ij,ij->i', x, x))
+
         def above(x_d, x_i):
-            w_d, w_i = _scaled(x_d, f.noise_d, j), _scaled(x_i, f.noise_i, j)
-            return ((0.5 * m * w_d @ s_d @ w_d > h_d
-                     and math.hypot(*(x_d / self._isolator.sd_d)) > frac_d)
-                    or (use_i and 0.5 * m * w_i @ s_i @ w_i > h_i
-                        and math.hypot(*(x_i / self._sd_i)) > frac_i))
+            w_d, w_i = _scaled(x_d, f.noise_d, jj), _scaled(x_i, f.noise_i, jj)
+            g_d = 0.5 * m * np.einsum('ij,ij->i', w_d @ s_d, w_d)
+            g_i = 0.5 * m * np.einsum('ij,ij->i', w_i @ s_i, w_i)
+            return (((g_d > h_d) & (norm(x_d / sd_d) > frac_d))
+                    | (use_i & (g_i > h_i) & (norm(x_i / sd_i) > frac_i)))
 
         # Twice the significance of a quiet state: after a large change the
         # estimates leave the fault-free noise model (θ̂_b moves by 3-7 σ while a
         # pack-off near the bit builds up or releases, on the paper bag).
         sig_top = 2.0 * cfg.significance_sigma
-        easing = (math.hypot(*z_d[back_d]) > max(sig_top, frac_d)
-                  or math.hypot(*z_i[back_i]) > max(sig_top, frac_i))
-        if easing or not above(new_d, new_i):
-            # The standing cause easing (or settling) significantly: what else moves
-            # meanwhile is its cross-talk; judged once the easing stops.
-            easing = bool((easing or back_d.any() or back_i.any()) and above(dd, di))
-            return OnTop(easing, 'none', False, None, easing)
-        iso = self._isolator.isolate_many(new_d[None], sigma=sig_top)
-        seg = int(localize_many(new_i[None], s_i, self._topology.deepest)[0])
-        incident = INCIDENTS[int(iso.index[0])]
-        plausible = bool(iso.plausible[0])
-        if incident == 'pack_off':
+        easing = ((norm(np.where(back_d, z_d, 0.0)) > max(sig_top, frac_d))
+                  | (norm(np.where(back_i, z_i, 0.0)) > max(sig_top, frac_i)))
+        new = ~easing & above(new_d, new_i)
+        # The standing cause easing (or settling) significantly: what else moves
+        # meanwhile is its cross-talk; judged once the easing stops.
+        settle = ~new
+        eased = settle & (easing | back_d.any(axis=1) | back_i.any(axis=1)) & above(dd, di)
+        top[rows[eased]] = True
+        easing_out[rows[eased]] = True
+        if new.any():
+            sel = np.flatnonzero(new)
+            iso = self._isolator.isolate_many(new_d[sel], sigma=sig_top)
+            seg = localize_many(new_i[sel], s_i, self._topology.deepest)
+            plaus = iso.plausible.copy()
             # ... and a pack-off on top has moved its own segment's θ̂ as much.
-            plausible &= bool(new_i[seg - 1] / self._sd_i[seg - 1] > sig_top)
-        return OnTop(True, incident, plausible, seg, False)
+            po = iso.index == INCIDENTS.index('pack_off')
+            own = new_i[sel, seg - 1] / sd_i[seg - 1] > sig_top
+            plaus[po] &= own[po]
+            r = rows[sel]
+            top[r] = True
+            incident[r] = iso.index
+            plausible[r] = plaus
+            segment[r] = seg
+        return out
 
     def _output(self, t_s, verdict: Verdict, f, j: int) -> DetectorOutput:
         """Build the DetectorOutput of ``verdict`` at sample ``j`` of ``f`` (None: before any)."""
