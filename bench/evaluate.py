@@ -582,6 +582,12 @@ def main(argv=None) -> int:
     parser.add_argument('--incident-runs', type=int, help='random suite: runs per well')
     parser.add_argument('--incidents-per-run', type=int, help='random suite: per run')
     args = parser.parse_args(argv)
+    for d in (args.out, args.save.parent if args.save else None):
+        if d is not None:
+            try:                   # before the run, not after its minutes are spent
+                d.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                parser.error(f'cannot create {d}: {exc.strerror}')
     if args.sim_cache is not None:
         from packoff_testbed.sim_cache import CACHE_ENV
         os.environ[CACHE_ENV] = str(args.sim_cache.resolve())   # seen by the workers too
