@@ -55,8 +55,10 @@ from packoff_monitor.text import m3_s
 from packoff_monitor.well import Well, well_from_dict
 from packoff_testbed.evaluation import BASELINE_S, RunSpec
 
-#: Development seeds: free to look at and to tune on.
-DEV_SEEDS = (1201, 1202, 1203, 1204, 1205, 1206)
+#: Development seeds: free to look at and to tune on. The first six drew wells of 3279-4779 m
+#: only (depths are uniform over 1500-5000 m: a 2 % chance), so nothing shallow was developed
+#: on; the next six consecutive seeds, taken as they came, are 1753-2874 m deep.
+DEV_SEEDS = (1201, 1202, 1203, 1204, 1205, 1206, 1207, 1208, 1209, 1210, 1211, 1212)
 #: Held-out test seeds: run to report only, never to choose a design or a number.
 TEST_SEEDS = (7301, 7302, 7303, 7304, 7305, 7306)
 #: Named seed sets (``bench/evaluate.py --suite random --seeds dev|test``).

@@ -85,6 +85,13 @@ def test_some_wells_drill_with_laminar_or_transitional_annulus_flow(wells):
     assert low >= 3
 
 
+def test_the_development_wells_span_the_depths(dev_suite):
+    """Shallow and deep wells both in the development set (depths drawn 1500-5000 m)."""
+    depths = sorted(rw.raw['vertical_depth_m'] for rw in dev_suite.wells.values())
+    assert depths[0] < 2000.0 and depths[-1] > 4500.0
+    assert sum(d < 3000.0 for d in depths) >= 3 and sum(d > 3500.0 for d in depths) >= 3
+
+
 def test_suite_meets_issue_12_sizes(dev_suite):
     for seeds in (rs.DEV_SEEDS, rs.TEST_SEEDS):
         suite = dev_suite if seeds == rs.DEV_SEEDS else rs.build_random_suite(seeds)
