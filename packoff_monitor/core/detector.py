@@ -565,8 +565,9 @@ class Detector:
         The anchor moves rarely while an alarm stands (on the development
         wells about 300 times in 214 000 on-top tests), so the test is done
         for the next :data:`_TOP_BLOCK` samples of the chunk at once against
-        the anchor of the moment and kept until the anchor, the features or
-        the baseline change. A streamed sample (n = 1) is a block of one.
+        the anchor of the moment and kept until the anchor, the features, the
+        baseline or the location statistics change. A streamed sample (n = 1)
+        is a block of one.
         """
         c = self._top
         if (c is None or c[0] is not f or c[1] is not self._anchor or c[2] is not self.baseline
