@@ -116,6 +116,25 @@ class _Anchor:
     peak_i: float = 0.0         # ... (Θ_I)
 
 
+@dataclass(frozen=True, slots=True)
+class _TopBlock:
+    """On-top tests of samples ``lo:hi`` of one Features, against one anchor."""
+
+    features: object            # the Features they were computed on
+    anchor: _Anchor
+    baseline: Baseline
+    location: object            # the location statistics in use then
+    lo: int
+    hi: int
+    fields: tuple               # arrays over lo:hi, as Detector._on_top_many returns them
+
+    def holds(self, det: 'Detector', f, j: int) -> bool:
+        """Whether this block answers sample ``j`` of ``f`` for ``det`` as it stands now."""
+        return (self.features is f and self.anchor is det._anchor
+                and self.baseline is det.baseline and self.location is det._location
+                and self.lo <= j < self.hi)
+
+
 @dataclass(slots=True)
 class _Learning:
     """Estimates collected since :meth:`Detector.start_learning`."""
@@ -570,12 +589,11 @@ class Detector:
         is a block of one.
         """
         c = self._top
-        if (c is None or c[0] is not f or c[1] is not self._anchor or c[2] is not self.baseline
-                or c[3] is not self._location or not c[4] <= j < c[5]):
+        if c is None or not c.holds(self, f, j):
             hi = min(len(f.g_d), j + _TOP_BLOCK)
-            c = self._top = (f, self._anchor, self.baseline, self._location, j, hi,
-                             self._on_top_many(f, np.arange(j, hi)))
-        above, incident, plausible, segment, easing = (x[j - c[4]] for x in c[6])
+            c = self._top = _TopBlock(f, self._anchor, self.baseline, self._location, j, hi,
+                                      self._on_top_many(f, np.arange(j, hi)))
+        above, incident, plausible, segment, easing = (x[j - c.lo] for x in c.fields)
         return OnTop(bool(above), INCIDENTS[incident] if incident >= 0 else 'none',
                      bool(plausible), int(segment) if segment else None, bool(easing))
 
