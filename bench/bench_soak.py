@@ -86,25 +86,6 @@ def prepare(work: Path, hours: float, bag=None) -> tuple:
     return bag, cal, baseline, len(series), events, well.n_annulus
 
 
-def compare_events(online, offline, end_s: float, tol_s: float = 2.0) -> list:
-    """Return the differences between the nodes' and the review's events (empty: same).
-
-    Raised and cleared events in order, up to ``end_s``: same incident and
-    segment, times within ``tol_s``.
-    """
-    out = []
-    for kind in ('raised', 'cleared'):
-        a = [e for e in online if e[0] == kind]
-        b = [e for e in offline if e[0] == kind and e[1] <= end_s]
-        if len(a) != len(b):
-            out.append(f'{len(a)} {kind} by the nodes, {len(b)} by the review')
-        for x, y in zip(a, b):
-            if x[2:] != y[2:] or abs(x[1] - y[1]) > tol_s:
-                out.append(f'{kind}: nodes {x[2]} seg {x[3]} at {x[1]:.1f} s, '
-                           f'review {y[2]} seg {y[3]} at {y[1]:.1f} s')
-    return out
-
-
 class Soak:
     """The watcher's view of the run: latest /diagnostics, lag, RSS samples."""
 
@@ -325,7 +306,7 @@ def main(argv=None) -> int:
     ref_raised = sum(1 for e in ref_events if e[0] == 'raised')
     r['review_alarms_raised'] = ref_raised
     r['review_events'] = ref_events
-    r['differences'] = compare_events(r['events'], ref_events, r['sim_s'])
+    r['differences'] = harness.compare_events(r['events'], ref_events, r['sim_s'])
     r['topics'] = 7 + n_a
     one_h_sim = r['one_h_sample'][1] / HOUR_S
     print(f'\nbag: {hours:g} h at 10 Hz, {r["topics"]} topics, {n_expected} samples; '

@@ -136,6 +136,26 @@ def status_values(status) -> dict:
     return {kv.key: kv.value for kv in status.values}
 
 
+def compare_events(online, offline, end_s: float, tol_s: float = 2.0) -> list:
+    """Return how the nodes' events differ from the review's (empty: the same diagnosis).
+
+    Events are tuples ``(event, t_s, incident, segment, ...)``. The raised and
+    the cleared events are compared in order, the review's up to ``end_s`` (where
+    the nodes stopped): the same number, incident and segment, times within ``tol_s``.
+    """
+    out = []
+    for kind in ('raised', 'cleared'):
+        a = [e for e in online if e[0] == kind]
+        b = [e for e in offline if e[0] == kind and e[1] <= end_s]
+        if len(a) != len(b):
+            out.append(f'{len(a)} {kind} by the nodes, {len(b)} by the review')
+        for x, y in zip(a, b):
+            if x[2:4] != y[2:4] or abs(x[1] - y[1]) > tol_s:
+                out.append(f'{kind}: nodes {x[2]} seg {x[3]} at {x[1]:.1f} s, '
+                           f'review {y[2]} seg {y[3]} at {y[1]:.1f} s')
+    return out
+
+
 class Watcher:
     """A node in the test process that records the detector's and observer's outputs.
 

@@ -79,6 +79,7 @@ class Rig:
         self.watcher = harness.Watcher(self.domain)
         self.procs = {}
         self._n = 0
+        self._plays = 0
 
     def start(self, name, *extra):
         """Start node ``name`` ('observer' or 'detector') with the params file."""
@@ -98,15 +99,21 @@ class Rig:
         self.watcher.diagnostics.clear()
         assert self.watcher.spin_until(ready, timeout_s, self.procs.values()), self.logs()
 
-    def play(self, bag, *extra, timeout_s=600.0):
-        """Play ``bag`` at RATE with /clock; wait for play to end; return it."""
-        log = self.tmp / f'play_{self.domain}_{self._n}.log'
+    def start_play(self, bag, *extra):
+        """Start playing ``bag`` at RATE with /clock (stopped by :meth:`close`); return it."""
+        self._plays += 1
+        log = self.tmp / f'play_{self.domain}_{self._plays}.log'
         proc = harness.start('play', [bag, '--rate', RATE, '--clock', '--wait-subscribers', 1,
                                       '--queue-depth', 100000] + list(extra),
                              domain_id=self.domain, log_path=log)
         self.procs['play'] = proc
+        return proc
+
+    def play(self, bag, *extra, timeout_s=600.0):
+        """Play ``bag`` at RATE with /clock; wait for play to end; return it."""
+        proc = self.start_play(bag, *extra)
         ok = self.watcher.spin_until(lambda: proc.poll() is not None, timeout_s)
-        assert ok and proc.returncode == 0, log.read_text()
+        assert ok and proc.returncode == 0, proc.log_path.read_text()
         del self.procs['play']
         return proc
 
@@ -166,18 +173,9 @@ def rig_factory(tmp_path, calibration):
 
 
 def assert_same_diagnosis(online, offline, end_s):
-    """Assert the same raised incidents and segments, confirmed within 2 s of sim time."""
-    raised_on = [e for e in online if e[0] == 'raised']
-    raised_off = [e for e in offline if e[0] == 'raised' and e[1] <= end_s]
-    assert [(e[2], e[3]) for e in raised_on] == [(e[2], e[3]) for e in raised_off], \
-        (online, offline)
-    for a, b in zip(raised_on, raised_off):
-        assert abs(a[1] - b[1]) <= 2.0, (a, b)
-    cleared_on = [e[1] for e in online if e[0] == 'cleared']
-    cleared_off = [e[1] for e in offline if e[0] == 'cleared' and e[1] <= end_s]
-    assert len(cleared_on) == len(cleared_off), (online, offline)
-    for a, b in zip(cleared_on, cleared_off):
-        assert abs(a - b) <= 2.0
+    """Assert the same raised and cleared events (incident, segment), within 2 s of sim time."""
+    differences = harness.compare_events(online, offline, end_s)
+    assert not differences, (differences, online, offline)
 
 
 def _part(bag, start_s, stop_s, out):
@@ -339,11 +337,7 @@ def test_acknowledge_active_alarm(rig_factory, short_bag, short_offline, tmp_pat
     rig.start('observer')
     rig.start('detector')
     rig.wait_ready()
-    log = tmp_path / 'play_ack.log'
-    play = harness.start('play', [short_bag, '--rate', 20, '--clock', '--start', 700,
-                                  '--wait-subscribers', 1], domain_id=rig.domain,
-                         log_path=log)
-    rig.procs['play'] = play
+    rig.start_play(short_bag, '--start', 700)
     w = rig.watcher
     assert w.spin_until(lambda: any(s.level == b'\x02' for _, s in w.alarms), 600.0,
                         [rig.procs['detector']]), rig.logs()
@@ -406,10 +400,7 @@ def test_detector_killed_mid_incident_re_raises_within_confirmation(
     rig.start('observer')
     rig.start('detector')
     rig.wait_ready()
-    play = harness.start('play', [short_bag, '--rate', RATE, '--clock', '--start', 700,
-                                  '--wait-subscribers', 1, '--queue-depth', 100000],
-                         domain_id=rig.domain, log_path=tmp_path / 'play_kill.log')
-    rig.procs['play'] = play
+    rig.start_play(short_bag, '--start', 700)
     w = rig.watcher
 
     def logged():
@@ -579,11 +570,7 @@ def test_bad_values_are_named_on_diagnostics_and_raise_no_alarm(
     assert offline_names == online_names
     # The bag replayed again: /clock jumps back, both nodes start a new run, same verdict.
     n_before = len(rig.watcher.events())
-    play = harness.start('play', [bag, '--rate', RATE, '--clock', '--start', 700,
-                                  '--wait-subscribers', 1, '--queue-depth', 100000],
-                         domain_id=rig.domain,
-                         log_path=tmp_path / 'play_again.log')
-    rig.procs['play'] = play
+    rig.start_play(bag, '--start', 700)
 
     def raised_again():
         return any(e[0] == 'raised' for e in rig.watcher.events()[n_before:])
