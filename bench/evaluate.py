@@ -545,7 +545,6 @@ def run_random(args) -> int:
               else ev.false_alarms_in_incident_run(r, 'glrt'))
         lines.append(f'| {r.spec.name} | {r.duration_s / 3600.0:.2f} | {len(k)} | '
                      f'{sum(o.detected for o in k)} | {fa} |')
-    args.out.mkdir(parents=True, exist_ok=True)
     out = args.out / f'evaluation_random_{args.seeds}.md'
     out.write_text('\n'.join(lines) + '\n')
     for m in ev.METHODS:
@@ -614,7 +613,6 @@ def main(argv=None) -> int:
         with open(args.save, 'wb') as f:
             pickle.dump((suite, scale, wall_s, meta), f)
     summary = ev.summarize(suite)
-    args.out.mkdir(parents=True, exist_ok=True)
     plot_delay(suite, args.out / 'evaluation_delay.png')
     cmd = 'python bench/evaluate.py' + (' --quick' if args.quick else '')
     if args.jobs > 1:
