@@ -278,6 +278,8 @@ def main(argv=None) -> int:
     ap.add_argument('--bag', metavar='BAG', help='replay this bag of the paper well instead '
                     '(e.g. bags/paper_packoff) and compare its events with those of review')
     args = ap.parse_args(argv)
+    if args.bag and not Path(args.bag).exists():
+        ap.error(f'--bag {args.bag}: no such bag')
     hours = 2.0 if args.quick else args.hours
     if args.keep:
         work = Path(args.keep)
