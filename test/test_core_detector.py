@@ -5,6 +5,7 @@ Data come from the core's own model (:mod:`packoff_monitor.core.synthetic`),
 and Δq, so every expected number follows from the injected change.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -167,8 +168,9 @@ def test_a_standing_alarm_says_it_is_steady(model, quiet):
     assert [(e.event, e.incident, e.segment) for e in run.events] == [
         ('raised', 'pack_off', 1), ('peak', 'pack_off', 1)]
     msgs = {round(o.t_s): o.message for o in run.outputs if o.level == 'error'}
-    early = [m for t, m in msgs.items() if t < 1000]
-    late = [m for t, m in msgs.items() if t > 1150]
+    peak_s = run.events[1].t_s                  # the growth stops: no change from here
+    early = [m for t, m in msgs.items() if t < peak_s + 300.0 - 60.0]
+    late = [m for t, m in msgs.items() if t > peak_s + 300.0 + 60.0]
     assert early and not any('steady for' in m for m in early)
     assert late and all('steady for' in m and 're-learn the baseline' in m for m in late)
 
@@ -198,6 +200,34 @@ def test_isolation_picks_each_column(model):
         for _ in range(20):
             delta = 0.1 * col + 0.3 * sd * rng.standard_normal(4)
             assert det.isolate(delta) == name
+
+
+def test_gas_whose_annulus_pressure_rises_first_is_a_gas_influx(model):
+    """A flow gain with θ̂_a *up* is a gas influx, and still a pack-off without Δq̂.
+
+    On shallow wells the gas's added friction raises θ̂_a for its first tens of
+    seconds, before the lighter column lowers it (DEFAULT_SIGN_FREE). Shift in
+    window-mean σ: Δq̂ +40, θ̂_a +5 (the traced onset); with Δq̂ at 0 the same
+    θ̂_a rise is a pack-off. Testing θ̂_a's sign for gas makes the first a pack-off.
+    """
+    sd = np.array([0.003, 0.001, 0.008, 3e-6])
+    baseline = dataclasses.replace(_baseline_for_isolation(sd), window_sd_d=sd)
+    gas = np.array([0.0, 0.0, 5.0, 40.0]) * sd
+    packoff = np.array([0.0, 0.0, 5.0, 0.0]) * sd
+    assert Detector(model, DetectorConfig(), baseline).isolate(gas) == 'gas_influx'
+    assert Detector(model, DetectorConfig(), baseline).isolate(packoff) == 'pack_off'
+    signed = DetectorConfig(sign_free={})
+    assert Detector(model, signed, baseline).isolate(gas) == 'pack_off'
+
+
+@pytest.mark.parametrize('sign_free, words', [
+    ({'gas_influx': ('theta_x',)}, "sign_free['gas_influx']: 'theta_x' is not one of"),
+    ({'gas_influx': ('delta_q_m3_s',)}, "'delta_q_m3_s' defines gas_influx"),
+])
+def test_a_wrong_sign_free_entry_is_refused(model, sign_free, words):
+    """A sign-free entry that names no component, or a defining one, is a one-line error."""
+    with pytest.raises(ValueError, match=words.replace('[', r'\[').replace(']', r'\]')):
+        Detector(model, DetectorConfig(sign_free=sign_free), _baseline_for_isolation([0.01] * 4))
 
 
 def test_localization_picks_each_segment(model):

@@ -42,6 +42,20 @@ DEFAULT_DIRECTIONS = {
     'pack_off': (0.0, 0.0, 1.0, 0.0),
 }
 
+#: Components of Θ_D whose *sign* an incident does not fix, so the
+#: plausibility rule does not test them (their entry in Υ_D still counts in
+#: the score). A gas influx changes θ̂_a two ways at once: the added flow
+#: raises the annulus friction (the paper's Table 1: +), the lighter column
+#: lowers the hydrostatic term that y_a is corrected by (the simulated paper
+#: well: -). Which wins depends on the depth, the mud and how far the gas has
+#: risen and expanded: on shallow wells θ̂_a rises by 4-6 σ for the first
+#: 20-45 s and falls later (docs/evaluation_random.md, "Gas influxes on
+#: shallow wells"). Testing its sign ruled gas out in that window and left a
+#: pack-off the one plausible type.
+DEFAULT_SIGN_FREE = {
+    'gas_influx': ('theta_a',),
+}
+
 
 @dataclass(frozen=True)
 class DetectorConfig:
@@ -134,6 +148,9 @@ class DetectorConfig:
         baseline's at every flow (the paper).
     directions : dict of str to tuple of 4 float
         Columns of Υ_D per incident (see :data:`DEFAULT_DIRECTIONS`).
+    sign_free : dict of str to tuple of str
+        Per incident, the components (:data:`THETA_D_LABELS`) whose sign the
+        plausibility rule does not test (see :data:`DEFAULT_SIGN_FREE`).
     """
 
     window_samples: int = 100
@@ -162,6 +179,7 @@ class DetectorConfig:
     raise_explained: bool = True
     noise_scaling: str = 'friction'
     directions: dict = field(default_factory=lambda: dict(DEFAULT_DIRECTIONS))
+    sign_free: dict = field(default_factory=lambda: dict(DEFAULT_SIGN_FREE))
 
 
 @dataclass(frozen=True, slots=True)

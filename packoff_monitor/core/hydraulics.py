@@ -425,6 +425,26 @@ class HydraulicsModel:
         """V_a / β_a, m³/Pa."""
         return self.well.annulus_volume_m3 / self.well.bulk_modulus_pa
 
+    def storage_weights_m3_pa(self) -> tuple:
+        """Return the weights of the stored volume Σ (V/β) p̄ of each part of the path, m³/Pa.
+
+        ``(drillstring, annulus)``: the drillstring's (V_d/β) p̄_d with p̄_d =
+        (p_p + p_d)/2, weights on (p_p, p_d), shape (2,); annulus segment i's
+        (between sensor i and the next one up, or the choke) (V_a/β) p̄_a,i,
+        weights on (p_a,1 .. p_a,N, p_c), shape (N_a, N_a + 1), each segment a
+        share of V_a by its length. The observer's mass balance (Δq̂) and the
+        storage-consistent return flow of the synthetic data both use these.
+        """
+        n_a = self.n_annulus
+        depths = np.append(self.sensor_depths_m, 0.0)
+        c_d, c_a = self.drillstring_compliance_m3_pa, self.annulus_compliance_m3_pa
+        annulus = np.zeros((n_a, n_a + 1))
+        for i in range(n_a):
+            frac = (depths[i] - depths[i + 1]) / self.well.vertical_depth_m
+            annulus[i, i] += 0.5 * c_a * frac
+            annulus[i, i + 1] += 0.5 * c_a * frac
+        return np.array([0.5 * c_d, 0.5 * c_d]), annulus
+
     @property
     def integrated_density_kg_m4(self) -> float:
         """M of eq. (1c), kg/m⁴."""

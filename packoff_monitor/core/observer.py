@@ -290,27 +290,16 @@ class AdaptiveObserver:
         self._m = model.integrated_density_kg_m4
         self._annulus = [self._col[annulus_channel(i + 1).key] for i in range(n_a)]
         self._depths = np.append(model.sensor_depths_m, 0.0)
-        # Weights of the stored volume Σ (V/β) p̄: p̄_d = (p_p + p_d)/2, p̄_a the
-        # length-weighted trapezoid over p_a,1..p_a,N and p_c.
-        w = np.zeros(self._width)
-        w[self._col['pump_pressure_pa']] += 0.5 * self._cd
-        w[self._col['drillstring_pressure_pa']] += 0.5 * self._cd
-        along = self._annulus + [self._col['choke_pressure_pa']]
-        for i in range(n_a):
-            frac = (self._depths[i] - self._depths[i + 1]) / model.well.vertical_depth_m
-            w[along[i]] += 0.5 * self._ca * frac
-            w[along[i + 1]] += 0.5 * self._ca * frac
-        self._w_store = w
         # Stored volume of each part of the path, (V/β) p̄: the drillstring, then
-        # annulus segment i between sensor i and the next one up (or the choke).
+        # annulus segment i between sensor i and the next one up (or the choke);
+        # the whole path's Σ (V/β) p̄ is their sum.
+        w_d, w_a = model.storage_weights_m3_pa()
+        along = self._annulus + [self._col['choke_pressure_pa']]
         parts = np.zeros((1 + n_a, self._width))
-        parts[0, self._col['pump_pressure_pa']] = 0.5 * self._cd
-        parts[0, self._col['drillstring_pressure_pa']] = 0.5 * self._cd
-        for i in range(n_a):
-            frac = (self._depths[i] - self._depths[i + 1]) / model.well.vertical_depth_m
-            parts[1 + i, along[i]] += 0.5 * self._ca * frac
-            parts[1 + i, along[i + 1]] += 0.5 * self._ca * frac
+        parts[0, [self._col['pump_pressure_pa'], self._col['drillstring_pressure_pa']]] = w_d
+        parts[1:, along] = w_a
         self._w_parts = parts
+        self._w_store = parts.sum(axis=0)
         # Flow through each friction term as the pump flow less the storage rate of
         # the parts upstream of it: term d at mid-drillstring, b at the bit, a at
         # mid-annulus, a_i at mid-segment i (segment 1 deepest), shape (n_terms, 1 + N_a).

@@ -50,7 +50,7 @@ def example_calibration(well: Well) -> Calibration:
 def synthetic_series(model: HydraulicsModel, t_s, flow_m3_s, theta, *, noise_rel=1.0e-3,
                      choke_pressure_pa=10.0e5, choke_opening_pct=50.0, delta_q_m3_s=0.0,
                      seed=0) -> RigSeries:
-    """Pressures and flows that satisfy eq. (1e-1h) with ``θ``, plus noise.
+    """Pressures and flows of eq. (1e-1h) with ``θ`` and the path's mass balance, plus noise.
 
     Parameters
     ----------
@@ -95,7 +95,14 @@ def synthetic_series(model: HydraulicsModel, t_s, flow_m3_s, theta, *, noise_rel
     m[:, 0], m[:, 1], m[:, 2] = p_p, p_c, p_d
     m[:, 3] = q
     m[:, 4] = 0.0
-    m[:, 5] = q + delta_q_m3_s
+    # Mass balance of the path: the return flow is the pump flow plus Δq less the
+    # rate at which the pressures store mud (HydraulicsModel.storage_weights_m3_pa).
+    # Without it a pressure ramp (a pack-off building up) showed as a flow gain.
+    w_d, w_a = model.storage_weights_m3_pa()
+    stored = (np.column_stack([p_p, p_d]) @ w_d
+              + np.column_stack([p_a, p_c]) @ w_a.sum(axis=0))
+    rate = np.gradient(stored, t) if n > 1 else np.zeros(n)
+    m[:, 5] = q + delta_q_m3_s - rate
     m[:, 6] = choke_opening_pct
     m[:, 7:] = p_a
     rng = np.random.default_rng(seed)

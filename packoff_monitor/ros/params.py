@@ -289,8 +289,8 @@ def screen_config(values: dict) -> ScreenConfig:
 
 
 def detector_config(values: dict) -> DetectorConfig:
-    """Build the DetectorConfig of a node's parameter values (Υ_D stays the default)."""
-    names = {f.name for f in fields(DetectorConfig)} - {'directions'}
+    """Build the DetectorConfig of a node's parameters (Υ_D and ``sign_free``: the defaults)."""
+    names = {f.name for f in fields(DetectorConfig)} - {'directions', 'sign_free'}
     return DetectorConfig(**{k: v for k, v in values.items() if k in names})
 
 
