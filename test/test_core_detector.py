@@ -150,7 +150,7 @@ def test_the_on_top_test_of_a_block_is_that_of_each_sample(model, quiet):
     singles = [det._on_top_many(f, np.array([j])) for j in js]
     for field, got in enumerate(block):
         np.testing.assert_array_equal(got, np.concatenate([x[field] for x in singles]))
-    top, incident, _, segment, _ = block
+    top, incident, _, segment, _, _ = block
     assert np.any(top & (incident == INCIDENTS.index('pack_off')) & (segment == 3))
 
 
@@ -505,6 +505,42 @@ def test_a_change_no_incident_explains_is_a_warning_not_an_alarm(model):
     raised = [e for e in run.events if e.event == 'raised']
     assert [(e.incident, e.segment) for e in raised] == [('pack_off', 2)]
     assert raised[0].t_s < 300 + 2 * DetectorConfig().confirm_samples * DT
+
+
+def test_a_swing_that_decays_after_a_large_shift_ends_is_no_new_alarm(model):
+    """A washout of ~160 σ ends over 30 s; θ̂_a and θ̂_a2 then swing up 30 σ.
+
+    At the end of the development wells' large incidents the observer's other
+    estimates swing by up to tens of per cent of the shift that ended and decay
+    over a minute or two; read against the anchor, such a swing was raised as a
+    further incident (a pack-off at the end of a plugged nozzle or a washout).
+    Decaying (time constant 25 s) it is not raised; the same swing standing
+    (200 s) is a further change, raised as a pack-off in segment 2. Without the
+    rule (``settle_s`` 0) the decaying swing is raised too.
+    """
+    est = _iid_estimates(9000, SEED + 61)
+    b = learn_baseline(est, 0.0, 200.0)
+    t = est.t_s
+    env = np.clip((530.0 - t) / 30.0, 0.0, 1.0) * (t >= 300.0)
+    after = np.clip(t - 530.0, 0.0, None)
+    washout = np.array(DEFAULT_DIRECTIONS['drillstring_washout'][:3])
+    swings = {'decaying': 0.03 * np.exp(-after / 25.0) * (t >= 530.0),
+              'standing': 0.03 * ((t >= 530.0) & (t < 730.0))}
+
+    def events(swing, config):
+        v = est.values.copy()
+        v[:, :3] += 0.08 * env[:, None] * washout
+        v[:, 2] += swing
+        v[:, 4] += swing
+        run = Detector(model, config, b).run(EstimateSeries(est.t_s, v, est.labels))
+        return [(e.event, e.incident, e.segment) for e in run.events if e.event != 'peak']
+
+    assert events(swings['decaying'], DetectorConfig()) == [
+        ('raised', 'drillstring_washout', None), ('cleared', 'drillstring_washout', None)]
+    assert events(swings['standing'], DetectorConfig()) == [
+        ('raised', 'drillstring_washout', None), ('raised', 'pack_off', 2),
+        ('cleared', 'pack_off', 2)]
+    assert ('raised', 'pack_off', 2) in events(swings['decaying'], DetectorConfig(settle_s=0.0))
 
 
 def test_the_swing_past_mu0_when_a_large_shift_ends_is_no_new_alarm(model):

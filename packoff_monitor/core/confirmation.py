@@ -39,6 +39,7 @@ stops once anchored: a later change is an on-top change, not a re-vote of the
 whole run.
 """
 
+from collections import deque
 from dataclasses import dataclass
 
 
@@ -94,6 +95,7 @@ class OnTop:
     plausible: bool
     segment: object       # its localization (pack-off)
     easing: bool          # the shift since the anchor only goes back towards μ0
+    size: float = 0.0     # norm of the further change, window-mean σ
 
 
 #: The verdict of a sample where nothing happens.
@@ -115,10 +117,12 @@ class Confirmation:
 
     __slots__ = ('confirm', 'clear', 'explained', 'run', 'onset_s', 'counts', 'seg_counts',
                  'active', 'quiet', 'restore_pending', 'anchored', 'top_run', 'top_onset_s',
-                 'top_counts', 'top_seg_counts')
+                 'top_counts', 'top_seg_counts', 'settle_s', 'eased_s', 'top_sizes')
 
-    def __init__(self, confirm_samples: int, clear_samples: int, explained: bool = False):
+    def __init__(self, confirm_samples: int, clear_samples: int, explained: bool = False,
+                 settle_s: float = 0.0):
         self.confirm = int(confirm_samples)
+        self.settle_s = float(settle_s)
         self.clear = int(clear_samples)
         self.explained = bool(explained)
         self.run = 0                  # consecutive samples above outside a hold
@@ -133,6 +137,8 @@ class Confirmation:
         self.top_onset_s = None
         self.top_counts = {}
         self.top_seg_counts = {}
+        self.eased_s = None           # last on-top sample where the standing shift eased
+        self.top_sizes = deque(maxlen=self.confirm + 1)   # OnTop.size over the on-top run
 
     @property
     def at_rest(self) -> bool:
@@ -266,6 +272,7 @@ class Confirmation:
             self.active = None
             self.run = 0
             self.top_run = 0
+            self.eased_s = None
             return Verdict('ok', act.incident, act.segment, act.onset_s, 'cleared')
         return Verdict('error', act.incident, act.segment, act.onset_s, anchor=move_anchor)
 
@@ -279,13 +286,17 @@ class Confirmation:
         Returns None (nothing), a verdict with ``anchor`` set (move the anchor;
         the step goes on with the clearing count) or the ``raised`` verdict.
         """
+        if top.easing:
+            self.eased_s = t_s
         if not top.above:
             self.top_run = 0
             return None
         if self.top_run == 0:
             self.top_onset_s = t_s
             self.top_counts, self.top_seg_counts = {}, {}
+            self.top_sizes.clear()
         self.top_run += 1
+        self.top_sizes.append(top.size)
         if top.plausible:
             self.top_counts[top.incident] = self.top_counts.get(top.incident, 0) + 1
             if top.incident == 'pack_off':
@@ -308,5 +319,14 @@ class Confirmation:
         self.quiet = 0
         if (inc, seg) == (act.incident, act.segment):      # the same call, growing
             return Verdict('error', act.incident, act.segment, act.onset_s, anchor='all')
+        if (self.eased_s is not None and t_s - self.eased_s < self.settle_s
+                and len(self.top_sizes) >= self.confirm
+                and self.top_sizes[-1] < self.top_sizes[0]):
+            # Within settle_s of the standing cause easing, a further change that has
+            # shrunk over its confirmation is the observer settling from the easing
+            # (its other estimates swing by up to tens of per cent of the shift that
+            # ended and decay over a minute or two); it is raised once it stops
+            # shrinking, or settle_s after the easing.
+            return None
         self.active = Alarm(inc, seg, self.top_onset_s)
         return Verdict('error', inc, seg, self.top_onset_s, 'raised', anchor='all')

@@ -215,7 +215,7 @@ class Detector:
         self.baseline = b = baseline
         cfg = self.config
         self._confirm = Confirmation(cfg.confirm_samples, cfg.clear_samples,
-                                     cfg.raise_explained)
+                                     cfg.raise_explained, cfg.settle_s)
         self._holds = self._hold_rule.new_state()
         self._topology = SegmentTopology.of(self.model.well.segments)
         self._mag_state = self._magnitude.new_state()
@@ -593,15 +593,18 @@ class Detector:
             hi = min(len(f.g_d), j + _TOP_BLOCK)
             c = self._top = _TopBlock(f, self._anchor, self.baseline, self._location, j, hi,
                                       self._on_top_many(f, np.arange(j, hi)))
-        above, incident, plausible, segment, easing = (x[j - c.lo] for x in c.fields)
+        above, incident, plausible, segment, easing, size = (x[j - c.lo] for x in c.fields)
         return OnTop(bool(above), INCIDENTS[incident] if incident >= 0 else 'none',
-                     bool(plausible), int(segment) if segment else None, bool(easing))
+                     bool(plausible), int(segment) if segment else None, bool(easing),
+                     float(size))
 
     def _on_top_many(self, f: Features, js) -> tuple:
         """Test samples ``js`` of ``f`` on top of the anchor: the shift since it, tested, isolated.
 
         Returns arrays over ``js``: (above, incident index, plausible,
-        segment (0: none), easing), the fields of :class:`OnTop`.
+        segment (0: none), easing, size), the fields of :class:`OnTop`; size
+        is the norm of the further change (Θ_D and Θ_I in use, in fault-free
+        standard deviations of a window mean; 0 where not above).
 
         Only while the sample is above threshold itself (the standing shift is
         still there; once it has eased below h the alarm is clearing). The
@@ -625,7 +628,8 @@ class Detector:
         plausible = np.zeros(k, dtype=bool)
         segment = np.zeros(k, dtype=np.intp)
         easing_out = np.zeros(k, dtype=bool)
-        out = (top, incident, plausible, segment, easing_out)
+        size = np.zeros(k)
+        out = (top, incident, plausible, segment, easing_out, size)
         rows = np.flatnonzero(f.above[js])
         if not len(rows):
             return out
@@ -659,6 +663,8 @@ class Detector:
         easing = ((norm(np.where(back_d, z_d, 0.0)) > max(sig_top, frac_d))
                   | (norm(np.where(back_i, z_i, 0.0)) > max(sig_top, frac_i)))
         new = ~easing & above(new_d, new_i)
+        size[rows] = np.sqrt(norm(new_d / sd_d) ** 2
+                             + np.where(use_i, norm(new_i / sd_i) ** 2, 0.0))
         # The standing cause easing (or settling) significantly: what else moves
         # meanwhile is its cross-talk; judged once the easing stops.
         settle = ~new
