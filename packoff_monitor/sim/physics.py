@@ -41,8 +41,8 @@ from typing import Mapping
 
 import numpy as np
 from packoff_monitor.errors import ScenarioError
-from packoff_monitor.sim.rheology import (friction_factor_times_flow_rheology, LaminarLaw,
-                                          parse_rheology)
+from packoff_monitor.sim.rheology import (friction_factor_times_flow_faces, LaminarLaw,
+                                          parse_rheology, RheologyFaces)
 from packoff_monitor.well import GRAVITY_M_S2, Well
 from scipy.linalg.lapack import dgbsv as _dgbsv
 from scipy.optimize import brentq
@@ -434,7 +434,7 @@ class WellModel:
         self.nozzle_length_m = 0.05
         self.flows = Flows()
         self._law = LaminarLaw(p.rheology) if p.rheology is not None else None
-        self._slot = np.concatenate([np.zeros(n, bool), np.ones(n, bool)])
+        self._faces = RheologyFaces(self._area, self._diam, self._rough, n)
         cw, cc = g.wall_compliance_m3_pa, g.casing_compliance_m3_pa
         self._cw = cw
         self._cc = cc
@@ -509,8 +509,7 @@ class WellModel:
             fq = friction_factor_times_flow(q, rf, self._area, self._diam, self._rough,
                                             p.viscosity_pa_s)
         else:
-            fq = friction_factor_times_flow_rheology(q, rf, self._area, self._diam,
-                                                     self._rough, self._law, self._slot)
+            fq = friction_factor_times_flow_faces(q, rf, self._faces, self._law)
         k_loc = self._k_loc.copy()
         k_loc[n:] += fc.k_pack
         c = rf * self._half_inv_a2 * (fq * self._l_over_d + k_loc * (aq + 1e-7))

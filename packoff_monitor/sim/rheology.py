@@ -173,35 +173,61 @@ class LaminarLaw:
         ``slot`` is a boolean array (True: slot of gap ``size_m``).
         """
         x = np.log(np.maximum(velocity_m_s, MIN_VELOCITY_M_S) / size_m)
-        lp = np.interp(x, self._log_f_pipe, self._log_delta)
-        ls = np.interp(x, self._log_f_slot, self._log_delta)
-        # beyond the table's upper end, extend the last power law
-        hi_p, hi_s = x > self._log_f_pipe[-1], x > self._log_f_slot[-1]
-        n = self.rheology.flow_index
-        lp = np.where(hi_p, self._log_delta[-1] + n * (x - self._log_f_pipe[-1]), lp)
-        ls = np.where(hi_s, self._log_delta[-1] + n * (x - self._log_f_slot[-1]), ls)
+        lp, ls = self.log_excess(x, False), self.log_excess(x, True)
         return self.rheology.yield_stress_pa + np.exp(np.where(slot, ls, lp))
 
+    def log_excess(self, x, slot: bool):
+        """log(tau_w - tau_y) at x = log(v / size) of pipes (or slots), by the table.
 
-def friction_factor_times_flow_rheology(flow_m3_s, density_kg_m3, area_m2, diameter_h_m,
-                                        roughness_m, law: LaminarLaw, slot):
+        Beyond the table's upper end the last power law is extended.
+        """
+        log_f = self._log_f_slot if slot else self._log_f_pipe
+        inside = np.interp(x, log_f, self._log_delta)
+        beyond = self._log_delta[-1] + self.rheology.flow_index * (x - log_f[-1])
+        return np.where(x > log_f[-1], beyond, inside)
+
+
+class RheologyFaces:
+    """What :func:`friction_factor_times_flow_faces` needs of the faces that never changes.
+
+    Faces ``:n_pipe`` are pipes, the rest slots (the simulator's drillstring
+    faces, then its annulus faces); computed once per well instead of at
+    every step (the same floats).
+    """
+
+    def __init__(self, area_m2, diameter_h_m, roughness_m, n_pipe: int):
+        self.area_m2 = np.asarray(area_m2, dtype=float)
+        self.diameter_h_m = np.asarray(diameter_h_m, dtype=float)
+        self.n_pipe = int(n_pipe)
+        slot = np.arange(len(self.area_m2)) >= self.n_pipe
+        self.size_m = np.where(slot, 0.5 * self.diameter_h_m, self.diameter_h_m)
+        self.re_constant = np.where(slot, 96.0, 64.0)
+        self.rough_term = (np.asarray(roughness_m, dtype=float) / self.diameter_h_m
+                           / 3.7) ** 1.11
+
+
+def friction_factor_times_flow_faces(flow_m3_s, density_kg_m3, faces: RheologyFaces,
+                                     law: LaminarLaw):
     """Darcy factor times |q| (m³/s) for a yield-stress mud, laminar to turbulent.
 
-    ``diameter_h_m`` is the hydraulic diameter (pipe: D; annulus: D_o - D_i
-    = 2 h). f_lam = 8 tau_w / (rho v^2) from the exact laminar law,
+    The faces' hydraulic diameter is D for a pipe, D_o - D_i = 2 h for an
+    annulus (a slot of gap h). f_lam = 8 tau_w / (rho v^2) from the exact laminar law,
     Re_g = C / f_lam (C = 64 pipe, 96 slot), turbulent Haaland at Re_g,
     smoothstep blend over 2000 < Re_g < 4000. As q -> 0 the laminar term
     tends to 8 tau_y A / (rho v): the gelled mud resists with its yield
     stress, regularised at :data:`MIN_VELOCITY_M_S`.
     """
+    area = faces.area_m2
     aq = np.abs(flow_m3_s)
-    v = np.maximum(aq / area_m2, MIN_VELOCITY_M_S)
-    size = np.where(slot, 0.5 * diameter_h_m, diameter_h_m)
-    tau = law.wall_stress_pa(v, size, slot)
+    v = np.maximum(aq / area, MIN_VELOCITY_M_S)
+    k = faces.n_pipe
+    x = np.log(v / faces.size_m)
+    lg = np.concatenate([law.log_excess(x[:k], False), law.log_excess(x[k:], True)])
+    tau = law.rheology.yield_stress_pa + np.exp(lg)
     f_lam = 8.0 * tau / (density_kg_m3 * v * v)
-    re = np.where(slot, 96.0, 64.0) / f_lam
+    re = faces.re_constant / f_lam
     rec = np.maximum(re, 1.0)
-    turb = (-1.8 * np.log10((roughness_m / diameter_h_m / 3.7) ** 1.11 + 6.9 / rec)) ** -2.0
+    turb = (-1.8 * np.log10(faces.rough_term + 6.9 / rec)) ** -2.0
     w = np.minimum(np.maximum((re - 2000.0) / 2000.0, 0.0), 1.0)
     w = w * w * (3.0 - 2.0 * w)
-    return ((1.0 - w) * f_lam + w * turb) * v * area_m2
+    return ((1.0 - w) * f_lam + w * turb) * v * area
