@@ -649,12 +649,13 @@ class Detector:
         def norm(x):
             return np.sqrt(np.einsum('ij,ij->i', x, x))
 
-        def above(x_d, x_i):
+        def above(x_d, x_i, size_d, size_i):
+            # size_d, size_i: the norms of x_d, x_i in window-mean σ.
             w_d, w_i = _scaled(x_d, f.noise_d, jj), _scaled(x_i, f.noise_i, jj)
             g_d = 0.5 * m * np.einsum('ij,ij->i', w_d @ s_d, w_d)
             g_i = 0.5 * m * np.einsum('ij,ij->i', w_i @ s_i, w_i)
-            return (((g_d > h_d) & (norm(x_d / sd_d) > frac_d))
-                    | (use_i & (g_i > h_i) & (norm(x_i / sd_i) > frac_i)))
+            return (((g_d > h_d) & (size_d > frac_d))
+                    | (use_i & (g_i > h_i) & (size_i > frac_i)))
 
         # Twice the significance of a quiet state: after a large change the
         # estimates leave the fault-free noise model (θ̂_b moves by 3-7 σ while a
@@ -662,13 +663,14 @@ class Detector:
         sig_top = 2.0 * cfg.significance_sigma
         easing = ((norm(np.where(back_d, z_d, 0.0)) > max(sig_top, frac_d))
                   | (norm(np.where(back_i, z_i, 0.0)) > max(sig_top, frac_i)))
-        new = ~easing & above(new_d, new_i)
-        size[rows] = np.sqrt(norm(new_d / sd_d) ** 2
-                             + np.where(use_i, norm(new_i / sd_i) ** 2, 0.0))
+        new_size_d, new_size_i = norm(new_d / sd_d), norm(new_i / sd_i)
+        new = ~easing & above(new_d, new_i, new_size_d, new_size_i)
+        size[rows] = np.sqrt(new_size_d ** 2 + np.where(use_i, new_size_i ** 2, 0.0))
         # The standing cause easing (or settling) significantly: what else moves
         # meanwhile is its cross-talk; judged once the easing stops.
         settle = ~new
-        eased = settle & (easing | back_d.any(axis=1) | back_i.any(axis=1)) & above(dd, di)
+        eased = (settle & (easing | back_d.any(axis=1) | back_i.any(axis=1))
+                 & above(dd, di, norm(z_d), norm(z_i)))
         top[rows[eased]] = True
         easing_out[rows[eased]] = True
         if new.any():

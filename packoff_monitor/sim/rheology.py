@@ -197,13 +197,12 @@ class RheologyFaces:
 
     def __init__(self, area_m2, diameter_h_m, roughness_m, n_pipe: int):
         self.area_m2 = np.asarray(area_m2, dtype=float)
-        self.diameter_h_m = np.asarray(diameter_h_m, dtype=float)
         self.n_pipe = int(n_pipe)
+        d = np.asarray(diameter_h_m, dtype=float)
         slot = np.arange(len(self.area_m2)) >= self.n_pipe
-        self.size_m = np.where(slot, 0.5 * self.diameter_h_m, self.diameter_h_m)
+        self.size_m = np.where(slot, 0.5 * d, d)
         self.re_constant = np.where(slot, 96.0, 64.0)
-        self.rough_term = (np.asarray(roughness_m, dtype=float) / self.diameter_h_m
-                           / 3.7) ** 1.11
+        self.rough_term = (np.asarray(roughness_m, dtype=float) / d / 3.7) ** 1.11
 
 
 def friction_factor_times_flow_faces(flow_m3_s, density_kg_m3, faces: RheologyFaces,
