@@ -1,12 +1,14 @@
 """Friction model (eq. 2), regressands (eq. 1e-1h) and calibration."""
 
+from dataclasses import replace
+
 import numpy as np
 from packoff_monitor.core.hydraulics import (Calibration, fit_calibration, FRICTION_TERMS,
                                              HydraulicsModel)
 from packoff_monitor.core.synthetic import (example_calibration, paper_well,
                                             synthetic_series)
 from packoff_monitor.errors import CalibrationError
-from packoff_monitor.rig import RigSeries
+from packoff_monitor.rig import channels, RigSeries
 import pytest
 
 SEED = 4242
@@ -113,3 +115,71 @@ def test_expected_theta_is_one_without_residuals():
     model = HydraulicsModel(well, example_calibration(well))
     np.testing.assert_allclose(model.expected_theta(800 * L_MIN), 1.0)
     assert isinstance(RigSeries(np.zeros(1), np.zeros((1, 11))).n_annulus, int)
+
+
+def _bundled_sweep():
+    from pathlib import Path
+    from packoff_monitor.bag.series import read_rig_series
+    from packoff_monitor.well import load_well
+    bags = Path(__file__).resolve().parents[1] / 'bags'
+    if not (bags / 'calibration_sweep' / 'metadata.yaml').exists():
+        pytest.skip('bags/calibration_sweep not present')
+    well = load_well(bags / 'paper_well.yaml')
+    return well, read_rig_series(bags / 'calibration_sweep', well.n_annulus)
+
+
+def test_storage_factors_follow_a_softer_annulus():
+    """The sweep's choke steps tell the annulus factor; the pump steps the drillstring's.
+
+    The bundled sweep (the paper well, rigid pipe) gives factors near 1. The same sweep with
+    the choke flow a softer annulus would give (q_c less 0.3 x the rate the annulus stores
+    at the well file's V/β, i.e. an annulus 1.3 times as compliant) must give an annulus
+    factor 0.3 higher and the drillstring's unchanged, and explain the flow better than the
+    well file's V/β.
+    """
+    well, series = _bundled_sweep()
+    cal = fit_calibration(series, well)
+    assert set(cal.storage_factors) == {'drillstring', 'annulus'}
+    assert 0.85 < cal.storage_factors['drillstring'] < 1.15
+    assert 0.85 < cal.storage_factors['annulus'] < 1.15
+    model = HydraulicsModel(well, replace(cal, storage_factors={}))
+    _, w_a = model.storage_weights_m3_pa()
+    cols = [f'annulus_pressure_{i + 1}_pa' for i in range(well.n_annulus)] + [
+        'choke_pressure_pa']
+    s_a = (np.column_stack([series.column(c) for c in cols]) @ w_a.T).sum(axis=1)
+    softer = series.matrix.copy()
+    j = [c.key for c in channels(well.n_annulus)].index('choke_flow_m3_s')
+    softer[:, j] -= 0.3 * np.gradient(s_a, series.t_s)
+    soft = fit_calibration(RigSeries(series.t_s, softer, series.start_ns), well)
+    assert soft.storage_factors['annulus'] - cal.storage_factors['annulus'] == \
+        pytest.approx(0.3, abs=0.03)
+    assert soft.storage_factors['drillstring'] == \
+        pytest.approx(cal.storage_factors['drillstring'], abs=0.03)
+    before, after = soft.storage_rms_m3_s
+    assert after < 0.8 * before
+    # The model uses them: the annulus compliance is the factor times V_a/β.
+    fitted = HydraulicsModel(well, soft)
+    assert fitted.annulus_compliance_m3_pa == pytest.approx(
+        soft.storage_factors['annulus'] * well.annulus_volume_m3 / well.bulk_modulus_pa)
+
+
+def test_storage_factors_roundtrip_and_bad_values(tmp_path):
+    """Written and read back; a factor outside [0.5, 2] is refused naming the key."""
+    well, series = _bundled_sweep()
+    cal = fit_calibration(series, well).for_well(well)
+    path = tmp_path / 'cal.yaml'
+    cal.save(path)
+    back = Calibration.load(path, well)
+    assert back.storage_factors == cal.storage_factors
+    assert back.storage_rms_m3_s == pytest.approx(cal.storage_rms_m3_s)
+    text = path.read_text()
+    path.write_text(text.replace(f"annulus: {cal.storage_factors['annulus']!r}",
+                                 'annulus: 7.0'))
+    with pytest.raises(CalibrationError, match=r'cal.yaml.*storage_factors\.annulus'):
+        Calibration.load(path)
+    # A calibration from before the factors: the well file's V/β.
+    old = Calibration.from_dict({k: v for k, v in cal.to_dict().items()
+                                 if k != 'storage_factors'})
+    assert old.storage_factors == {}
+    assert HydraulicsModel(well, old).annulus_compliance_m3_pa == pytest.approx(
+        well.annulus_volume_m3 / well.bulk_modulus_pa)

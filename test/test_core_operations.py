@@ -33,9 +33,16 @@ def test_the_spread_is_the_leave_one_out_error_and_grows_beyond_the_sweep(model)
     a = model.terms.index('a')
     spread = np.array([model.calibration_spread(q)[a] for q in LEVELS])
     # Interpolating 1000 from 800 and 1200 misses by 0.03; 1200 from 1000 and 1400 by 0.03;
-    # the end levels held from their neighbours miss by 0 (both ends are flat).
-    np.testing.assert_allclose(spread, [0.0, 0.0, 0.03, 0.03, 0.0], atol=1e-9)
+    # the end levels from the least-squares line of the next three: 600 from 800-1200
+    # (1.0, 1.0, 1.06: 0.96 at 600) by 0.04, 1400 from 800-1200 (1.08 at 1400) by 0.02.
+    np.testing.assert_allclose(spread, [0.04, 0.0, 0.03, 0.03, 0.02], atol=1e-9)
     assert model.calibration_spread(1100 * L_MIN)[a] == pytest.approx(0.03)
+    # Beyond the sweep θ continues along the end levels' line (1000-1400: 1.0, 1.06, 1.06,
+    # slope 0.06/400 L/min, 1.085 at 1500), where holding the end level's residual in Pa
+    # would have let it drift back towards 1; below, 600-1000 are flat.
+    assert model.expected_theta(1500 * L_MIN)[a] == pytest.approx(1.085)
+    assert model.expected_theta(500 * L_MIN)[a] == pytest.approx(1.0)
+    assert model.calibration_spread(1500 * L_MIN)[a] == pytest.approx(0.02 * 1.5)
     assert not model.outside_flow_range(LEVELS).any()
     assert model.outside_flow_range([500 * L_MIN, 1500 * L_MIN]).all()
 
@@ -121,11 +128,13 @@ def test_local_flows_keep_a_choke_move_out_of_the_friction_estimates():
 
     Development well r1201 of the random suite (3659 m, Herschel-Bulkley mud,
     1860 L/min, casing compliance): after the choke closes the well takes
-    minutes to pressurise, and read at q_p the friction estimates swing by
-    several σ. From 20 s to 150 s after the move the local flows at least
-    halve the mean deviation of θ̂_d, θ̂_b and θ̂_a. (On the stiffer paper well
-    the transient is over in seconds and the local flows' 10 s low-pass
-    gains nothing there.) About 30 s: the well's sweep is simulated.
+    minutes to pressurise, and read at q_p the friction estimates swing. The
+    series is noise-free, so that what is measured is the transient alone:
+    from 20 s to 150 s after the move the local flows at least halve the mean
+    deviation of θ̂_d, θ̂_b and θ̂_a from their level before it, and their 5 s
+    low-pass (the default) takes at least 40 % more off θ̂_d's and θ̂_b's than
+    the 10 s one it replaced (docs/method.md §2). About 30 s: the well's sweep
+    is simulated.
     """
     from packoff_monitor import sim
     from packoff_monitor.core.observer import AdaptiveObserver, ObserverConfig
@@ -133,16 +142,19 @@ def test_local_flows_keep_a_choke_move_out_of_the_friction_estimates():
     rw = draw_well(_rng(1201, 0), 'r1201', 1201)
     model = calibrate(rw)
     raw = {'duration_s': 600.0, 'sample_rate_hz': 10.0, 'seed': 3,
-           'noise': {'relative_std': rw.noise}, 'numerics': {'max_cell_m': max_cell_m(rw)},
+           'noise': {'relative_std': 0.0}, 'numerics': {'max_cell_m': max_cell_m(rw)},
            'pump_flow_l_min': rw.nominal_flow_l_min, 'backpressure_pump_flow_l_min': 0.0,
            'choke': {'opening_pct': {'steps': [[0, 50], [300, 40]], 'ramp_s': 4.0}}}
     series = sim.simulate(sim.scenario_from_dict(raw, source='choke move',
                                                  well=rw.well)).series
     dev = {}
-    for local in (True, False):
-        est = AdaptiveObserver(model, ObserverConfig(local_flow=local)).run(series)
+    for key, config in (('paper', ObserverConfig(local_flow=False)),
+                        ('local', ObserverConfig()),
+                        ('local 10 s', ObserverConfig(local_flow_time_constant_s=10.0))):
+        est = AdaptiveObserver(model, config).run(series)
         theta, t = est.values[:, :3], est.t_s
         before = theta[(t > 200.0) & (t < 295.0)].mean(axis=0)
-        dev[local] = np.abs(theta[(t > 320.0) & (t < 450.0)] - before).mean(axis=0)
-    assert np.all(dev[True] < 0.7 * dev[False]), dev
-    assert dev[True][2] < 0.5 * dev[False][2], dev
+        dev[key] = np.abs(theta[(t > 320.0) & (t < 450.0)] - before).mean(axis=0)
+    assert ObserverConfig().local_flow_time_constant_s == 5.0
+    assert np.all(dev['local'] < 0.5 * dev['paper']), dev
+    assert np.all(dev['local'][:2] < 0.6 * dev['local 10 s'][:2]), dev

@@ -18,6 +18,7 @@ from packoff_monitor.rig import FLOAT64
 from packoff_monitor.sim import load_truth
 from packoff_testbed.tools import run_tool
 import pytest
+import yaml
 
 pytestmark = pytest.mark.subprocess     # runs the calibrate and review commands
 REPO = Path(__file__).resolve().parents[1]
@@ -33,6 +34,10 @@ def calibration(tmp_path_factory):
     proc = run_tool('calibrate', BAGS / 'calibration_sweep', '--well', WELL, '--out', out)
     assert proc.returncode == 0, proc.stderr
     assert 'R2' in proc.stdout and 'annulus segment 4' in proc.stdout
+    # The storage factors the sweep gave, said and written (docs/interface.md).
+    line = next(x for x in proc.stdout.splitlines() if x.startswith('storage: '))
+    written = yaml.safe_load(out.read_text())['storage_factors']
+    assert f"annulus {written['annulus']:.3f} x V/beta" in line, line
     assert out.with_suffix('.png').stat().st_size > 20_000
     return out
 

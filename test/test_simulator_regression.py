@@ -1,4 +1,4 @@
-"""The simulator's defaults leave existing scenarios bit-for-bit unchanged.
+"""The simulator's defaults leave existing scenarios unchanged (to floating-point rounding).
 
 ``test/data/sim_reference.npz`` holds the noise-free series (every 5th
 sample) of three short runs simulated with the code before the rheology,
@@ -6,9 +6,11 @@ pipe-wall, surface-volume and MPD-controller keys were added: the paper
 pack-off scenario and the calibration sweep with their times moved into the
 first 3 min, and a 4 min run with a choke pressure controller, a
 back-pressure pump and all five incidents. New physics must be opt-in: with
-none of its keys set, every value must be identical. The bundled
-calibration sweep is also simulated in full and compared with the committed
-bag (noise included).
+none of its keys set, every value must be the same to 1e-9 relative (the
+reference was written on a machine with AVX-512; on one without, numpy's
+vector paths round differently, about 1e-11 relative; a change of the physics
+moves values by orders of magnitude more). The bundled calibration sweep is
+also simulated in full and compared with the committed bag (noise included).
 """
 
 import copy
@@ -23,6 +25,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / 'bags'
 REFERENCE = REPO / 'test' / 'data' / 'sim_reference.npz'
+#: Same to floating-point rounding: numpy's SIMD paths differ between CPUs by ~1e-11.
+RTOL = 1e-9
 
 MIXED = {
     'well': 'paper_well.yaml', 'duration_s': 240.0, 'seed': 3,
@@ -55,7 +59,7 @@ def test_defaults_reproduce_the_reference_series_exactly(name):
     raw = copy.deepcopy(MIXED) if name == 'mixed' else _short(name)
     result = simulate(scenario_from_dict(raw, source=name, base_dir=BAGS))
     expected = np.load(REFERENCE)[f'{name}_clean']
-    np.testing.assert_array_equal(result.clean.matrix[::5], expected)
+    np.testing.assert_allclose(result.clean.matrix[::5], expected, rtol=RTOL, atol=0.0)
 
 
 @pytest.mark.slow   # fast lane: test_defaults_reproduce_the_reference_series_exactly
@@ -65,4 +69,4 @@ def test_bundled_calibration_sweep_simulates_to_the_committed_bag():
     result = simulate(load_scenario(BAGS / 'calibration_sweep.scenario.yaml'))
     bag = read_rig_series(BAGS / 'calibration_sweep', 4, sample_rate_hz=10.0)
     assert len(bag) == len(result.series)
-    np.testing.assert_array_equal(bag.matrix, result.series.matrix)
+    np.testing.assert_allclose(bag.matrix, result.series.matrix, rtol=RTOL, atol=0.0)

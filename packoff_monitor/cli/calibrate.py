@@ -57,6 +57,20 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def storage_line(cal) -> str:
+    """One line on the storage factors the sweep gave (docs/method.md §2)."""
+    rms = cal.storage_rms_m3_s
+    if not rms:
+        return 'storage: V/beta of the well file (no choke flow in the sweep to fit them on)'
+    if not cal.storage_factors:
+        return ('storage: V/beta of the well file (the sweep does not determine the factors; '
+                f'unexplained flow {l_min(rms[0]):.2f} L/min rms)')
+    f = cal.storage_factors
+    return (f'storage: drillstring {f["drillstring"]:.3f} x V/beta, annulus '
+            f'{f["annulus"]:.3f} x V/beta (unexplained flow {l_min(rms[0]):.2f} -> '
+            f'{l_min(rms[1]):.2f} L/min rms)')
+
+
 def main(argv=None) -> int:
     """Run ``calibrate``; return the exit code."""
     args = build_parser().parse_args(argv)
@@ -90,6 +104,7 @@ def main(argv=None) -> int:
               f'{cal.r_squared.get(t, float("nan")):>9.4f}'
               f'{bar(cal.residual_rms_pa.get(t, float("nan"))):>13.4f}')
     print(f'choke characteristic: {len(cal.choke.opening_pct)} opening(s)')
+    print(storage_line(cal))
     print(f'wrote {out} (for well {well.name}, geometry {cal.well_fingerprint})')
     if not args.no_plot:
         png = out.with_suffix('.png')

@@ -34,12 +34,19 @@ import numpy as np
 from packoff_monitor.errors import CalibrationError
 from packoff_monitor.rig import RigSample, RigSeries, SCALAR_CHANNELS
 from packoff_monitor.well import GRAVITY_M_S2, load_yaml, Well, yaml_float
+from scipy import signal
 import yaml
 
 _COL = {c.key: j for j, c in enumerate(SCALAR_CHANNELS)}
 #: Pressure at which the well file's density holds, Pa.
 ATMOSPHERIC_PA = 101325.0
 _N_SCALAR = len(SCALAR_CHANNELS)
+#: The parts of the path whose V/β the calibration scales (:func:`fit_storage_factors`).
+STORAGE_PARTS = ('drillstring', 'annulus')
+#: Storage factors outside this range are not taken from a sweep (nor read from a file).
+STORAGE_FACTOR_RANGE = (0.5, 2.0)
+#: Smoothing of the storage fit's series (that of the observer's Δq̂), s.
+STORAGE_FIT_SMOOTHING_S = 10.0
 
 
 def FRICTION_TERMS(n_annulus: int) -> tuple:  # noqa: N802 - name fixed by the shared API
@@ -124,6 +131,13 @@ class Calibration:
         calibrations written before it was recorded).
     well_geometry : dict
         :meth:`Well.geometry` of that well, to say what differs.
+    storage_factors : dict of str to float
+        ``drillstring`` and ``annulus``: the factors on the well file's V/β
+        that the sweep's transients show (:func:`fit_storage_factors`); empty
+        in calibrations written before they were fitted (taken as 1).
+    storage_rms_m3_s : tuple of float, shape (2,) or ()
+        RMS over the sweep of the flow the mass balance leaves unexplained
+        with the well file's V/β and with the fitted factors, m³/s.
     """
 
     k1_pa: dict
@@ -138,6 +152,8 @@ class Calibration:
     compressible_hydrostatics: bool = True
     well_fingerprint: str = ''
     well_geometry: dict = field(default_factory=dict)
+    storage_factors: dict = field(default_factory=dict)
+    storage_rms_m3_s: tuple = ()
 
     @property
     def terms(self) -> tuple:
@@ -199,10 +215,14 @@ class Calibration:
             stamp = {'well_fingerprint': self.well_fingerprint,
                      'well_geometry': {k: (list(v) if isinstance(v, (list, tuple)) else v)
                                        for k, v in self.well_geometry.items()}}
+        storage = {}
+        if self.storage_factors:
+            storage = {'storage_factors': {k: float(v) for k, v in self.storage_factors.items()}}
         return {
             'well_name': self.well_name,
             **stamp,
             'compressible_hydrostatics': bool(self.compressible_hydrostatics),
+            **storage,
             'k1_pa': {k: float(v) for k, v in self.k1_pa.items()},
             'k2_pa_s2_m6': {k: float(v) for k, v in self.k2_pa_s2_m6.items()},
             'choke': {'opening_pct': [float(v) for v in self.choke.opening_pct],
@@ -213,6 +233,7 @@ class Calibration:
                 'flow_levels_m3_s': [float(v) for v in self.flow_levels_m3_s],
                 'residual_pa': {k: [float(x) for x in v] for k, v in self.residual_pa.items()},
                 'flow_difference_m3_s': [float(v) for v in self.flow_difference_m3_s],
+                'storage_rms_m3_s': [float(v) for v in self.storage_rms_m3_s],
             },
         }
 
@@ -274,6 +295,7 @@ class Calibration:
             resid = {k: tuple(float(yaml_float(x)) for x in v)
                      for k, v in (fit.get('residual_pa') or {}).items()}
             dq = tuple(float(yaml_float(v)) for v in fit.get('flow_difference_m3_s') or [])
+            storage_rms = tuple(float(yaml_float(v)) for v in fit.get('storage_rms_m3_s') or [])
         except (TypeError, ValueError, AttributeError):
             raise CalibrationError(f'{source}: key fit holds a value that is not a '
                                    'number') from None
@@ -284,6 +306,18 @@ class Calibration:
         if dq and (len(dq) != len(levels) or not all(math.isfinite(v) for v in dq)):
             raise CalibrationError(f'{source}: key fit.flow_difference_m3_s must have one '
                                    'finite value per fit.flow_levels_m3_s')
+        factors = raw.get('storage_factors') or {}
+        if not isinstance(factors, Mapping) or set(factors) - set(STORAGE_PARTS):
+            raise CalibrationError(f'{source}: key storage_factors must be a mapping with keys '
+                                   f'{" and ".join(STORAGE_PARTS)}')
+        for part, v in factors.items():
+            v = yaml_float(v)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) \
+                    or not STORAGE_FACTOR_RANGE[0] <= v <= STORAGE_FACTOR_RANGE[1]:
+                raise CalibrationError(
+                    f'{source}: key storage_factors.{part} must be a number in '
+                    f'[{STORAGE_FACTOR_RANGE[0]:g}, {STORAGE_FACTOR_RANGE[1]:g}], got {v!r}')
+        factors = {str(k): float(yaml_float(v)) for k, v in factors.items()}
         name = raw.get('well_name', '')
         fingerprint = raw.get('well_fingerprint', '')
         geometry = raw.get('well_geometry', {})
@@ -298,7 +332,8 @@ class Calibration:
                    residual_rms_pa=rms, flow_levels_m3_s=levels, residual_pa=resid,
                    flow_difference_m3_s=dq, well_name=name,
                    compressible_hydrostatics=bool(raw.get('compressible_hydrostatics', True)),
-                   well_fingerprint=fingerprint, well_geometry=geometry)
+                   well_fingerprint=fingerprint, well_geometry=geometry,
+                   storage_factors=factors, storage_rms_m3_s=storage_rms)
 
     @classmethod
     def load(cls, path, well: Well | None = None, warn=None) -> 'Calibration':
@@ -377,8 +412,11 @@ class HydraulicsModel:
                                 for t in self.terms]).reshape(len(self.terms), len(levels))
         dq = np.asarray(calibration.flow_difference_m3_s, dtype=float)
         self._dq = dq if len(dq) == len(levels) else np.zeros(len(levels))
-        at_levels = np.column_stack([[self.expected_theta(q) for q in levels]
-                                     if len(levels) else np.zeros((0, len(self.terms))),
+        with np.errstate(divide='ignore', invalid='ignore'):
+            f_l = self.friction_pa(levels).reshape(len(levels), len(self.terms))
+            #: θ the observer converges to at each sweep level, shape (L, n_terms).
+            self._theta_levels = 1.0 + np.where(np.abs(f_l) > 0, self._resid.T / f_l, 0.0)
+        at_levels = np.column_stack([self._theta_levels,
                                      self._dq]).reshape(len(levels), len(self.terms) + 1)
         self._spread = _leave_one_out(levels, at_levels)
 
@@ -417,13 +455,15 @@ class HydraulicsModel:
 
     @property
     def drillstring_compliance_m3_pa(self) -> float:
-        """V_d / β_d, m³/Pa."""
-        return self.well.drillstring_volume_m3 / self.well.bulk_modulus_pa
+        """k_d V_d / β_d, m³/Pa (k_d: the calibration's storage factor, 1 without one)."""
+        return (self.calibration.storage_factors.get('drillstring', 1.0)
+                * self.well.drillstring_volume_m3 / self.well.bulk_modulus_pa)
 
     @property
     def annulus_compliance_m3_pa(self) -> float:
-        """V_a / β_a, m³/Pa."""
-        return self.well.annulus_volume_m3 / self.well.bulk_modulus_pa
+        """k_a V_a / β_a, m³/Pa (k_a: the calibration's storage factor, 1 without one)."""
+        return (self.calibration.storage_factors.get('annulus', 1.0)
+                * self.well.annulus_volume_m3 / self.well.bulk_modulus_pa)
 
     def storage_weights_m3_pa(self) -> tuple:
         """Return the weights of the stored volume Σ (V/β) p̄ of each part of the path, m³/Pa.
@@ -500,7 +540,9 @@ class HydraulicsModel:
         -------
         ndarray, shape (n_terms,)
             1 + r_j(q) / f_j(q) [-], r_j the calibration residual interpolated
-            linearly between the sweep's flow levels (held outside them).
+            linearly between the sweep's flow levels; beyond its end levels (with
+            three levels or more) the least-squares line through the three end
+            levels' θ, continued (:func:`_continued`).
 
         Notes
         -----
@@ -510,10 +552,15 @@ class HydraulicsModel:
         current and the baseline flow to move μ0 of the friction parameters
         with a known flow change instead of re-learning it.
         """
-        f = self.friction_pa(flow_m3_s)
         if len(self._levels) == 0:
             return np.ones(len(self.terms))
-        r = np.array([np.interp(flow_m3_s, self._levels, row) for row in self._resid])
+        lv = self._levels
+        if len(lv) >= 3 and not lv[0] <= flow_m3_s <= lv[-1]:
+            # Beyond the sweep: θ continued along the end levels' line (departure;
+            # holding the end level's residual made θ drift back to 1).
+            return _continued(float(flow_m3_s), lv, self._theta_levels)
+        f = self.friction_pa(flow_m3_s)
+        r = np.array([np.interp(flow_m3_s, lv, row) for row in self._resid])
         with np.errstate(divide='ignore', invalid='ignore'):
             out = 1.0 + np.where(np.abs(f) > 0, r / f, 0.0)
         return out
@@ -522,11 +569,15 @@ class HydraulicsModel:
         """Δq̂ the observer shows at steady flow q without any incident, m³/s.
 
         The sweep's fault-free flow difference (:attr:`Calibration.flow_difference_m3_s`)
-        interpolated linearly between its levels, held outside them; 0 without one.
+        interpolated linearly between its levels and continued along the line of the
+        three end levels beyond them (held with fewer than three levels); 0 without one.
         """
-        if len(self._levels) == 0:
+        lv = self._levels
+        if len(lv) == 0:
             return 0.0
-        return float(np.interp(flow_m3_s, self._levels, self._dq))
+        if len(lv) >= 3 and not lv[0] <= flow_m3_s <= lv[-1]:
+            return float(_continued(float(flow_m3_s), lv, self._dq))
+        return float(np.interp(flow_m3_s, lv, self._dq))
 
     @property
     def flow_range_m3_s(self) -> tuple:
@@ -561,10 +612,11 @@ class HydraulicsModel:
         ndarray, shape (n_terms + 1,)
             Per θ term [-], then Δq̂ (m³/s): the leave-one-level-out error of
             :meth:`expected_theta` / :meth:`expected_delta_q` (each sweep level
-            predicted from its neighbours: interpolated inside, held at the
-            ends), interpolated between the levels; beyond the sweep it grows
-            by the end level's error per level spacing further out (what
-            holding the end level would miss). Zeros without a sweep.
+            predicted from its neighbours: interpolated inside, the next
+            levels' line continued at the ends), interpolated between the
+            levels; beyond the sweep it grows by the end level's error per level
+            spacing further out (what continuing the end line would miss). Zeros
+            without a sweep.
         """
         lv = self._levels
         n = len(self.terms) + 1
@@ -752,7 +804,7 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
         sel = ok & (u == uu)
         openings.append(float(np.mean(u_raw[sel])))
         values.append(float(np.mean(gc[sel])))
-    return Calibration(
+    cal = Calibration(
         k1_pa={t: float(coef[1, j]) for j, t in enumerate(model_terms)},
         k2_pa_s2_m6={t: float(coef[0, j]) for j, t in enumerate(model_terms)},
         choke=ChokeCharacteristic(tuple(openings), tuple(values)),
@@ -762,6 +814,83 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
         residual_pa={t: tuple(float(v) for v in resid[:, j]) for j, t in enumerate(model_terms)},
         flow_difference_m3_s=tuple(float(v) for v in dq), well_name=well.name,
         compressible_hydrostatics=compressible)
+    factors, rms = fit_storage_factors(series, HydraulicsModel(well, cal))
+    return replace(cal, storage_factors=factors, storage_rms_m3_s=rms)
+
+
+def fit_storage_factors(series: RigSeries, model: 'HydraulicsModel') -> tuple:
+    """Fit the factors k_d, k_a on the well file's V_d/β and V_a/β to a sweep's transients.
+
+    Departure (not in the paper): the observer's mass balance (Δq̂ and the
+    local flows of docs/method.md §2) stores (V/β) dp̄/dt in each part of the
+    path, with V and β from the well file. A rig's path is softer: the pipe
+    wall and the casing swell with pressure, and the standpipe and the choke
+    manifold hold mud the well file does not know. On the development wells
+    the sweep's choke steps left 3-14 L/min rms of unexplained flow with the
+    well file's V/β, and the factors fitted over the whole sweep (1.0-1.2
+    each) cut it to 1-10 L/min. A drillstring and an annulus factor are
+    separable because the sweep's pump steps move mostly the standpipe
+    pressure and its choke steps every pressure alike.
+
+    Fitted by least squares on the sweep's samples (after the first 60 s):
+    LP(q_c - q_bpp - q_p - Δq_cal(q_p)) + k_d d/dt LP(S_d) + k_a d/dt LP(S_a)
+    + b = 0, S the stored volumes of :meth:`HydraulicsModel.storage_weights_m3_pa`
+    at unit factors, Δq_cal the sweep's fault-free flow difference at the
+    level, LP the observer's 10 s low-pass, b a constant.
+
+    Returns
+    -------
+    (factors, rms)
+        ``{'drillstring': k_d, 'annulus': k_a}`` and the RMS of the
+        unexplained flow with unit factors and with these (m³/s); ``({}, ())``
+        without a choke flow meter, and ``({}, (rms, rms))`` if either factor
+        falls outside :data:`STORAGE_FACTOR_RANGE` (the sweep does not
+        determine them: the well file's V/β are kept).
+    """
+    m = np.asarray(series.matrix, dtype=float)
+    t = np.asarray(series.t_s, dtype=float)
+    n_a = model.n_annulus
+    pc = _COL['choke_pressure_pa']
+    cols = ([_COL['pump_flow_m3_s'], _COL['choke_flow_m3_s'], _COL['pump_pressure_pa'],
+             _COL['drillstring_pressure_pa']] + [_N_SCALAR + i for i in range(n_a)] + [pc])
+    x = m[:, cols]
+    ok = np.isfinite(x).all(axis=1)
+    if len(t) < 2 or ok.sum() < 2:
+        return {}, ()
+    # Gaps (a dropped sample, a sensor out) are bridged linearly.
+    x = np.column_stack([np.interp(t, t[ok], x[ok, j]) for j in range(x.shape[1])])
+    q_bpp = np.nan_to_num(m[:, _COL['backpressure_pump_flow_m3_s']])
+    q_p, q_c = x[:, 0], x[:, 1]
+    cal = model.calibration
+    unit = HydraulicsModel(model.well, replace(cal, storage_factors={}))
+    w_d, w_a = unit.storage_weights_m3_pa()
+    s_d = x[:, 2:4] @ w_d
+    s_a = (x[:, 4:] @ w_a.T).sum(axis=1)
+    levels = np.asarray(cal.flow_levels_m3_s, dtype=float)
+    dq_cal = (np.interp(q_p, levels, np.asarray(cal.flow_difference_m3_s, dtype=float))
+              if len(cal.flow_difference_m3_s) == len(levels) and len(levels) else 0.0)
+    dt = float(np.median(np.diff(t)))
+    a = min(1.0, dt / STORAGE_FIT_SMOOTHING_S)
+
+    def low_pass(v):
+        # the observer's first-order recursion, started at the first value
+        return signal.lfilter([a], [1.0, a - 1.0], v, zi=[(1.0 - a) * v[0]])[0]
+
+    y = low_pass(q_c - q_bpp - q_p - dq_cal)[1:]
+    rates = np.column_stack([np.diff(low_pass(s)) / dt for s in (s_d, s_a)])
+    use = t[1:] >= t[0] + 60.0
+    if use.sum() < 10:
+        return {}, ()
+    y, rates = y[use], rates[use]
+    base = y + rates.sum(axis=1)
+    before = float(np.std(base))
+    design = np.column_stack([rates, np.ones(len(y))])
+    coef, *_ = np.linalg.lstsq(design, -y, rcond=None)
+    lo, hi = STORAGE_FACTOR_RANGE
+    if not all(math.isfinite(c) and lo <= c <= hi for c in coef[:2]):
+        return {}, (before, before)
+    after = float(np.std(y + design @ coef))
+    return dict(zip(STORAGE_PARTS, (float(coef[0]), float(coef[1])))), (before, after)
 
 
 def _flow_difference(block) -> float:
@@ -774,18 +903,42 @@ def _flow_difference(block) -> float:
     return float(np.nanmean(d))
 
 
+def _continued(q: float, levels, values) -> np.ndarray:
+    """Continue ``values`` (shape (L,) or (L, k)) beyond the levels along the end slope.
+
+    The least-squares line through the three levels nearest q's end (the two
+    there are, with only two), evaluated at q: two levels' slope would carry
+    one noisy level's error far beyond the sweep.
+    """
+    values = np.asarray(values, dtype=float)
+    levels = np.asarray(levels, dtype=float)
+    k = min(3, len(levels))
+    sel = slice(0, k) if q < levels[0] else slice(len(levels) - k, len(levels))
+    x, y = levels[sel], values[sel]
+    xm = x.mean()
+    dx = x - xm
+    slope = np.tensordot(dx, y - y.mean(axis=0), axes=(0, 0)) / float(dx @ dx)
+    return y.mean(axis=0) + slope * (q - xm)
+
+
 def _leave_one_out(levels, values) -> np.ndarray:
     """Error of predicting each level's values from its neighbours, shape of ``values``.
 
-    Inside: linear interpolation between the two neighbours; at the ends:
-    the neighbour's value held (what ``np.interp`` does beyond the sweep).
+    Inside: linear interpolation between the two neighbours; at the ends: the
+    line of the next (up to three) levels continued (what
+    :meth:`HydraulicsModel.expected_theta` does beyond the sweep), or the
+    neighbour's value held with two levels.
     """
     n = len(levels)
     err = np.zeros_like(values)
     if n < 2:
         return err
-    err[0] = np.abs(values[0] - values[1])
-    err[-1] = np.abs(values[-1] - values[-2])
+    if n >= 3:
+        err[0] = np.abs(values[0] - _continued(levels[0], levels[1:], values[1:]))
+        err[-1] = np.abs(values[-1] - _continued(levels[-1], levels[:-1], values[:-1]))
+    else:
+        err[0] = np.abs(values[0] - values[1])
+        err[-1] = np.abs(values[-1] - values[-2])
     for k in range(1, n - 1):
         w = (levels[k] - levels[k - 1]) / (levels[k + 1] - levels[k - 1])
         err[k] = np.abs(values[k] - (values[k - 1] + w * (values[k + 1] - values[k - 1])))

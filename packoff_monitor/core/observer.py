@@ -77,11 +77,17 @@ class ObserverConfig:
     local_flow : bool
         Evaluate each friction term at the flow through its own part of the
         path: the pump flow less what the mud stores between the pump and
-        there (from the pressures, low-passed with ``flow_time_constant_s``),
+        there (from the pressures, low-passed with ``local_flow_time_constant_s``),
         instead of q_b := q_p everywhere (the paper). Equal to q_p at steady
         flow; during a choke or pump move the upper annulus carries less (or
         more) than the pump delivers for tens of seconds, which q_p read as a
         change of friction.
+    local_flow_time_constant_s : float
+        Low-pass of the stored volumes whose rate the local flows take, s:
+        that of the θ̂ it corrects (``theta_time_constant_s``), so that the
+        correction keeps pace with the estimate; a longer one lags a choke
+        move's storage and leaves it in θ̂, a shorter one adds the pressures'
+        derivative noise (docs/method.md §2).
     """
 
     sample_rate_hz: float = 10.0
@@ -95,7 +101,7 @@ class ObserverConfig:
     momentum_gain_1_s: float = 0.0
     storage: str = 'well'
     local_flow: bool = True
-    local_flow_time_constant_s: float = 10.0
+    local_flow_time_constant_s: float = 5.0
 
 
 @dataclass(frozen=True)
