@@ -826,9 +826,9 @@ def fit_storage_factors(series: RigSeries, model: 'HydraulicsModel') -> tuple:
     path, with V and β from the well file. A rig's path is softer: the pipe
     wall and the casing swell with pressure, and the standpipe and the choke
     manifold hold mud the well file does not know. On the development wells
-    the sweep's choke steps left 3-14 L/min rms of unexplained flow with the
-    well file's V/β, and the factors fitted over the whole sweep (1.0-1.2
-    each) cut it to 1-10 L/min. A drillstring and an annulus factor are
+    the well file's V/β left 1.5-12 L/min rms of unexplained flow over the
+    sweep (2.5-16 over its choke steps), and the factors (1.0-1.2 each) cut
+    it to 0.7-10 L/min. A drillstring and an annulus factor are
     separable because the sweep's pump steps move mostly the standpipe
     pressure and its choke steps every pressure alike.
 
