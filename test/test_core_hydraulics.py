@@ -183,3 +183,20 @@ def test_storage_factors_roundtrip_and_bad_values(tmp_path):
     assert old.storage_factors == {}
     assert HydraulicsModel(well, old).annulus_compliance_m3_pa == pytest.approx(
         well.annulus_volume_m3 / well.bulk_modulus_pa)
+
+
+def test_storage_factors_need_a_choke_flow_and_bridge_gaps():
+    """Without a choke flow meter nothing is fitted; a dropped sample changes little."""
+    from packoff_monitor.core.hydraulics import fit_storage_factors
+    well, series = _bundled_sweep()
+    model = HydraulicsModel(well, fit_calibration(series, well))
+    j = [c.key for c in channels(well.n_annulus)].index('choke_flow_m3_s')
+    blind = series.matrix.copy()
+    blind[:, j] = np.nan
+    assert fit_storage_factors(RigSeries(series.t_s, blind, series.start_ns), model) == ({}, ())
+    gappy = series.matrix.copy()
+    gappy[5000:5010, j] = np.nan                    # 1 s of choke flow lost mid-sweep
+    factors, rms = fit_storage_factors(RigSeries(series.t_s, gappy, series.start_ns), model)
+    for part, k in model.calibration.storage_factors.items():
+        assert factors[part] == pytest.approx(k, abs=0.02)
+    assert len(rms) == 2 and rms[1] <= rms[0]
