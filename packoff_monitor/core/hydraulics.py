@@ -45,7 +45,7 @@ _N_SCALAR = len(SCALAR_CHANNELS)
 STORAGE_PARTS = ('drillstring', 'annulus')
 #: Storage factors outside this range are not taken from a sweep (nor read from a file).
 STORAGE_FACTOR_RANGE = (0.5, 2.0)
-#: Smoothing of the storage fit's series (that of the observer's Δq̂), s.
+#: Smoothing of the storage fit's series (the time constant of the observer's Δq̂), s.
 STORAGE_FIT_SMOOTHING_S = 10.0
 
 
@@ -836,7 +836,8 @@ def fit_storage_factors(series: RigSeries, model: 'HydraulicsModel') -> tuple:
     LP(q_c - q_bpp - q_p - Δq_cal(q_p)) + k_d d/dt LP(S_d) + k_a d/dt LP(S_a)
     + b = 0, S the stored volumes of :meth:`HydraulicsModel.storage_weights_m3_pa`
     at unit factors, Δq_cal the sweep's fault-free flow difference at the
-    level, LP the observer's 10 s low-pass, b a constant.
+    level, LP a first-order low-pass of the Δq̂ time constant (10 s; every term
+    is filtered alike, so its exact form hardly moves the factors), b a constant.
 
     Returns
     -------
@@ -873,7 +874,7 @@ def fit_storage_factors(series: RigSeries, model: 'HydraulicsModel') -> tuple:
     a = min(1.0, dt / STORAGE_FIT_SMOOTHING_S)
 
     def low_pass(v):
-        # the observer's first-order recursion, started at the first value
+        # a first-order recursion, y <- (1 - a) y + a v, started at the first value
         return signal.lfilter([a], [1.0, a - 1.0], v, zi=[(1.0 - a) * v[0]])[0]
 
     y = low_pass(q_c - q_bpp - q_p - dq_cal)[1:]
