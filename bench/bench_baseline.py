@@ -8,14 +8,16 @@ The data are the soak's and ``bench_review``'s: one simulated fault-free hour
 of the paper well at 1000 L/min, repeated with fresh seeded noise (0.001 x
 mean) to ``--hours``. For each baseline interval 300 s to END s it runs the
 review's path (input screen, observer, baseline, detector) and reports, over
-the samples after the baseline, the thresholds h_D and h_I (Weibull, P_FA =
-1e-6 per sample), the fraction of samples with g above h (what the Weibull
-tail promised to keep at 1e-6) and the alarms raised.
+the samples after the baseline, the thresholds h_D and h_I (P_FA = 1e-6 per
+sample) and h over its chi2 value, the fraction of samples with g above h
+(what the threshold promised to keep at 1e-6) and the alarms raised. Each
+baseline gives two rows: the default ``threshold: null_law`` (the quantile
+of g's law given the baseline's window-mean covariance) and the paper's
+Weibull thresholds (eq. 14) on the same g.
 
 Why: g of neighbouring samples shares most of its moving window, so a 35 min
-baseline holds only about 200 independent windows, and the 1e-6 threshold is
-an extrapolation far into the tail of their fit; the estimates also wander
-more over hours than over 35 min. The longer the baseline, the truer h.
+baseline holds only about 200 independent windows, and the Weibull's 1e-6
+threshold is an extrapolation far into the tail of their fit.
 """
 
 import argparse
@@ -26,6 +28,7 @@ import time
 
 import numpy as np
 from packoff_monitor.bag.series import read_rig_series
+from packoff_monitor.core.glrt import WeibullFit
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.validate import screen_series
@@ -52,19 +55,28 @@ def main(argv=None) -> int:
     series = make_series(args.hours)
     print(f'{args.hours:g} h of fault-free 10 Hz data ({len(series)} samples) in '
           f'{time.perf_counter() - t0:.1f} s')
-    print(f'{"baseline":>14}{"h_D":>7}{"h_I":>7}{"g_D > h_D":>12}{"g_I > h_I":>12}'
-          f'{"alarms":>8}  alarms raised (t, incident)')
+    print(f'{"baseline":>14}{"rule":>10}{"h_D":>7}{"/chi2":>7}{"h_I":>7}{"/chi2":>7}'
+          f'{"g_D > h_D":>12}{"g_I > h_I":>12}{"alarms":>8}  alarms raised (t, incident)')
     for end in ends:
         d = diagnose(series, model, baseline_interval_s=(START_S, end))
-        r = d.run
+        r, b = d.run, d.baseline
         after = r.t_s > end
         raised = [e for e in d.events if e.event == 'raised']
         hours_after = after.sum() / 10.0 / 3600.0
-        print(f'{f"{START_S:.0f}-{end:.0f} s":>14}{r.h_d:>7.0f}{r.h_i:>7.0f}'
-              f'{np.mean(r.g_d[after] > r.h_d):>12.2e}{np.mean(r.g_i[after] > r.h_i):>12.2e}'
-              f'{len(raised):>8}  '
-              + (', '.join(f'{e.t_s / 3600.0:.2f} h {e.incident}' for e in raised) or '-')
-              + f'  (over {hours_after:.1f} h)', flush=True)
+        # g does not depend on h: the paper's Weibull thresholds (eq. 14, at least the
+        # chi2 value) are read on the same g as the default null law's.
+        rules = {'null_law': (r.h_d, r.h_i),
+                 'weibull': (max(WeibullFit(*b.weibull_d).threshold(b.p_fa), b.chi2_d),
+                             max(WeibullFit(*b.weibull_i).threshold(b.p_fa), b.chi2_i))}
+        for rule, (h_d, h_i) in rules.items():
+            alarms = (f'{len(raised):>8}  '
+                      + (', '.join(f'{e.t_s / 3600.0:.2f} h {e.incident}' for e in raised)
+                         or '-') + f'  (over {hours_after:.1f} h)'
+                      if rule == 'null_law' else f'{"":>8}  (not run)')
+            print(f'{f"{START_S:.0f}-{end:.0f} s":>14}{rule:>10}{h_d:>7.0f}{h_d / b.chi2_d:>7.1f}'
+                  f'{h_i:>7.0f}{h_i / b.chi2_i:>7.1f}'
+                  f'{np.mean(r.g_d[after] > h_d):>12.2e}{np.mean(r.g_i[after] > h_i):>12.2e}'
+                  + alarms, flush=True)
     return 0
 
 

@@ -64,6 +64,7 @@
     rereference_spread: 2.0         # [-], bound in calibration spreads
     raise_explained: true           # raise only a change that fits an incident
     noise_scaling: friction         # noise of theta at a lower flow: friction | none
+    threshold: null_law             # h: null_law (g's law under H0) | weibull (paper)
     significance_sigma: 3.0         # [-]
     magnitude_time_constant_s: 10.0 # s, low-pass of the pack-off magnitude
     # --- detector: baseline (mu0, S, thresholds) ----------------------------------------

@@ -168,8 +168,9 @@ def test_a_standing_alarm_says_it_is_steady(model, quiet):
     assert [(e.event, e.incident, e.segment) for e in run.events] == [
         ('raised', 'pack_off', 1), ('peak', 'pack_off', 1)]
     msgs = {round(o.t_s): o.message for o in run.outputs if o.level == 'error'}
-    peak_s = run.events[1].t_s                  # the growth stops: no change from here
-    early = [m for t, m in msgs.items() if t < peak_s + 300.0 - 60.0]
+    # The friction stops growing at 710 s; the observer settles until the peak event.
+    peak_s = run.events[1].t_s
+    early = [m for t, m in msgs.items() if t < 710.0 + 300.0 - 30.0]
     late = [m for t, m in msgs.items() if t > peak_s + 300.0 + 60.0]
     assert early and not any('steady for' in m for m in early)
     assert late and all('steady for' in m and 're-learn the baseline' in m for m in late)

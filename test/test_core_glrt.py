@@ -3,10 +3,13 @@
 from hypothesis import given, settings
 from hypothesis import strategies as st
 import numpy as np
+from packoff_monitor.core.baseline import learn_baseline
+from packoff_monitor.core.detector_config import DetectorConfig
 from packoff_monitor.core.glrt import (chi2_threshold, direction_scores, fit_weibull,
-                                       glrt_batch, MovingGlrt, WeibullFit)
+                                       glrt_batch, MovingGlrt, NullLaw, WeibullFit)
+from packoff_monitor.core.observer import estimate_labels, EstimateSeries
 import pytest
-from scipy import stats
+from scipy import signal, stats
 
 SEED = 20150601
 
@@ -122,3 +125,84 @@ def test_streaming_in_any_chunks_equals_batch(cuts, window):
             glrt.push(x[k])
             got.append(glrt.g(mu0))
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_null_law_with_unit_weights_is_the_chi2_law():
+    """½ Σ χ²_1 over r unit weights is χ²_r / 2: the saddlepoint quantile within 1 %."""
+    for r in (1, 2, 4, 8):
+        for p in (1e-3, 1e-6):
+            law = NullLaw((1.0,) * r)
+            assert law.threshold(p) == pytest.approx(chi2_threshold(p, r), rel=0.01)
+            assert law.sf(chi2_threshold(p, r)) == pytest.approx(p, rel=0.1)
+
+
+@pytest.mark.parametrize('weights', [(56.0, 56.0, 56.0, 1.0), (5.0, 1.0, 0.01), (100.0, 1e-4)])
+def test_null_law_quantile_matches_monte_carlo(weights):
+    """Unequal weights: the 10⁻³ and 10⁻⁴ quantiles within 2 % of 10⁶ draws."""
+    rng = np.random.default_rng(SEED)
+    lam = np.array(weights)
+    g = 0.5 * (rng.standard_normal((1_000_000, len(lam))) ** 2 @ lam)
+    law = NullLaw(weights)
+    for p in (1e-3, 1e-4):
+        assert law.threshold(p) == pytest.approx(np.quantile(g, 1.0 - p), rel=0.02)
+    # Between the largest weight alone (χ²_1) and all at the largest (χ²_r).
+    h = law.threshold(1e-6)
+    assert lam.max() * chi2_threshold(1e-6, 1) < h < lam.max() * chi2_threshold(1e-6, len(lam))
+
+
+def test_null_law_weights_are_the_eigenvalues_of_m_s_inv_c():
+    """λ = eig(M S⁻¹ C), also for a singular C; IID data (C = S / M) give unit weights."""
+    rng = np.random.default_rng(SEED)
+    s = _random_cov(rng, 3)
+    c = _random_cov(rng, 3) / 50.0
+    lam = NullLaw.of(s, c, 100).weights
+    expect = np.sort(np.linalg.eigvals(100 * np.linalg.solve(s, c)).real)[::-1]
+    np.testing.assert_allclose(lam, expect, rtol=1e-9)
+    np.testing.assert_allclose(NullLaw.of(s, s / 100.0, 100).weights, 1.0, rtol=1e-9)
+    v = np.array([[1.0], [2.0], [0.5]])
+    singular = NullLaw.of(s, v @ v.T, 100).weights
+    assert singular[1] == pytest.approx(0.0, abs=1e-9) and singular[0] > 0
+    assert NullLaw(singular).threshold(1e-6) > 0
+    with pytest.raises(ValueError, match='no positive weight'):
+        NullLaw((0.0, 0.0)).threshold(1e-6)
+
+
+def _ar1_estimates(rng, n, rho, n_a=2):
+    """Estimates whose θ̂ are AR(1) with coefficient ``rho`` (the observer's filtering)."""
+    labels = estimate_labels(n_a)
+    values = np.zeros((n, len(labels)))
+    k = 4 + n_a
+    e = rng.standard_normal((n, k)) * np.sqrt(1 - rho ** 2)
+    x = signal.lfilter([1.0], [1.0, -rho], e, axis=0)
+    cols = [labels.index(c) for c in ('theta_d', 'theta_b', 'theta_a', 'delta_q_m3_s')]
+    cols += [labels.index(f'theta_a{j}') for j in range(1, n_a + 1)]
+    values[:, cols] = x * 0.01
+    values[:, labels.index('q_p_m3_s')] = 0.0167
+    return EstimateSeries(np.arange(n) / 10.0, values, labels, np.ones(n, dtype=bool))
+
+
+def test_null_law_thresholds_hold_their_p_fa_on_autocorrelated_estimates():
+    """The null law's h holds its P_FA on AR(1) estimates.
+
+    ρ = 0.98 is the paper well's lag-1 correlation. After a 35 min baseline, the share
+    of 100 h of later samples above h is within 4 × the P_FA asked (clumps of about 30
+    samples make it noisy: 0.6-1.5 × over three seeds).
+    """
+    rng = np.random.default_rng(SEED)
+    est = _ar1_estimates(rng, 3_600_000 + 21_000, 0.98)
+    p_fa = 1e-4
+    b = learn_baseline(est, 0.0, 2100.0, DetectorConfig(p_fa=p_fa, threshold='null_law'))
+    later = est.values[21_000:]
+    d_cols = [est.labels.index(c) for c in ('theta_d', 'theta_b', 'theta_a', 'delta_q_m3_s')]
+    g = glrt_batch(later[:, d_cols], b.mu0_d, np.linalg.inv(b.s_d), 100)[99:]
+    assert p_fa / 4 < np.mean(g > b.h_d) < 4 * p_fa
+    # Far above the χ² value: the window mean of AR(1) data averages few samples.
+    assert b.h_d > 20 * b.chi2_d
+    assert b.h_d == pytest.approx(NullLaw(b.null_d).threshold(p_fa))
+
+
+def test_threshold_rule_is_checked():
+    """An unknown threshold rule is refused, naming the key."""
+    est = _ar1_estimates(np.random.default_rng(SEED), 5000, 0.5)
+    with pytest.raises(ValueError, match='threshold'):
+        learn_baseline(est, 0.0, 500.0, DetectorConfig(threshold='gumbel'))

@@ -193,11 +193,13 @@ def test_spiking_sensors_raise_nothing_before_the_packoffs(model, packoff_series
     assert d.events == []
     assert d.reasons[k, PP] == SPIKE and d.reasons[k + 500, A2] == SPIKE
     assert np.all(d.reasons[k + 900:k + 960, PD] == IMPLAUSIBLE)
-    # Without the spike test the +30 bar sample, inside the baseline interval, inflates the
-    # learned threshold (about twice) and still puts g_D far above it for the window after.
+    # Without the spike test the +30 bar sample, inside the baseline interval, puts g_D far
+    # above h for the window after and raises a false alarm (the null law's h, learned from
+    # the window means, is not inflated by one sample as the Weibull fit of g was).
     off = ScreenConfig(spike_sigma=1e9, spike_floor_pa=1e12, spike_floor_m3_s=1e9)
     d_off = diagnose(head, model, screen_config=off)
-    assert d_off.baseline.h_d > 1.5 * d.baseline.h_d
+    assert [e.event for e in d_off.events if e.t_s < s.t_s[k] + 30.0] == ['raised']
+    assert d_off.baseline.h_d < 1.2 * d.baseline.h_d
     r, j = d_off.run, (d_off.run.t_s > s.t_s[k]) & (d_off.run.t_s < s.t_s[k] + 20.0)
     assert (r.g_d[j] / r.h_d).max() > 2.0
     r, j = d.run, (d.run.t_s > s.t_s[k]) & (d.run.t_s < s.t_s[k] + 20.0)
@@ -215,13 +217,12 @@ def test_dead_and_spiking_sensors_raise_nothing_before_the_packoffs(model, packo
     m, k = _spiking(s)
     d = diagnose(RigSeries(s.t_s, m, s.start_ns), model)
     assert [x[:2] for x in _raised(d)] == [('pack_off', 1), ('pack_off', 2), ('pack_off', 3)]
-    # without the spike test, the +30 bar sample doubles the learned threshold (as in the
-    # fast test above), which the first pack-off's small start then needs longer to pass
+    # without the spike test, the +30 bar sample raises a false alarm (as in the fast test
+    # above) before the first pack-off
     off = ScreenConfig(spike_sigma=1e9, spike_floor_pa=1e12, spike_floor_m3_s=1e9)
     d_off = diagnose(RigSeries(s.t_s, m, s.start_ns), model, screen_config=off)
-    assert d_off.baseline.h_d > 1.5 * d.baseline.h_d
     first = [e for e in d.events if e.event == 'raised'][0].t_s
-    assert [e for e in d_off.events if e.event == 'raised'][0].t_s > first
+    assert [e for e in d_off.events if e.event == 'raised'][0].t_s < s.t_s[k] + 30.0 < first
     m[k + 1000:, A2] = np.nan                       # sensor 2 dead from 1600 s
     d = diagnose(RigSeries(s.t_s, m, s.start_ns), model)
     assert [x[:2] for x in _raised(d)] == [('pack_off', 1), ('pack_off', 1), ('pack_off', 3)]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from packoff_monitor.core.detector_config import DetectorConfig, EstimateColumns
-from packoff_monitor.core.glrt import chi2_threshold, fit_weibull, glrt_batch
+from packoff_monitor.core.glrt import chi2_threshold, fit_weibull, glrt_batch, NullLaw
 from packoff_monitor.core.observer import EstimateSeries
 from packoff_monitor.core.segments import group_matrices, inv_cov, segment_weights
 from packoff_monitor.errors import DataError
@@ -39,7 +39,9 @@ class Baseline:
     weibull_d, weibull_i : tuple of float
         (α_0 shape, β_0 scale) of g under H0.
     h_d, h_i : float
-        Weibull thresholds, eq. (14), at least the χ² ones [-].
+        Thresholds [-]: with ``threshold: null_law`` (the default) the
+        P_FA quantile of g's law under H0 (:class:`NullLaw`); with
+        ``weibull`` (the paper) eq. (14)'s, at least the χ² ones.
     chi2_d, chi2_i : float
         ``chi2.isf(p_fa, r) / 2``, the IID threshold for comparison [-].
     p_fa : float
@@ -58,7 +60,10 @@ class Baseline:
     degraded_i : dict or None
         Θ_I statistics with annulus sensors out of use, learned on the same
         interval: ``{sensors_out mask: {mu0_i, s_i, weibull_i, h_i,
-        window_sd_i}}`` of the merged segments (:func:`group_matrices`).
+        window_sd_i, null_i}}`` of the merged segments (:func:`group_matrices`).
+    null_d, null_i : tuple of float or None
+        The weights λ_k of g's law under H0 (:class:`NullLaw`); None in a
+        baseline file written before them.
     """
 
     mu0_d: np.ndarray
@@ -80,6 +85,8 @@ class Baseline:
     window_sd_d: np.ndarray = None
     window_sd_i: np.ndarray = None
     degraded_i: dict = None
+    null_d: tuple = None
+    null_i: tuple = None
 
     def to_dict(self) -> dict:
         """Plain-type mapping."""
@@ -117,7 +124,7 @@ class Baseline:
             raise DataError(f'{p}: a baseline file must be a mapping')
         kw = {}
         for name in cls.__dataclass_fields__:
-            if name.startswith(('window_sd', 'degraded')) and raw.get(name) is None:
+            if name.startswith(('window_sd', 'degraded', 'null')) and raw.get(name) is None:
                 continue
             if name == 'degraded_i':
                 kw[name] = _load_degraded(raw[name], p)
@@ -128,7 +135,7 @@ class Baseline:
             try:
                 if name.startswith(('mu0', 's_', 'window_sd')):
                     v = np.asarray(v, dtype=float)
-                elif name.startswith('weibull'):
+                elif name.startswith(('weibull', 'null')):
                     v = tuple(float(x) for x in v)
                 elif name in ('window_samples', 'n_samples'):
                     v = int(v)
@@ -152,6 +159,8 @@ def _load_degraded(raw, path) -> dict:
                            'weibull_i': [float(x) for x in v['weibull_i']],
                            'h_i': float(v['h_i']),
                            'window_sd_i': [float(x) for x in v['window_sd_i']]}
+            if v.get('null_i') is not None:
+                out[int(k)]['null_i'] = [float(x) for x in v['null_i']]
     except (TypeError, ValueError, KeyError, AttributeError):
         raise DataError(f"{path}: key 'degraded_i' has a bad value") from None
     return out
@@ -172,16 +181,11 @@ def _degraded_variants(xi, m, config, weights) -> dict:
             w, _ = group_matrices(n_a, mask, weights)
             xr = xi @ w.T
             mu = xr.mean(axis=0)
-            s = np.atleast_2d(np.cov(xr, rowvar=False))
-            if config.covariance == 'window':
-                s = m * window_cov(xr, m)
-            g = glrt_batch(xr, mu, inv_cov(s), m)[m - 1:]
-            fit = fit_weibull(g)
+            s, fit, law, h = _statistics(xr, mu, m, config)
             out[mask] = {'mu0_i': mu.tolist(), 's_i': s.tolist(),
                          'weibull_i': [float(fit.shape), float(fit.scale)],
-                         'h_i': max(float(fit.threshold(config.p_fa)),
-                                    chi2_threshold(config.p_fa, xr.shape[1])),
-                         'window_sd_i': window_sd(xr, m).tolist()}
+                         'h_i': h, 'window_sd_i': window_sd(xr, m).tolist(),
+                         'null_i': list(law.weights)}
     return out
 
 
@@ -252,18 +256,12 @@ def baseline_from_values(vals, cols: EstimateColumns, config: DetectorConfig, st
     m = config.window_samples
     xd, xi = vals[:, cols.theta_d], vals[:, cols.theta_i]
     mu_d, mu_i = xd.mean(axis=0), xi.mean(axis=0)
-    s_d, s_i = np.cov(xd, rowvar=False), np.atleast_2d(np.cov(xi, rowvar=False))
     w_sd_d, w_sd_i = window_sd(xd, m), window_sd(xi, m)
-    if config.covariance == 'window':
-        s_d = m * window_cov(xd, m)
-        s_i = m * window_cov(xi, m)
-    g_d = glrt_batch(xd, mu_d, inv_cov(s_d), m)[m - 1:]
-    g_i = glrt_batch(xi, mu_i, inv_cov(s_i), m)[m - 1:]
-    w_d, w_i = fit_weibull(g_d), fit_weibull(g_i)
+    s_d, w_d, law_d, h_d = _statistics(xd, mu_d, m, config)
+    s_i, w_i, law_i, h_i = _statistics(xi, mu_i, m, config)
     return Baseline(mu0_d=mu_d, s_d=s_d, mu0_i=mu_i, s_i=s_i,
                     weibull_d=(w_d.shape, w_d.scale), weibull_i=(w_i.shape, w_i.scale),
-                    h_d=max(w_d.threshold(config.p_fa), chi2_threshold(config.p_fa, xd.shape[1])),
-                    h_i=max(w_i.threshold(config.p_fa), chi2_threshold(config.p_fa, xi.shape[1])),
+                    h_d=h_d, h_i=h_i, null_d=law_d.weights, null_i=law_i.weights,
                     chi2_d=chi2_threshold(config.p_fa, xd.shape[1]),
                     chi2_i=chi2_threshold(config.p_fa, xi.shape[1]), p_fa=config.p_fa,
                     window_samples=m, start_s=start_s, end_s=end_s,
@@ -271,6 +269,34 @@ def baseline_from_values(vals, cols: EstimateColumns, config: DetectorConfig, st
                     window_sd_d=w_sd_d, window_sd_i=w_sd_i,
                     degraded_i=(None if weights is None or xi.shape[1] < 2
                                 else _degraded_variants(xi, m, config, weights)))
+
+
+def _statistics(x, mu, m, config: DetectorConfig) -> tuple:
+    """S, the Weibull fit of g, g's law under H0 and the threshold h of the rows ``x``.
+
+    The one rule for Θ_D, Θ_I and each merged Θ_I of sensors out of use.
+    ``threshold: null_law`` (departure from eq. 14): h is the P_FA quantile
+    of g's law given the covariance of the fault-free window means
+    (:class:`NullLaw`). The Weibull fit of g over the baseline extrapolates
+    a few hundred independent windows to 10⁻⁶, and its tail (shape 1.3-1.5)
+    falls faster than the law's (½ Σ λ_k χ²_1): on 6 h of the paper well's
+    steady drilling, 3·10⁻³ of the samples after a 35 min baseline were
+    above its 10⁻⁵ threshold, 0 above the law's (docs/method.md §3).
+    """
+    s = np.atleast_2d(np.cov(x, rowvar=False))
+    c_w = window_cov(x, m)
+    if config.covariance == 'window':
+        s = m * c_w
+    g = glrt_batch(x, mu, inv_cov(s), m)[m - 1:]
+    fit = fit_weibull(g)
+    law = NullLaw.of(s, c_w, m)
+    if config.threshold == 'null_law':
+        h = law.threshold(config.p_fa)
+    elif config.threshold != 'weibull':
+        raise ValueError(f"threshold must be 'null_law' or 'weibull', got {config.threshold!r}")
+    else:
+        h = max(fit.threshold(config.p_fa), chi2_threshold(config.p_fa, x.shape[1]))
+    return s, fit, law, float(h)
 
 
 def window_cov(x, m) -> np.ndarray:

@@ -114,6 +114,7 @@ class _Anchor:
     t_s: float                  # when it was set
     peak_d: float = 0.0         # largest whitened norm of this alarm's anchors (Θ_D)
     peak_i: float = 0.0         # ... (Θ_I)
+    grown_s: float = 0.0        # when the shift last moved other than back towards μ0
 
 
 @dataclass(frozen=True, slots=True)
@@ -546,9 +547,12 @@ class Detector:
             di = np.where(back_i, di, anc.delta_i)
         z_d, z_i = dd / self._isolator.sd_d, di / self._sd_i
         peak_d, peak_i = math.hypot(*z_d), math.hypot(*z_i)
+        grown_s = float(t_s)
         if anc is not None:
             peak_d, peak_i = max(peak_d, anc.peak_d), max(peak_i, anc.peak_i)
-        self._anchor = _Anchor(dd, di, z_d, z_i, float(t_s), peak_d, peak_i)
+            if easing_only:
+                grown_s = anc.grown_s
+        self._anchor = _Anchor(dd, di, z_d, z_i, float(t_s), peak_d, peak_i, grown_s)
         self._anchor_due = None
         self._confirm.anchored = True
 
@@ -718,7 +722,9 @@ class Detector:
             elif growing:
                 msg += '; still growing'
             elif verdict.level == 'error' and self._anchor is not None:
-                steady = float(t_s) - self._anchor.t_s
+                # An easing is no growth: the observer settling moves a few components
+                # back a little for minutes after a shift stops growing.
+                steady = float(t_s) - self._anchor.grown_s
                 if steady >= self.config.steady_after_s:
                     msg += (f'; steady for {steady / 60:.0f} min: a lasting incident or an '
                             'operating point the baseline does not know; check the well, '

@@ -128,12 +128,18 @@ class DetectorConfig:
         the largest shift the alarm stood at bounds how far a component
         easing back may swing past μ0 and still count as easing.
     steady_after_s : float
-        A standing alarm with no further change for this long says that it
-        may be an operating-point change the baseline does not know, s.
+        A standing alarm whose shift has not grown for this long (changes
+        back towards μ0 do not count) says that it may be an operating-point
+        change the baseline does not know, s.
     covariance : str
         S of eq. (7): ``'sample'`` (the paper: covariance of the estimates)
         or ``'window'`` (M × covariance of the M-sample moving means, i.e.
         the long-run covariance of the autocorrelated estimates).
+    threshold : str
+        How h is learned: ``'null_law'``, the P_FA quantile of g's law under
+        H0 given the covariance of the baseline's window means
+        (:class:`~packoff_monitor.core.glrt.NullLaw`); ``'weibull'``, eq. (14)
+        (the paper), never below the χ² value.
     raise_explained : bool
         From a quiet state, raise only once half a confirmation of the run's
         samples was plausibly isolated as one type (as a change on top of a
@@ -176,6 +182,7 @@ class DetectorConfig:
     on_top_fraction: float = 0.05
     steady_after_s: float = 1800.0
     covariance: str = 'sample'
+    threshold: str = 'null_law'
     raise_explained: bool = True
     noise_scaling: str = 'friction'
     directions: dict = field(default_factory=lambda: dict(DEFAULT_DIRECTIONS))

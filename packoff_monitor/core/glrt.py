@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
-from scipy import stats
+from scipy import optimize, stats
 
 
 def glrt_batch(x, mu0, s_inv, window: int) -> np.ndarray:
@@ -201,6 +201,72 @@ def fit_weibull(g) -> WeibullFit:
         raise ValueError('too few samples of g to fit a Weibull distribution')
     shape, _, scale = stats.weibull_min.fit(g, floc=0.0)
     return WeibullFit(float(shape), float(scale))
+
+
+@dataclass(frozen=True)
+class NullLaw:
+    """The law of g under H0 for autocorrelated Gaussian estimates (departure from eq. 14).
+
+    With d = μ̂_1 - μ_0 ~ N(0, C) (C: the covariance of an M-sample moving
+    mean, which autocorrelation makes far larger than S/M), g = (M/2) dᵀ S⁻¹ d
+    is half a sum of independent χ²_1 weighted by the eigenvalues λ_k of
+    M S⁻¹ C: ``g ~ ½ Σ λ_k χ²_1``. With IID estimates every λ_k is 1 and g
+    is χ²_r / 2. The tail is evaluated with the Lugannani-Rice saddlepoint
+    approximation (within 1 % of the quantile against the exact χ² law and
+    against 4·10⁶ Monte Carlo draws at 10⁻⁵, in the tests).
+
+    Attributes
+    ----------
+    weights : tuple of float
+        λ_k [-], largest first.
+    """
+
+    weights: tuple
+
+    @classmethod
+    def of(cls, s, c_window, window: int) -> 'NullLaw':
+        """Return the law of g with covariance ``s`` and window-mean covariance ``c_window``."""
+        s = np.atleast_2d(np.asarray(s, dtype=float))
+        c = np.atleast_2d(np.asarray(c_window, dtype=float))
+        # λ = eig(M S⁻¹ C) through the symmetric R S⁻¹ R, R = C^½ (C may be singular).
+        ev, vec = np.linalg.eigh(0.5 * (c + c.T))
+        root = (vec * np.sqrt(np.clip(ev, 0.0, None))) @ vec.T
+        lam = np.linalg.eigvalsh(window * root @ np.linalg.solve(s, root))
+        return cls(tuple(float(x) for x in sorted(np.clip(lam, 0.0, None), reverse=True)))
+
+    def _positive(self) -> np.ndarray:
+        lam = np.asarray(self.weights, dtype=float)
+        lam = lam[lam > 1e-12 * max(lam.max(initial=0.0), 1e-300)]
+        if len(lam) == 0:
+            raise ValueError('the null law of g has no positive weight')
+        return lam
+
+    def sf(self, g: float) -> float:
+        """P(g > ``g``) under H0 (saddlepoint)."""
+        lam = self._positive()
+        x = 2.0 * float(g)
+        if x <= lam.sum():
+            return float(stats.chi2.sf(x / lam.mean(), len(lam)))
+
+        def k1(s):
+            return float(np.sum(lam / (1.0 - 2.0 * lam * s)))
+
+        # K'(ŝ) = x on (0, 1/(2 λ_max)): K' rises from Σλ to infinity.
+        s_hat = optimize.brentq(lambda s: k1(s) - x, 0.0, 0.5 / lam.max() * (1.0 - 1e-15))
+        k0 = -0.5 * float(np.sum(np.log1p(-2.0 * lam * s_hat)))
+        k2 = float(np.sum(2.0 * lam ** 2 / (1.0 - 2.0 * lam * s_hat) ** 2))
+        w = math.sqrt(2.0 * (s_hat * x - k0))
+        u = s_hat * math.sqrt(k2)
+        return float(stats.norm.sf(w) + stats.norm.pdf(w) * (1.0 / u - 1.0 / w))
+
+    def threshold(self, p_fa: float) -> float:
+        """Return h with P(g > h) = P_FA under H0."""
+        lam = self._positive()
+        lo = 0.5 * lam.sum() * 1.0001
+        hi = 0.5 * (lam.max() * stats.chi2.isf(p_fa, len(lam)) + lam.sum())
+        if self.sf(lo) <= p_fa:
+            return float(lo)
+        return float(optimize.brentq(lambda h: math.log(self.sf(h)) - math.log(p_fa), lo, hi))
 
 
 def g_many(sums, window: int, ref, mu0, s_inv, scale=None) -> np.ndarray:

@@ -171,6 +171,10 @@ DETECTOR = COMMON + (
               'the fault-free noise of the friction parameters follows the flow: friction '
               '(grown by the friction ratio below the baseline flow) or none',
               choices=('friction', 'none')),
+    ParamSpec('threshold', _DET.threshold,
+              'how the thresholds are learned: null_law (the P_FA quantile of g under H0 '
+              'given the covariance of the baseline window means) or weibull (the paper, eq. 14)',
+              choices=('null_law', 'weibull')),
     ParamSpec('significance_sigma', _DET.significance_sigma,
               'a mean shift counts as changed beyond this many fault-free std [-]',
               0.0, 1000.0),
