@@ -10,7 +10,7 @@ same runner and scoring, prints the headline per method and writes
 ``OUT/evaluation_random_<seeds>.md``. The test seeds are for reporting only.
 
 Simulates the suite of :mod:`packoff_monitor.evaluation` in memory (no bags),
-diagnoses every run with the product (observer + GLRT, Weibull thresholds)
+diagnoses every run with the product (observer + GLRT, thresholds from g's law)
 and with three baselines on the same data, and writes ``OUT/evaluation.md``
 (headline figures, tables, core cost) and ``OUT/evaluation_delay.png``
 (detection delay against pack-off size per method). ``--quick`` runs the
@@ -235,7 +235,7 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
     L.append('')
     L.append('## The methods and how the baselines were tuned')
     L.append('')
-    L.append('- **GLRT, Weibull thresholds**: the product, as `review` runs it: '
+    L.append("- **GLRT, thresholds from g's law**: the product, as `review` runs it: "
              '`InputScreen` → `AdaptiveObserver` → `learn_baseline` on 300–2400 s → '
              '`Detector` (default `ScreenConfig`, `ObserverConfig`, `DetectorConfig`), '
              'isolation and location included.')

@@ -7,7 +7,7 @@ friction pressure drops as deviations from what the calibrated model
 expects at the measured flow (so that a 2 bar pack-off stands out in its
 segment); then the method's internals: measured and estimated pressures;
 flows; the isolation estimates Θ_D; the localisation estimates Θ_I; g of
-the detection test against its Weibull and χ² thresholds; g of the
+the detection test against its threshold h and the χ² value; g of the
 location test likewise; the isolated incident and segment over time; the
 pack-off magnitude against the simulator's truth when the bag has it. True
 incidents (from the simulator's sidecar) are shaded grey in every panel,
@@ -62,7 +62,7 @@ class ReportData:
     g_d, g_i : ndarray
         Detection and location test statistics [-].
     h_d, h_i : (float, float)
-        (Weibull, χ²) thresholds of each test [-].
+        (h in use, χ² value) thresholds of each test [-].
     incident : sequence of str
         Isolated incident per sample (``'none'`` when no change).
     segment : ndarray of float
@@ -281,7 +281,7 @@ def plot_report(path, data: ReportData) -> None:
                            (ax_gi, data.g_i, data.h_i, 'location g(k; Θ_I)')):
         ax.semilogy(*trace(np.clip(np.asarray(g, dtype=float), 1e-2, None)), lw=0.7,
                     color='C0', label='g')
-        ax.axhline(h[0], color='C3', lw=1.0, label=f'h Weibull = {h[0]:.1f}')
+        ax.axhline(h[0], color='C3', lw=1.0, label=f'h = {h[0]:.1f}')
         ax.axhline(h[1], color='C2', lw=1.0, ls='--', label=f'h χ² = {h[1]:.1f}')
         ax.set_ylabel('g [-]')
         ax.legend(fontsize=7, loc='upper left')

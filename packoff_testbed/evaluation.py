@@ -12,7 +12,7 @@ The suite answers three questions about the diagnosis of the well:
   and alarm counts against ISA-18.2 targets;
 * compared with what: on the same data, a fixed standpipe pressure band as
   rigs use it, a two-sided CUSUM on θ̂_a, and the GLRT with χ² thresholds
-  instead of the Weibull ones.
+  instead of the product's (g's law under H0, docs/method.md §3).
 
 Both baselines are tuned on the nominal data to the GLRT's false-alarm rate
 there (the smallest band / CUSUM threshold that gives no more confirmed
@@ -41,7 +41,7 @@ METHODS = ('glrt', 'glrt_chi2', 'pump_pressure_band', 'cusum_theta_a')
 
 #: How the report names the methods.
 METHOD_NAMES = {
-    'glrt': 'GLRT, Weibull thresholds (the product)',
+    'glrt': "GLRT, thresholds from g's law (the product)",
     'glrt_chi2': 'GLRT, χ² thresholds',
     'pump_pressure_band': 'fixed pump-pressure band',
     'cusum_theta_a': 'CUSUM on θ̂_a',

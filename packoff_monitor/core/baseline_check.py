@@ -16,7 +16,8 @@ incident's release and the next one (issue 13: a washout and a nozzle
 plugging reported instead of pack-offs). So the check asks the detector
 itself: **learned on either half of the interval, would it confirm an alarm
 on the other half?** The halves are learned and tested with the detector's
-statistic (eq. 7-8), its Weibull thresholds (eq. 14) and its confirmation
+statistic (eq. 7-8), its thresholds (measured below with eq. 14's Weibull
+ones; the default null-law thresholds are higher) and its confirmation
 rule (``confirm_samples`` in a row), so that the check refuses the
 intervals the detector would be misled by: a change within the interval (an
 incident, or an operating step the estimates follow) makes one half's μ0
@@ -41,10 +42,11 @@ step the reviewer can see (a flow sweep, a pump rate change), and the
 statistics mix two operating points; at a steady flow it is an incident.
 
 Length: shorter than ``min_s`` is refused (:data:`MIN_S`: 3 min, 18 GLRT
-windows of 10 s: too few independent windows to fit the Weibull tail);
+windows of 10 s: too few independent windows for the window means' covariance);
 shorter than ``short_s`` is warned of (:data:`SHORT_S`: 35 min, the paper's
-5-40 min; bench/bench_baseline.py measures g_I above h_I on 1e-3 of later
-fault-free samples against the 1e-6 asked for with 35 min, fewer with more).
+5-40 min; bench/bench_baseline.py: with 35 min the Weibull h_I has g_I above
+it on 1e-3 of later fault-free samples against the 1e-6 asked for, the default
+null law's none in 47 h).
 """
 
 from dataclasses import dataclass
