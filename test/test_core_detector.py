@@ -21,6 +21,7 @@ from packoff_monitor.core.synthetic import (example_calibration, paper_well,
 from packoff_monitor.errors import DataError
 import pytest
 from scipy.signal import lfilter
+import yaml
 
 SEED = 1234
 L_MIN = 1.0e-3 / 60.0
@@ -302,6 +303,13 @@ def test_baseline_roundtrip(tmp_path, quiet):
         back = Baseline.load(tmp_path / name)
         np.testing.assert_allclose(back.s_d, b.s_d)
         assert back.h_i == b.h_i and back.weibull_d == b.weibull_d
+        assert back.null_d == b.null_d and back.null_i == b.null_i and len(b.null_d) == 4
+    # A file written before the null law's weights: loaded, its thresholds kept as learned.
+    old = {k: v for k, v in yaml.safe_load((tmp_path / 'b.yaml').read_text()).items()
+           if not k.startswith('null')}
+    (tmp_path / 'old.yaml').write_text(yaml.safe_dump(old))
+    back = Baseline.load(tmp_path / 'old.yaml')
+    assert back.null_d is None and back.h_d == b.h_d
     (tmp_path / 'bad.yaml').write_text('mu0_d: [1, 2]\n')
     with pytest.raises(DataError, match="bad.yaml: missing key 's_d'"):
         Baseline.load(tmp_path / 'bad.yaml')

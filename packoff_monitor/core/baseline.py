@@ -279,9 +279,10 @@ def _statistics(x, mu, m, config: DetectorConfig) -> tuple:
     of g's law given the covariance of the fault-free window means
     (:class:`NullLaw`). The Weibull fit of g over the baseline extrapolates
     a few hundred independent windows to 10⁻⁶, and its tail (shape 1.3-1.5)
-    falls faster than the law's (½ Σ λ_k χ²_1): on 6 h of the paper well's
-    steady drilling, 3·10⁻³ of the samples after a 35 min baseline were
-    above its 10⁻⁵ threshold, 0 above the law's (docs/method.md §3).
+    falls faster than the law's (½ Σ λ_k χ²_1): on 48 h of the paper well's
+    steady drilling, g_I was above the Weibull h_I (P_FA 10⁻⁶) on 9.6·10⁻⁴ of
+    the samples after a 35 min baseline, above the law's on none
+    (bench/bench_baseline.py; docs/method.md §3).
     """
     s = np.atleast_2d(np.cov(x, rowvar=False))
     c_w = window_cov(x, m)
