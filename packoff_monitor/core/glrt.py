@@ -212,8 +212,10 @@ class NullLaw:
     is half a sum of independent χ²_1 weighted by the eigenvalues λ_k of
     M S⁻¹ C: ``g ~ ½ Σ λ_k χ²_1``. With IID estimates every λ_k is 1 and g
     is χ²_r / 2. The tail is evaluated with the Lugannani-Rice saddlepoint
-    approximation (within 1 % of the quantile against the exact χ² law and
-    against 4·10⁶ Monte Carlo draws at 10⁻⁵, in the tests).
+    approximation: its quantiles are within 1 % of the exact χ² law's for
+    unit weights and within 2 % of 10⁶ Monte Carlo draws at 10⁻³ and 10⁻⁴
+    for unequal ones (tests). Below the mean, where no threshold lies, a
+    χ² law of the same mean stands in.
 
     Attributes
     ----------
@@ -266,6 +268,8 @@ class NullLaw:
         hi = 0.5 * (lam.max() * stats.chi2.isf(p_fa, len(lam)) + lam.sum())
         if self.sf(lo) <= p_fa:
             return float(lo)
+        while self.sf(hi) > p_fa:       # a bound for the exact law; the approximation may
+            hi *= 2.0                   # put its quantile a little beyond it
         return float(optimize.brentq(lambda h: math.log(self.sf(h)) - math.log(p_fa), lo, hi))
 
 
