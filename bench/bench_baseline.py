@@ -28,7 +28,6 @@ import time
 
 import numpy as np
 from packoff_monitor.bag.series import read_rig_series
-from packoff_monitor.core.glrt import WeibullFit
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
 from packoff_monitor.validate import screen_series
@@ -65,9 +64,7 @@ def main(argv=None) -> int:
         hours_after = after.sum() / 10.0 / 3600.0
         # g does not depend on h: the paper's Weibull thresholds (eq. 14, at least the
         # chi2 value) are read on the same g as the default null law's.
-        rules = {'null_law': (r.h_d, r.h_i),
-                 'weibull': (max(WeibullFit(*b.weibull_d).threshold(b.p_fa), b.chi2_d),
-                             max(WeibullFit(*b.weibull_i).threshold(b.p_fa), b.chi2_i))}
+        rules = {'null_law': (r.h_d, r.h_i), 'weibull': b.weibull_thresholds()}
         for rule, (h_d, h_i) in rules.items():
             alarms = (f'{len(raised):>8}  '
                       + (', '.join(f'{e.t_s / 3600.0:.2f} h {e.incident}' for e in raised)

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 from packoff_monitor.core.detector_config import DetectorConfig, EstimateColumns
-from packoff_monitor.core.glrt import chi2_threshold, fit_weibull, glrt_batch, NullLaw
+from packoff_monitor.core.glrt import (chi2_threshold, fit_weibull, glrt_batch, NullLaw,
+                                       WeibullFit)
 from packoff_monitor.core.observer import EstimateSeries
 from packoff_monitor.core.segments import group_matrices, inv_cov, segment_weights
 from packoff_monitor.errors import DataError
@@ -87,6 +88,11 @@ class Baseline:
     degraded_i: dict = None
     null_d: tuple = None
     null_i: tuple = None
+
+    def weibull_thresholds(self) -> tuple:
+        """Return (h_D, h_I) by the paper's rule (``threshold: weibull``), for comparison."""
+        return (_weibull_h(WeibullFit(*self.weibull_d), self.p_fa, self.chi2_d),
+                _weibull_h(WeibullFit(*self.weibull_i), self.p_fa, self.chi2_i))
 
     def to_dict(self) -> dict:
         """Plain-type mapping."""
@@ -181,10 +187,10 @@ def _degraded_variants(xi, m, config, weights) -> dict:
             w, _ = group_matrices(n_a, mask, weights)
             xr = xi @ w.T
             mu = xr.mean(axis=0)
-            s, fit, law, h = _statistics(xr, mu, m, config)
+            s, fit, law, h, sd = _statistics(xr, mu, m, config)
             out[mask] = {'mu0_i': mu.tolist(), 's_i': s.tolist(),
                          'weibull_i': [float(fit.shape), float(fit.scale)],
-                         'h_i': h, 'window_sd_i': window_sd(xr, m).tolist(),
+                         'h_i': h, 'window_sd_i': sd.tolist(),
                          'null_i': list(law.weights)}
     return out
 
@@ -256,9 +262,8 @@ def baseline_from_values(vals, cols: EstimateColumns, config: DetectorConfig, st
     m = config.window_samples
     xd, xi = vals[:, cols.theta_d], vals[:, cols.theta_i]
     mu_d, mu_i = xd.mean(axis=0), xi.mean(axis=0)
-    w_sd_d, w_sd_i = window_sd(xd, m), window_sd(xi, m)
-    s_d, w_d, law_d, h_d = _statistics(xd, mu_d, m, config)
-    s_i, w_i, law_i, h_i = _statistics(xi, mu_i, m, config)
+    s_d, w_d, law_d, h_d, w_sd_d = _statistics(xd, mu_d, m, config)
+    s_i, w_i, law_i, h_i, w_sd_i = _statistics(xi, mu_i, m, config)
     return Baseline(mu0_d=mu_d, s_d=s_d, mu0_i=mu_i, s_i=s_i,
                     weibull_d=(w_d.shape, w_d.scale), weibull_i=(w_i.shape, w_i.scale),
                     h_d=h_d, h_i=h_i, null_d=law_d.weights, null_i=law_i.weights,
@@ -272,7 +277,7 @@ def baseline_from_values(vals, cols: EstimateColumns, config: DetectorConfig, st
 
 
 def _statistics(x, mu, m, config: DetectorConfig) -> tuple:
-    """S, the Weibull fit of g, g's law under H0 and the threshold h of the rows ``x``.
+    """S, the Weibull fit of g, g's law under H0, h and the window means' sd of rows ``x``.
 
     The one rule for Θ_D, Θ_I and each merged Θ_I of sensors out of use.
     ``threshold: null_law`` (departure from eq. 14): h is the P_FA quantile
@@ -296,8 +301,13 @@ def _statistics(x, mu, m, config: DetectorConfig) -> tuple:
     elif config.threshold != 'weibull':
         raise ValueError(f"threshold must be 'null_law' or 'weibull', got {config.threshold!r}")
     else:
-        h = max(fit.threshold(config.p_fa), chi2_threshold(config.p_fa, x.shape[1]))
-    return s, fit, law, float(h)
+        h = _weibull_h(fit, config.p_fa, chi2_threshold(config.p_fa, x.shape[1]))
+    return s, fit, law, float(h), window_sd_of(c_w)
+
+
+def _weibull_h(fit: WeibullFit, p_fa: float, chi2: float) -> float:
+    """Eq. (14)'s threshold, never below the χ² value (the paper's rule, with that floor)."""
+    return max(fit.threshold(p_fa), chi2)
 
 
 def window_cov(x, m) -> np.ndarray:
@@ -309,4 +319,9 @@ def window_cov(x, m) -> np.ndarray:
 
 def window_sd(x, m) -> np.ndarray:
     """Return the standard deviation of the M-sample moving means, shape (r,)."""
-    return np.sqrt(np.diag(window_cov(x, m)))
+    return window_sd_of(window_cov(x, m))
+
+
+def window_sd_of(c_window) -> np.ndarray:
+    """Return the standard deviations of a window-mean covariance (:func:`window_cov`)."""
+    return np.sqrt(np.diag(c_window))
