@@ -158,3 +158,96 @@ def test_local_flows_keep_a_choke_move_out_of_the_friction_estimates():
     assert ObserverConfig().local_flow_time_constant_s == 5.0
     assert np.all(dev['local'] < 0.5 * dev['paper']), dev
     assert np.all(dev['local'][:2] < 0.6 * dev['local 10 s'][:2]), dev
+
+
+def _choke_step(model, shift, baseline_pressure=True):
+    """Baseline at 50 bar; the choke closes at 600 s and p̂_c rises to 150 bar.
+
+    θ̂_d and θ̂_b move by ``shift`` with the pressure (the mud's density), the flow stays.
+    """
+    t = np.arange(0.0, 1500.0, 0.1)
+    after = t >= 600.0
+    est = _estimates(model, np.full(len(t), 1000.0), 1.0)
+    col = est.labels.index
+    est.values[:, col('u_c_pct')] = np.where(after, 40.0, 50.0)
+    est.values[:, col('p_c_hat_pa')] = np.where(after, 150.0e5, 50.0e5)
+    est.values[:, col('theta_d')] += np.where(after, shift, 0.0)
+    est.values[:, col('theta_b')] += np.where(after, shift, 0.0)
+    cfg = DetectorConfig()
+    base = learn_baseline(est, 0.0, 500.0, cfg)
+    assert base.choke_pressure_ref_pa == pytest.approx(50.0e5)
+    if not baseline_pressure:
+        base = replace(base, choke_pressure_ref_pa=None)
+    return Detector(model, cfg, base).run(est)
+
+
+def test_a_back_pressure_step_may_move_the_friction_by_the_density_change(model):
+    # 100 bar at β = 2.2 GPa: the mud 0.45 % denser; θ_d and θ_b move by 0.4 %, 4 σ of a
+    # window mean, within the bound (0.45 %), and the re-reference keeps it.
+    assert model.well.bulk_modulus_pa == pytest.approx(2.2e9)
+    run = _choke_step(model, 0.004)
+    assert not [e for e in run.events if e.event == 'raised']
+    assert run.g_d[-1] < run.h_d
+    # A baseline file written before the choke pressure was kept knows no allowance.
+    old = _choke_step(model, 0.004, baseline_pressure=False)
+    assert [e for e in old.events if e.event == 'raised']
+    # A drill-string change of 3 % is far beyond what the density explains.
+    big = _choke_step(model, -0.03)
+    assert [e.incident for e in big.events if e.event == 'raised'][0] == 'drillstring_washout'
+
+
+def test_the_density_allowance_leaves_the_flow_difference_alone(model):
+    from packoff_monitor.core.reference import Settling
+    est = _estimates(model, np.full(6000, 1000.0), 1.0)
+    est.values[:, est.labels.index('p_c_hat_pa')] = 50.0e5
+    cfg = DetectorConfig()
+    base = learn_baseline(est, 0.0, 500.0, cfg)
+    settle = Settling(model, cfg, base)
+    r = 4 + model.n_annulus
+    at_ref = settle.bound(1000.0 * L_MIN, r, 50.0e5)
+    np.testing.assert_allclose(at_ref, 0.0, atol=1e-12)
+    b = settle.bound(1000.0 * L_MIN, r, 150.0e5)
+    want = 100.0e5 / 2.2e9
+    np.testing.assert_allclose(b[[0, 1, 2]], want, rtol=1e-9)
+    np.testing.assert_allclose(b[4:], want, rtol=1e-9)
+    assert b[3] == 0.0
+    # Lower pressure counts as much as higher.
+    np.testing.assert_allclose(settle.bound(1000.0 * L_MIN, r, 0.0), b * 0.5, rtol=1e-9)
+
+
+def test_box_g_is_the_glr_over_the_calibration_errors_within_their_bound():
+    """Against scipy's bounded least squares; the GLRT's g and the marginal g at the limits."""
+    from packoff_monitor.core.reference import box_g
+    from scipy.optimize import lsq_linear
+    rng = np.random.default_rng(5)
+    r, n, m = 4, 200, 100
+    # A covariance as correlated as the development wells' (correlation condition 19;
+    # theirs are 11-18).
+    a = rng.standard_normal((r, r))
+    s = a @ a.T + 0.6 * np.eye(r)
+    p = np.linalg.inv(s)
+    sd = np.sqrt(np.diag(s))
+    e = 3.0 * sd * rng.standard_normal((n, r))
+    b = 2.0 * sd * np.abs(rng.standard_normal((n, r)))
+    kept = np.clip(e, -b, b)
+    d, lo, hi = e - kept, -b - kept, b - kept
+    g = box_g(d, lo, hi, p, m)
+    chol = np.linalg.cholesky(p)
+    exact = np.array([
+        m * lsq_linear(chol.T, chol.T @ d[k], bounds=(lo[k], hi[k] + 1e-30),
+                       method='bvls').cost for k in range(n)])
+    # From above (never less than the minimum), and close to it.
+    assert np.all(g >= exact * (1.0 - 1e-9))
+    np.testing.assert_allclose(g, exact, rtol=1e-4, atol=1e-9)
+    # No room: the GLRT's g of the whole shift.
+    zero = np.zeros((n, r))
+    full = 0.5 * m * np.einsum('ij,jk,ik->i', e, p, e)
+    np.testing.assert_allclose(box_g(e, zero, zero, p, m), full, rtol=1e-12)
+    # θ_d free: g of the rest with its marginal covariance.
+    lo1, hi1 = zero.copy(), zero.copy()
+    lo1[:, 0], hi1[:, 0] = -1e9, 1e9
+    k = np.linalg.inv(s[1:, 1:])
+    marginal = 0.5 * m * np.einsum('ij,jk,ik->i', e[:, 1:], k, e[:, 1:])
+    np.testing.assert_allclose(box_g(e, lo1, hi1, p, m, sweeps=60), marginal, rtol=1e-6)
+    # One row alone gets the floats it gets in the block.
+    assert box_g(d[7:8], lo[7:8], hi[7:8], p, m)[0] == g[7]

@@ -65,6 +65,10 @@ class Baseline:
     null_d, null_i : tuple of float or None
         The weights λ_k of g's law under H0 (:class:`NullLaw`); None in a
         baseline file written before them.
+    choke_pressure_ref_pa : float or None
+        Mean choke pressure p̂_c over the interval, Pa: the back-pressure μ0
+        holds at (:class:`packoff_monitor.core.reference.Settling`); None in
+        a baseline file written before it.
     """
 
     mu0_d: np.ndarray
@@ -88,6 +92,7 @@ class Baseline:
     degraded_i: dict = None
     null_d: tuple = None
     null_i: tuple = None
+    choke_pressure_ref_pa: float = None
 
     def weibull_thresholds(self) -> tuple:
         """Return (h_D, h_I) by the paper's rule (``threshold: weibull``), for comparison."""
@@ -130,7 +135,8 @@ class Baseline:
             raise DataError(f'{p}: a baseline file must be a mapping')
         kw = {}
         for name in cls.__dataclass_fields__:
-            if name.startswith(('window_sd', 'degraded', 'null')) and raw.get(name) is None:
+            if (name.startswith(('window_sd', 'degraded', 'null', 'choke_pressure'))
+                    and raw.get(name) is None):
                 continue
             if name == 'degraded_i':
                 kw[name] = _load_degraded(raw[name], p)
@@ -271,6 +277,7 @@ def baseline_from_values(vals, cols: EstimateColumns, config: DetectorConfig, st
                     chi2_i=chi2_threshold(config.p_fa, xi.shape[1]), p_fa=config.p_fa,
                     window_samples=m, start_s=start_s, end_s=end_s,
                     flow_ref_m3_s=float(vals[:, cols.q_p].mean()), n_samples=len(vals),
+                    choke_pressure_ref_pa=float(vals[:, cols.p_c].mean()),
                     window_sd_d=w_sd_d, window_sd_i=w_sd_i,
                     degraded_i=(None if weights is None or xi.shape[1] < 2
                                 else _degraded_variants(xi, m, config, weights)))

@@ -38,7 +38,7 @@ from packoff_monitor.core.isolation import Isolator, localize_many
 from packoff_monitor.core.magnitude import Magnitude, PeakWatch
 from packoff_monitor.core.observer import Estimate, EstimateSeries
 from packoff_monitor.core.outputs import DetectorOutput, DetectorRun, idle_output
-from packoff_monitor.core.reference import FlowNoise, FlowReference, Settling
+from packoff_monitor.core.reference import box_g, FlowNoise, FlowReference, Settling
 from packoff_monitor.core.segments import (inv_cov, location_statistics, segment_weights,
                                            SegmentTopology)
 from packoff_monitor.errors import DataError
@@ -434,10 +434,11 @@ class Detector:
             delta_d = sums_d / counts_d[:, None] + gl_d.ref - mu_d
             delta_i = sums_i / counts_i[:, None] + gl_i.ref - mu_i
             adjusted = settle.adjust(settling[a:z], full, delta_d, delta_i, rs, levels,
-                                     st) if settle.enabled else None
-            beyond = None
+                                     values[a:z, cols.p_c], st) if settle.enabled else None
+            box = None
             if adjusted is not None:
-                adj, beyond = adjusted
+                adj, lo, hi = adjusted
+                box = lo, hi
                 if adj.any():
                     mu_d = mu_d + adj[:, :4]
                     mu_i = mu_i + adj[:, 4:]
@@ -446,15 +447,17 @@ class Detector:
             g_d = np.where(full, g_many(sums_d, m, gl_d.ref, mu_d, gl_d.s_inv, sc_d), 0.0)
             g_i = np.where(counts_i >= m,
                            g_many(sums_i, m, gl_i.ref, mu_i, gl_i.s_inv, sc_i), 0.0)
-            if beyond is not None:
-                # Settling: the components within their bound are unknown (Settling).
+            if box is not None:
+                # Settling: the calibration's error within its bound is unknown (Settling).
                 part = settling[a:z] & full
                 if part.any():
                     j = np.flatnonzero(part)
-                    g_d[j] = settle.marginal_g(_scaled(delta_d[j], sc_d, j), beyond[j, :4],
-                                               gl_d.s_inv, m)
-                    g_i[j] = np.where(counts_i[j] >= m, settle.marginal_g(
-                        _scaled(delta_i[j], sc_i, j), beyond[j, 4:], gl_i.s_inv, m), 0.0)
+                    lo, hi = box[0][j], box[1][j]
+                    g_d[j] = box_g(_scaled(delta_d[j], sc_d, j), _scaled(lo[:, :4], sc_d, j),
+                                   _scaled(hi[:, :4], sc_d, j), gl_d.s_inv, m)
+                    g_i[j] = np.where(counts_i[j] >= m, box_g(
+                        _scaled(delta_i[j], sc_i, j), _scaled(lo[:, 4:], sc_i, j),
+                        _scaled(hi[:, 4:], sc_i, j), gl_i.s_inv, m), 0.0)
             mu_a = mu_d[..., 2]
             parts.append((g_d, g_i, full, delta_d, delta_i,
                           np.full(z - a, mu_a) if np.ndim(mu_a) == 0 else mu_a, sc_d, sc_i))

@@ -204,6 +204,8 @@ class EstimateColumns:
     q_p, u_c, q_bpp, sensors_out : int
         Columns of the pump flow (m³/s), the choke opening (%), the
         back-pressure pump flow (m³/s) and the mask of annulus sensors out of use.
+    p_c : int
+        Column of the observer's choke pressure p̂_c (Pa).
     """
 
     labels: tuple
@@ -213,6 +215,7 @@ class EstimateColumns:
     u_c: int
     q_bpp: int
     sensors_out: int
+    p_c: int
 
     @classmethod
     def of(cls, n_annulus: int) -> 'EstimateColumns':
@@ -224,7 +227,8 @@ class EstimateColumns:
                                      for i in range(n_annulus)]),
                    q_p=labels.index('q_p_m3_s'), u_c=labels.index('u_c_pct'),
                    q_bpp=labels.index('q_bpp_m3_s'),
-                   sensors_out=labels.index('sensors_out'))
+                   sensors_out=labels.index('sensors_out'),
+                   p_c=labels.index('p_c_hat_pa'))
 
     @classmethod
     def from_labels(cls, labels) -> 'EstimateColumns':

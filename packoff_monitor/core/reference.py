@@ -184,11 +184,20 @@ class Settling:
     calibration spread at the baseline's flow and at the current one, scaled
     by how far the flow is from the baseline's in sweep level spacings (at
     most 1): at the baseline's flow the calibration is exact by construction,
-    so nothing is absorbed there. The components within their bound are then
-    unknown, not zero: the detector tests the others with their marginal
-    covariance (:func:`marginal_g`), since testing a shift of θ̂_d alone
-    against an S in which it moves with θ̂_a would read 3 σ as g of several
-    hundred. When settling ends, clip(m, -b, b) stays as μ0's offset until
+    so nothing is absorbed there. To the bound of each friction term (not of
+    Δq̂) adds |p̂_c - p̂_c,ref| / β, p̂_c,ref the baseline's choke pressure and
+    β the well file's bulk modulus (departure). The mud is denser by Δp/β at
+    a higher back-pressure, and each friction term moves with the density by
+    up to that share, up or down with the flow regime: at a fixed volume
+    flow a turbulent friction grows about as ρ, at a fixed mass flow it
+    falls as 1/ρ. The calibration sweep, run at one back-pressure, does not
+    see it; a +100 bar choke step on a development well (β 2.1 GPa, Δp/β
+    0.47 %) moved θ̂_d by +0.5 %, 7 σ of its window mean, for as long as the
+    pressure stayed. The components within their bound are then
+    unknown, not zero: the detector's g is the smallest over every
+    calibration error within the bound (:func:`box_g`), since testing a
+    shift of θ̂_d alone against an S in which it moves with θ̂_a would read
+    3 σ as g of several hundred. When settling ends, clip(m, -b, b) stays as μ0's offset until
     the next change, m the shift low-passed over the settling samples (time
     constant :data:`FOLLOW_TIME_CONSTANT_S`), so that one window's noise is
     not kept. The offset is always taken against the baseline's μ0, never
@@ -215,8 +224,10 @@ class Settling:
         self.spacing = (hi - lo) / (n_lv - 1) if n_lv > 1 else math.nan
         self.q_ref = float(baseline.flow_ref_m3_s)
         self.spread_ref = model.calibration_spread(self.q_ref)
+        p_ref = getattr(baseline, 'choke_pressure_ref_pa', None)
+        self.p_ref = math.nan if p_ref is None else float(p_ref)
+        self.inv_beta = 1.0 / float(model.well.bulk_modulus_pa)
         self._cache = {}
-        self._marginal = {}
 
     @property
     def enabled(self) -> bool:
@@ -252,11 +263,20 @@ class Settling:
     #: The bound is computed at the flow level rounded to this, m³/s (1 L/min): finer
     #: than the spread changes, coarse enough that a steady flow reuses it.
     BOUND_RESOLUTION_M3_S = 1.0e-3 / 60.0
+    #: ... and at the choke pressure rounded to this, Pa (0.5 bar: 3·10⁻⁵ of the
+    #: density at β = 1.5 GPa, a twentieth of θ̂_d's fault-free window sd).
+    BOUND_RESOLUTION_PA = 0.5e5
 
-    def bound(self, q_m3_s: float, r: int) -> np.ndarray:
-        """Return b at flow level q, shape (r,): what the calibration could be wrong by there."""
+    def bound(self, q_m3_s: float, r: int, p_c_pa: float = math.nan) -> np.ndarray:
+        """Return b at flow level q and choke pressure p_c, shape (r,).
+
+        What the calibration could be wrong by there (the class's Notes);
+        a NaN p_c, or a baseline without its choke pressure, adds nothing.
+        """
         step = self.BOUND_RESOLUTION_M3_S
-        key = (int(round(float(q_m3_s) / step)), r)
+        dp = abs(float(p_c_pa) - self.p_ref)
+        dp_key = int(round(dp / self.BOUND_RESOLUTION_PA)) if math.isfinite(dp) else 0
+        key = (int(round(float(q_m3_s) / step)), dp_key, r)
         b = self._cache.get(key)
         if b is not None:
             return b
@@ -271,22 +291,27 @@ class Settling:
         b[:self.n_d] = (s[0], s[1], s[2], s[n_t])
         b[self.n_d:] = s[3:n_t][:r - self.n_d]
         b *= self.kappa * moved
+        density = dp_key * self.BOUND_RESOLUTION_PA * self.inv_beta
+        b[:self.n_d - 1] += density
+        b[self.n_d:] += density
         if len(self._cache) > 4096:
             self._cache.clear()
         self._cache[key] = b
         return b
 
     def adjust(self, settling, full, shifts_d, shifts_i, ref_state: ReferenceState, levels,
-               state: SettleState):
+               p_c_pa, state: SettleState):
         """Return the adjustment of μ0 of n samples (all with one offset), and where it is short.
 
         ``settling``, ``full`` (bool, (n,)); ``shifts_d`` (n, 4), ``shifts_i``
         (n, r - 4): the samples' shifts from μ0 in use, which holds the offset
-        of ``ref_state``; ``levels`` (n,): the low-passed pump flow. Returns
+        of ``ref_state``; ``levels`` (n,): the low-passed pump flow; ``p_c_pa``
+        (n,): the choke pressure p̂_c. Returns
         None when no sample settles (nothing to adjust, nothing is done), else
-        ``(adj, beyond)``: what to add to μ0 in use (and to take from the
-        shifts), shape (n, r), and the components whose shift exceeds the
-        bound (bool (n, r); none outside settling). Advances ``state``.
+        ``(adj, lo, hi)``: what to add to μ0 in use (and to take from the
+        shifts), shape (n, r), and how much further each adjusted shift could
+        still be moved within the bound, from ``lo`` to ``hi`` (n, r; 0 outside
+        settling), for :func:`box_g`. Advances ``state``.
         """
         if not settling.any():
             state.active = False
@@ -295,65 +320,58 @@ class Settling:
         offset = np.concatenate([ref_state.offset_d, ref_state.offset_i])
         n, r = shifts.shape
         adj = np.zeros((n, r))
-        beyond = np.zeros((n, r), dtype=bool)
+        lo = np.zeros((n, r))
+        hi = np.zeros((n, r))
         use = settling & full
         if use.any():
             idx = np.flatnonzero(use)
             e = shifts[idx] + offset
-            b = np.array([self.bound(q, r) for q in np.asarray(levels)[idx].tolist()])
-            adj[idx] = np.clip(e, -b, b) - offset
-            beyond[idx] = np.abs(e) > b
+            b = np.array([self.bound(q, r, p) for q, p in
+                          zip(np.asarray(levels)[idx].tolist(),
+                              np.asarray(p_c_pa, dtype=float)[idx].tolist())])
+            kept = np.clip(e, -b, b)
+            adj[idx] = kept - offset
+            lo[idx] = -b - kept
+            hi[idx] = b - kept
             m0 = state.mean if state.mean is not None else e[0]
             m = first_order(np.full_like(e, 1.0 - self.a_follow), self.a_follow * e,
                             np.asarray(m0, dtype=float))
             state.mean, state.bound = m[-1].copy(), b[-1].copy()
         state.active = bool(settling[-1])
-        return adj, beyond
-
-    def marginal_g(self, delta, beyond, s_inv, window: int) -> np.ndarray:
-        """Return :func:`marginal_g`, its matrices cached in this object (per S⁻¹ and mask)."""
-        return marginal_g(delta, beyond, s_inv, window, self._marginal)
+        return adj, lo, hi
 
 
-def _marginal_matrix(p: np.ndarray, u: np.ndarray, cache: dict) -> np.ndarray:
-    """(S_UU)⁻¹ from P = S⁻¹: the Schur complement, cached in ``cache`` per (P, U)."""
-    key = (p.tobytes(), u.tobytes())
-    k = cache.get(key)
-    if k is None:
-        k = p[np.ix_(u, u)]
-        if not u.all():
-            k = k - p[np.ix_(u, ~u)] @ np.linalg.pinv(p[np.ix_(~u, ~u)]) @ p[np.ix_(~u, u)]
-        if len(cache) > 4096:
-            cache.clear()
-        cache[key] = k
-    return k
+#: Coordinate sweeps of :func:`box_g`. On three development wells' S_D and S_I
+#: (condition numbers of the correlations 11-18), over random shifts and bounds of
+#: 2-3 σ, 8 sweeps left g at most 0.2 % above the exact minimum
+#: (``scipy.optimize.lsq_linear``), 16 at most 1e-5. The sweeps are fixed, so that a
+#: sample gets the same floats alone or in a block.
+BOX_SWEEPS = 16
 
 
-def marginal_g(delta, beyond, s_inv, window: int, cache=None) -> np.ndarray:
-    """Return g of n shifts (n, r) over only their ``beyond`` components, the others free.
+def box_g(delta, lo, hi, s_inv, window: int, sweeps: int = BOX_SWEEPS) -> np.ndarray:
+    """Return g of n shifts (n, r) less the part that moves within a box: the GLR over it.
 
-    With the components A within their bound unknown, the GLR of the rest U
-    is (M/2) d_Uᵀ (S_UU)⁻¹ d_U, (S_UU)⁻¹ = P_UU - P_UA P_AA⁻¹ P_AU the Schur
-    complement of P = S⁻¹ (the quadratic form minimised over d_A); 0 when
-    every component is within its bound. ``cache`` (a dict) keeps the
-    matrices between calls (:meth:`Settling.marginal_g` passes its own).
+    g = (M/2) min over c with lo ≤ c ≤ hi of (δ - c)ᵀ S⁻¹ (δ - c): the shift
+    that remains when the calibration's error may take any value within
+    its bound (:class:`Settling`). With lo = hi = 0 it is the GLRT's g; with a
+    component's box unbounded, g of the others with their marginal
+    covariance. Solved by cyclic coordinate descent, each coordinate's exact
+    minimum clipped to its box (convex: it converges to the minimum from
+    above, so g is never under-estimated), ``sweeps`` times over the
+    components. Element-wise in the rows: the same floats for any n.
     """
-    cache = {} if cache is None else cache
     p = np.asarray(s_inv, dtype=float)
-    n, r = delta.shape
-    g = np.zeros(n)
-    if n == 0:
-        return g
-    codes = beyond.astype(np.int64) @ (1 << np.arange(r, dtype=np.int64))
-    for code in np.unique(codes).tolist():
-        if code == 0:
-            continue
-        rows = np.flatnonzero(codes == code)
-        u = np.array([(code >> j) & 1 for j in range(r)], dtype=bool)
-        k = _marginal_matrix(p, u, cache)
-        d = delta[rows][:, u]
-        g[rows] = 0.5 * window * np.einsum('ij,jk,ik->i', d, k, d)
-    return g
+    d = np.asarray(delta, dtype=float)
+    c = np.zeros_like(d)
+    if len(d) == 0:
+        return np.zeros(0)
+    diag = np.diag(p)
+    for _ in range(sweeps):
+        for j in range(d.shape[1]):
+            c[:, j] = np.clip(c[:, j] + (d - c) @ p[:, j] / diag[j], lo[:, j], hi[:, j])
+    res = d - c
+    return 0.5 * window * np.einsum('ij,jk,ik->i', res, p, res)
 
 
 #: Friction terms whose ratio scales each component of Θ_D (θ_d, θ_b, θ_a, and θ_a's for Δq̂).
