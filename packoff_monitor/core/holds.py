@@ -190,10 +190,9 @@ class HoldRule:
         # and 0.1 % noise it is 1 L/min, a fifth of the limit). Until the means
         # reach that far back, there is no distance test.
         terms = max(1, min(10, lb // k))
-        js = lb + np.arange(n)
-        avg = mext[js].copy()
-        for i in range(1, terms):
-            avg += mext[js - i * k]
+        # One gather of the ten means per sample; the sum over them runs in their order
+        # (axis 1 is not the contiguous one: no pairwise summation), as a loop would.
+        avg = mext[(lb + np.arange(n))[:, None] - k * np.arange(terms)].sum(axis=1)
         avg /= terms
         ready = max(0, min(n, (terms - 1) * k - state.n_means))
         far = np.zeros(n, dtype=bool)
