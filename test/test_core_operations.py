@@ -215,39 +215,50 @@ def test_the_density_allowance_leaves_the_flow_difference_alone(model):
     np.testing.assert_allclose(settle.bound(1000.0 * L_MIN, r, 0.0), b * 0.5, rtol=1e-9)
 
 
-def test_box_g_is_the_glr_over_the_calibration_errors_within_their_bound():
-    """Against scipy's bounded least squares; the GLRT's g and the marginal g at the limits."""
-    from packoff_monitor.core.reference import box_g
-    from scipy.optimize import lsq_linear
-    rng = np.random.default_rng(5)
-    r, n, m = 4, 200, 100
-    # A covariance as correlated as the development wells' (correlation condition 19;
-    # theirs are 11-18).
-    a = rng.standard_normal((r, r))
-    s = a @ a.T + 0.6 * np.eye(r)
-    p = np.linalg.inv(s)
-    sd = np.sqrt(np.diag(s))
-    e = 3.0 * sd * rng.standard_normal((n, r))
-    b = 2.0 * sd * np.abs(rng.standard_normal((n, r)))
-    kept = np.clip(e, -b, b)
-    d, lo, hi = e - kept, -b - kept, b - kept
-    g = box_g(d, lo, hi, p, m)
-    chol = np.linalg.cholesky(p)
-    exact = np.array([
-        m * lsq_linear(chol.T, chol.T @ d[k], bounds=(lo[k], hi[k] + 1e-30),
-                       method='bvls').cost for k in range(n)])
-    # From above (never less than the minimum), and close to it.
-    assert np.all(g >= exact * (1.0 - 1e-9))
-    np.testing.assert_allclose(g, exact, rtol=1e-4, atol=1e-9)
-    # No room: the GLRT's g of the whole shift.
-    zero = np.zeros((n, r))
-    full = 0.5 * m * np.einsum('ij,jk,ik->i', e, p, e)
-    np.testing.assert_allclose(box_g(e, zero, zero, p, m), full, rtol=1e-12)
-    # θ_d free: g of the rest with its marginal covariance.
-    lo1, hi1 = zero.copy(), zero.copy()
-    lo1[:, 0], hi1[:, 0] = -1e9, 1e9
-    k = np.linalg.inv(s[1:, 1:])
-    marginal = 0.5 * m * np.einsum('ij,jk,ik->i', e[:, 1:], k, e[:, 1:])
-    np.testing.assert_allclose(box_g(e, lo1, hi1, p, m, sweeps=60), marginal, rtol=1e-6)
-    # One row alone gets the floats it gets in the block.
-    assert box_g(d[7:8], lo[7:8], hi[7:8], p, m)[0] == g[7]
+def _incident_during_a_change(model):
+    """Return estimates of a step to 1100 L/min at 600 s, θ_a 0.02 off the sweep (bound 0.03).
+
+    A further +0.10 on θ_a (an incident) from 650 to 1100 s: it begins while μ0 settles.
+    """
+    from packoff_monitor.core.observer import Estimate
+    t = np.arange(0.0, 1550.0, 0.1)
+    q = np.where(t >= 600.0, 1100.0, 1000.0)
+    expected = np.interp(q * L_MIN, LEVELS, THETA_A)
+    extra = np.where(t >= 600.0, 0.02, 0.0) + np.where((t >= 650.0) & (t < 1100.0), 0.10, 0.0)
+    est = _estimates(model, q, expected + extra)
+    base = learn_baseline(est, 0.0, 500.0, DetectorConfig())
+    return est, base, Estimate
+
+
+def test_an_alarm_raised_while_settling_clears_when_its_incident_ends(model, monkeypatch):
+    est, base, estimate = _incident_during_a_change(model)
+    run = Detector(model, DetectorConfig(), base).run(est)
+    kinds = [(e.event, e.incident) for e in run.events if e.event in ('raised', 'cleared')]
+    assert kinds == [('raised', 'pack_off'), ('cleared', 'pack_off')], kinds
+    cleared = [e.t_s for e in run.events if e.event == 'cleared'][0]
+    assert 1100.0 < cleared < 1250.0
+    assert run.level[-1] == 'ok'
+    # The same, one estimate at a time from 650 s (the raise and the clear streamed), and
+    # in chunks that cut where the settling changes.
+    det = Detector(model, DetectorConfig(), base)
+    head = det.run(est.between(0, 6500))
+    outs = [det.update(estimate(float(est.t_s[k]), est.values[k], True))
+            for k in range(6500, len(est))]
+    assert list(head.level) + [o.level for o in outs] == list(run.level)
+    np.testing.assert_array_equal([o.g_d for o in outs], run.g_d[6500:])
+    parts = Detector(model, DetectorConfig(), base)
+    cuts = [0, 7000, 7001, 11000, len(est)]
+    levels = np.concatenate([parts.run(est.between(a, b)).level
+                             for a, b in zip(cuts[:-1], cuts[1:])])
+    assert list(levels) == list(run.level)
+    # What remains when the incident has gone (about the sweep's own error) is the offset,
+    # not the bound (0.03) that the incident had filled.
+    assert 0.01 < det._ref_state.offset_d[2] < 0.025
+    after = est.t_s > 1300.0
+    assert set(run.level[after]) == {'ok'} and np.median(run.g_d[after]) < 0.2 * run.h_d
+    # Had the settling ended on time, the incident's part in the offset (the bound, 0.03)
+    # would stand against the estimates once it is over, and the alarm would not clear.
+    monkeypatch.setattr(Detector, '_follow_alarm', lambda self, verdict, f, j, t_s: None)
+    stuck = Detector(model, DetectorConfig(), base).run(est)
+    assert [e.event for e in stuck.events if e.event in ('raised', 'cleared')] == ['raised']
+    assert stuck.level[-1] == 'error'

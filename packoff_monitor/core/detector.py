@@ -23,6 +23,7 @@ About 850 lines: the streaming and the batch path and the features function
 they share stay in one module, so that they are read (and kept) as one code.
 """
 
+import copy
 from dataclasses import dataclass, field, replace
 import math
 
@@ -38,7 +39,7 @@ from packoff_monitor.core.isolation import Isolator, localize_many
 from packoff_monitor.core.magnitude import Magnitude, PeakWatch
 from packoff_monitor.core.observer import Estimate, EstimateSeries
 from packoff_monitor.core.outputs import DetectorOutput, DetectorRun, idle_output
-from packoff_monitor.core.reference import box_g, FlowNoise, FlowReference, Settling
+from packoff_monitor.core.reference import FlowNoise, FlowReference, Settling
 from packoff_monitor.core.segments import (inv_cov, location_statistics, segment_weights,
                                            SegmentTopology)
 from packoff_monitor.errors import DataError
@@ -83,6 +84,9 @@ class Features:
     noise_d, noise_i : ndarray, shape (n, 4) and (n, 1), or None
         How many times the fault-free noise exceeds the baseline's at each
         sample (:class:`~packoff_monitor.core.reference.FlowNoise`; None: 1).
+    settling : ndarray of bool, shape (n,), or None
+        μ0 is re-referenced (:class:`~packoff_monitor.core.reference.Settling`;
+        None: ``rereference: none``).
     """
 
     g_d: np.ndarray
@@ -101,6 +105,7 @@ class Features:
     use_i: np.ndarray
     noise_d: np.ndarray = None
     noise_i: np.ndarray = None
+    settling: np.ndarray = None
 
 
 @dataclass(slots=True)
@@ -228,6 +233,7 @@ class Detector:
         #: (level, incident, segment) of the last output :meth:`run` kept for publishing.
         self._published_key = ('ok', 'none', None)
         self._i_hold_until = -math.inf
+        self._settle_change = None  # the last _follow_alarm change that cut a chunk
         if b is None:
             return
         self._location = location_statistics(b, 0, self._weights)
@@ -435,10 +441,9 @@ class Detector:
             delta_i = sums_i / counts_i[:, None] + gl_i.ref - mu_i
             adjusted = settle.adjust(settling[a:z], full, delta_d, delta_i, rs, levels,
                                      values[a:z, cols.p_c], st) if settle.enabled else None
-            box = None
+            beyond = None
             if adjusted is not None:
-                adj, lo, hi = adjusted
-                box = lo, hi
+                adj, beyond = adjusted
                 if adj.any():
                     mu_d = mu_d + adj[:, :4]
                     mu_i = mu_i + adj[:, 4:]
@@ -447,17 +452,15 @@ class Detector:
             g_d = np.where(full, g_many(sums_d, m, gl_d.ref, mu_d, gl_d.s_inv, sc_d), 0.0)
             g_i = np.where(counts_i >= m,
                            g_many(sums_i, m, gl_i.ref, mu_i, gl_i.s_inv, sc_i), 0.0)
-            if box is not None:
-                # Settling: the calibration's error within its bound is unknown (Settling).
+            if beyond is not None:
+                # Settling: the components within their bound are unknown (Settling).
                 part = settling[a:z] & full
                 if part.any():
                     j = np.flatnonzero(part)
-                    lo, hi = box[0][j], box[1][j]
-                    g_d[j] = box_g(_scaled(delta_d[j], sc_d, j), _scaled(lo[:, :4], sc_d, j),
-                                   _scaled(hi[:, :4], sc_d, j), gl_d.s_inv, m)
-                    g_i[j] = np.where(counts_i[j] >= m, box_g(
-                        _scaled(delta_i[j], sc_i, j), _scaled(lo[:, 4:], sc_i, j),
-                        _scaled(hi[:, 4:], sc_i, j), gl_i.s_inv, m), 0.0)
+                    g_d[j] = settle.marginal_g(_scaled(delta_d[j], sc_d, j), beyond[j, :4],
+                                               gl_d.s_inv, m)
+                    g_i[j] = np.where(counts_i[j] >= m, settle.marginal_g(
+                        _scaled(delta_i[j], sc_i, j), beyond[j, 4:], gl_i.s_inv, m), 0.0)
             mu_a = mu_d[..., 2]
             parts.append((g_d, g_i, full, delta_d, delta_i,
                           np.full(z - a, mu_a) if np.ndim(mu_a) == 0 else mu_a, sc_d, sc_i))
@@ -490,7 +493,7 @@ class Detector:
             loc[cand] = localize_many(delta_i[cand], self._location.s_inv,
                                       self._topology.deepest)
         return Features(g_d, g_i, full, above, low, holds, iso, plaus, loc, np.array(mags),
-                        np.array(rates), delta_d, delta_i, use_i, sc_d, sc_i)
+                        np.array(rates), delta_d, delta_i, use_i, sc_d, sc_i, settling)
 
     def _step(self, t_s: float, f: Features, j: int) -> Verdict:
         """Step the state machine on sample ``j`` of ``f``; keep the standing alarm's anchor."""
@@ -780,7 +783,9 @@ class Detector:
         if mask != self._topology.sensors_out:
             self._apply_sensors_out(mask, t)
         f = self.features(np.array([t]), v[None])
-        out = self._output(t, self._step(t, f, 0), f, 0)
+        verdict = self._step(t, f, 0)
+        self._follow_alarm(verdict, f, 0, t)
+        out = self._output(t, verdict, f, 0)
         self._last = out
         if out.event == 'raised':
             self._note_learning_alarm(t)
@@ -846,14 +851,27 @@ class Detector:
             cuts = set(range(0, nk, _CHUNK)) | set((np.flatnonzero(np.diff(masks)) + 1).tolist())
             cuts = sorted(cuts) + [nk]
             for a, z in zip(cuts[:-1], cuts[1:]):
-                if int(masks[a]) != self._topology.sensors_out:
-                    self._apply_sensors_out(int(masks[a]), t[kidx[a]])
-                tc = t[kidx[a:z]]
-                f = self.features(tc, vals[kidx[a:z]])
-                r = slice(a + 1, z + 1)
-                gd[r], gi[r], hold[r] = f.g_d, f.g_i, f.holds.holding
-                self._step_chunk(tc, f, (lev[r], inc[r], seg[r], mag[r]), events,
-                                 want[a:z] if heartbeat_samples > 0 else None, published, a)
+                while a < z:
+                    if int(masks[a]) != self._topology.sensors_out:
+                        self._apply_sensors_out(int(masks[a]), t[kidx[a]])
+                    tc = t[kidx[a:z]]
+                    saved = self._feature_state()
+                    f = self.features(tc, vals[kidx[a:z]])
+                    r = slice(a + 1, z + 1)
+                    end = self._step_chunk(tc, f, (lev[r], inc[r], seg[r], mag[r]), events,
+                                           want[a:z] if heartbeat_samples > 0 else None,
+                                           published, a)
+                    r = slice(a + 1, a + end + 2)
+                    gd[r], gi[r] = f.g_d[:end + 1], f.g_i[:end + 1]
+                    hold[r] = f.holds.holding[:end + 1]
+                    if end < z - a - 1:
+                        # The settling changed after sample `end` (_follow_alarm): the
+                        # features from there on are computed again, with the change.
+                        change = self._settle_change
+                        self._set_feature_state(saved)
+                        self.features(tc[:end + 1], vals[kidx[a:a + end + 1]])
+                        self._apply_follow(change)
+                    a += end + 1
             for ev in events:
                 if ev.event == 'raised':
                     self._note_learning_alarm(ev.t_s)
@@ -897,13 +915,16 @@ class Detector:
         return out
 
     def _step_chunk(self, t, f: Features, outs, events, want=None, published=None,
-                    offset: int = 0) -> None:
+                    offset: int = 0) -> int:
         """Step the state machine through a chunk, skipping where it is at rest.
 
         With ``want`` (bool per sample of the chunk), the outputs of the wanted
         samples and of every change of (level, incident, segment) go into
         ``published`` under their index (plus ``offset``): at a sample skipped
         at rest the output is :meth:`update`'s there, that of the verdict at rest.
+        Returns the index of the last sample stepped: the chunk's last, or the
+        one after which the settling changed (:meth:`_follow_alarm`), where
+        the features of the rest no longer hold.
         """
         lev, inc, seg, mag = outs
         n = len(t)
@@ -942,12 +963,58 @@ class Detector:
                     mag[j] = self._magnitude_of(verdict, f, j)
             if verdict.event is not None:
                 events.append(self._output(t_l[j], verdict, f, j))
+            change = self._follow_alarm(verdict, f, j, t_l[j])
+            if change is not None and j < n - 1:
+                self._settle_change = change
+                n = j + 1
+                break
             j += 1
-        self._last = self._output(t_l[-1], verdict if last_j == n - 1 else AT_REST, f, n - 1)
+        end = n - 1
+        self._last = self._output(t_l[end], verdict if last_j == end else AT_REST, f, end)
         if want is not None:
-            for j in np.flatnonzero(want).tolist():
+            for j in np.flatnonzero(want[:n]).tolist():
                 if j not in stepped:
                     published[offset + j] = self._output(t_l[j], AT_REST, f, j)
+        return end
+
+    def _follow_alarm(self, verdict: Verdict, f: Features, j: int, t_s: float):
+        """Keep settling while an alarm raised during a settling stands.
+
+        Set when an alarm is raised on a settling sample; when that alarm
+        clears, settling goes on for :attr:`Settling.after_alarm_s` more with
+        the low-pass of the shift started afresh, so that what μ0 keeps is
+        the well after the incident, not a 30 s low-pass still holding part of
+        it (:meth:`Settling.clear_alarm`). The change takes effect from the
+        next sample, in :meth:`update` and :meth:`run` alike. Returns the
+        change made (for :meth:`_apply_follow`), or None.
+        """
+        st = self._settle_state
+        change = None
+        if verdict.event == 'raised' and not st.alarm and f.settling is not None \
+                and f.settling[j]:
+            change = (True, -math.inf)
+        elif verdict.event == 'cleared' and st.alarm:
+            change = (False, float(t_s))
+        if change is not None:
+            self._apply_follow(change)
+        return change
+
+    def _apply_follow(self, change) -> None:
+        """Set the settling's alarm flag (raised) or clear it (:meth:`Settling.clear_alarm`)."""
+        if change[0]:
+            self._settle_state.alarm = True
+        else:
+            self._settling.clear_alarm(self._settle_state, change[1])
+
+    def _feature_state(self) -> tuple:
+        """Copy what :meth:`features` advances (holds, μ0, settling, windows, magnitude)."""
+        return copy.deepcopy((self._holds, self._ref_state, self._settle_state, self._glrt_d,
+                              self._glrt_i, self._mag_state))
+
+    def _set_feature_state(self, saved: tuple) -> None:
+        """Put back a copy from :meth:`_feature_state`."""
+        (self._holds, self._ref_state, self._settle_state, self._glrt_d, self._glrt_i,
+         self._mag_state) = saved
 
     def _run_loop(self, estimates: EstimateSeries) -> DetectorRun:
         """Run :meth:`update` per sample (for series of an unexpected shape)."""

@@ -151,12 +151,16 @@ class SettleState:
         The shift from the calibrated μ0, low-passed over the settling so far.
     bound : ndarray or None
         The bound at the last settling sample.
+    alarm : bool
+        An alarm raised while settling stands: settling goes on until it clears
+        (:meth:`Settling.settling`).
     """
 
     active: bool = False
     last_end_s: float = -math.inf
     mean: object = None
     bound: object = None
+    alarm: bool = False
 
 
 class Settling:
@@ -194,10 +198,10 @@ class Settling:
     see it; a +100 bar choke step on a development well (β 2.1 GPa, Δp/β
     0.47 %) moved θ̂_d by +0.5 %, 7 σ of its window mean, for as long as the
     pressure stayed. The components within their bound are then
-    unknown, not zero: the detector's g is the smallest over every
-    calibration error within the bound (:func:`box_g`), since testing a
-    shift of θ̂_d alone against an S in which it moves with θ̂_a would read
-    3 σ as g of several hundred. When settling ends, clip(m, -b, b) stays as μ0's offset until
+    unknown, not zero: the detector tests the others with their marginal
+    covariance (:func:`marginal_g`), since testing a shift of θ̂_d alone
+    against an S in which it moves with θ̂_a would read 3 σ as g of several
+    hundred. When settling ends, clip(m, -b, b) stays as μ0's offset until
     the next change, m the shift low-passed over the settling samples (time
     constant :data:`FOLLOW_TIME_CONSTANT_S`), so that one window's noise is
     not kept. The offset is always taken against the baseline's μ0, never
@@ -228,6 +232,21 @@ class Settling:
         self.p_ref = math.nan if p_ref is None else float(p_ref)
         self.inv_beta = 1.0 / float(model.well.bulk_modulus_pa)
         self._cache = {}
+        self._marginal = {}
+
+    #: Settling after an alarm raised while settling has cleared, s: three time
+    #: constants of the shift's low-pass, started afresh at the clear.
+    after_alarm_s = 3.0 * FOLLOW_TIME_CONSTANT_S
+
+    def clear_alarm(self, state: SettleState, t_s: float) -> None:
+        """Settle :attr:`after_alarm_s` more: the alarm raised while settling cleared at ``t_s``.
+
+        The low-pass of the shift starts again at the next settling sample, so
+        that the offset kept is the level after the incident.
+        """
+        state.alarm = False
+        state.last_end_s = max(state.last_end_s, float(t_s) + self.after_alarm_s - self.settle_s)
+        state.mean = None
 
     @property
     def enabled(self) -> bool:
@@ -239,12 +258,24 @@ class Settling:
         return SettleState()
 
     def settling(self, t_s, holds, state: SettleState) -> np.ndarray:
-        """Which of n samples settle; advances ``state.last_end_s``."""
+        """Which of n samples settle; advances ``state.last_end_s``.
+
+        While ``state.alarm`` (an alarm raised during a settling stands; the
+        detector sets and clears it, :meth:`Detector._follow_alarm`) every
+        sample settles: an incident that began during the change is in the
+        shift μ0 follows within its bound, and keeping that as the offset when
+        the settling ended would leave its opposite standing once the incident
+        is over (the alarm would never clear). Settling on until the alarm
+        clears keeps the offset to what remains when the incident has gone.
+        """
         t = np.asarray(t_s, dtype=float)
         ends = np.where(holds.hold_end, t, -math.inf)
         last = np.maximum.accumulate(np.concatenate(([state.last_end_s], ends)))[1:]
         state.last_end_s = float(last[-1])
-        return holds.holding | (t < last + self.settle_s)
+        out = holds.holding | (t < last + self.settle_s)
+        if state.alarm:
+            out[:] = True
+        return out
 
     @staticmethod
     def cuts(settling, state: SettleState) -> list:
@@ -308,10 +339,9 @@ class Settling:
         of ``ref_state``; ``levels`` (n,): the low-passed pump flow; ``p_c_pa``
         (n,): the choke pressure p̂_c. Returns
         None when no sample settles (nothing to adjust, nothing is done), else
-        ``(adj, lo, hi)``: what to add to μ0 in use (and to take from the
-        shifts), shape (n, r), and how much further each adjusted shift could
-        still be moved within the bound, from ``lo`` to ``hi`` (n, r; 0 outside
-        settling), for :func:`box_g`. Advances ``state``.
+        ``(adj, beyond)``: what to add to μ0 in use (and to take from the
+        shifts), shape (n, r), and the components whose shift exceeds the
+        bound (bool (n, r); none outside settling). Advances ``state``.
         """
         if not settling.any():
             state.active = False
@@ -320,8 +350,7 @@ class Settling:
         offset = np.concatenate([ref_state.offset_d, ref_state.offset_i])
         n, r = shifts.shape
         adj = np.zeros((n, r))
-        lo = np.zeros((n, r))
-        hi = np.zeros((n, r))
+        beyond = np.zeros((n, r), dtype=bool)
         use = settling & full
         if use.any():
             idx = np.flatnonzero(use)
@@ -329,49 +358,59 @@ class Settling:
             b = np.array([self.bound(q, r, p) for q, p in
                           zip(np.asarray(levels)[idx].tolist(),
                               np.asarray(p_c_pa, dtype=float)[idx].tolist())])
-            kept = np.clip(e, -b, b)
-            adj[idx] = kept - offset
-            lo[idx] = -b - kept
-            hi[idx] = b - kept
+            adj[idx] = np.clip(e, -b, b) - offset
+            beyond[idx] = np.abs(e) > b
             m0 = state.mean if state.mean is not None else e[0]
             m = first_order(np.full_like(e, 1.0 - self.a_follow), self.a_follow * e,
                             np.asarray(m0, dtype=float))
             state.mean, state.bound = m[-1].copy(), b[-1].copy()
         state.active = bool(settling[-1])
-        return adj, lo, hi
+        return adj, beyond
+
+    def marginal_g(self, delta, beyond, s_inv, window: int) -> np.ndarray:
+        """Return :func:`marginal_g`, its matrices cached in this object (per S⁻¹ and mask)."""
+        return marginal_g(delta, beyond, s_inv, window, self._marginal)
 
 
-#: Coordinate sweeps of :func:`box_g`. On three development wells' S_D and S_I
-#: (condition numbers of the correlations 11-18), over random shifts and bounds of
-#: 2-3 σ, 8 sweeps left g at most 0.2 % above the exact minimum
-#: (``scipy.optimize.lsq_linear``), 16 at most 1e-5. The sweeps are fixed, so that a
-#: sample gets the same floats alone or in a block.
-BOX_SWEEPS = 16
+def _marginal_matrix(p: np.ndarray, u: np.ndarray, cache: dict) -> np.ndarray:
+    """(S_UU)⁻¹ from P = S⁻¹: the Schur complement, cached in ``cache`` per (P, U)."""
+    key = (p.tobytes(), u.tobytes())
+    k = cache.get(key)
+    if k is None:
+        k = p[np.ix_(u, u)]
+        if not u.all():
+            k = k - p[np.ix_(u, ~u)] @ np.linalg.pinv(p[np.ix_(~u, ~u)]) @ p[np.ix_(~u, u)]
+        if len(cache) > 4096:
+            cache.clear()
+        cache[key] = k
+    return k
 
 
-def box_g(delta, lo, hi, s_inv, window: int, sweeps: int = BOX_SWEEPS) -> np.ndarray:
-    """Return g of n shifts (n, r) less the part that moves within a box: the GLR over it.
+def marginal_g(delta, beyond, s_inv, window: int, cache=None) -> np.ndarray:
+    """Return g of n shifts (n, r) over only their ``beyond`` components, the others free.
 
-    g = (M/2) min over c with lo ≤ c ≤ hi of (δ - c)ᵀ S⁻¹ (δ - c): the shift
-    that remains when the calibration's error may take any value within
-    its bound (:class:`Settling`). With lo = hi = 0 it is the GLRT's g; with a
-    component's box unbounded, g of the others with their marginal
-    covariance. Solved by cyclic coordinate descent, each coordinate's exact
-    minimum clipped to its box (convex: it converges to the minimum from
-    above, so g is never under-estimated), ``sweeps`` times over the
-    components. Element-wise in the rows: the same floats for any n.
+    With the components A within their bound unknown, the GLR of the rest U
+    is (M/2) d_Uᵀ (S_UU)⁻¹ d_U, (S_UU)⁻¹ = P_UU - P_UA P_AA⁻¹ P_AU the Schur
+    complement of P = S⁻¹ (the quadratic form minimised over d_A); 0 when
+    every component is within its bound. ``cache`` (a dict) keeps the
+    matrices between calls (:meth:`Settling.marginal_g` passes its own).
     """
+    cache = {} if cache is None else cache
     p = np.asarray(s_inv, dtype=float)
-    d = np.asarray(delta, dtype=float)
-    c = np.zeros_like(d)
-    if len(d) == 0:
-        return np.zeros(0)
-    diag = np.diag(p)
-    for _ in range(sweeps):
-        for j in range(d.shape[1]):
-            c[:, j] = np.clip(c[:, j] + (d - c) @ p[:, j] / diag[j], lo[:, j], hi[:, j])
-    res = d - c
-    return 0.5 * window * np.einsum('ij,jk,ik->i', res, p, res)
+    n, r = delta.shape
+    g = np.zeros(n)
+    if n == 0:
+        return g
+    codes = beyond.astype(np.int64) @ (1 << np.arange(r, dtype=np.int64))
+    for code in np.unique(codes).tolist():
+        if code == 0:
+            continue
+        rows = np.flatnonzero(codes == code)
+        u = np.array([(code >> j) & 1 for j in range(r)], dtype=bool)
+        k = _marginal_matrix(p, u, cache)
+        d = delta[rows][:, u]
+        g[rows] = 0.5 * window * np.einsum('ij,jk,ik->i', d, k, d)
+    return g
 
 
 #: Friction terms whose ratio scales each component of Θ_D (θ_d, θ_b, θ_a, and θ_a's for Δq̂).
