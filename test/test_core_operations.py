@@ -238,14 +238,16 @@ def test_an_alarm_raised_while_settling_clears_when_its_incident_ends(model, mon
     cleared = [e.t_s for e in run.events if e.event == 'cleared'][0]
     assert 1100.0 < cleared < 1250.0
     assert run.level[-1] == 'ok'
-    # The same, one estimate at a time from 650 s (the raise and the clear streamed), and
-    # in chunks that cut where the settling changes.
+    # The same, one estimate at a time around the raise (710 s) and the clear (1168 s), the
+    # rest in batch, and in chunks that cut where the settling changes.
     det = Detector(model, DetectorConfig(), base)
-    head = det.run(est.between(0, 6500))
+    head = det.run(est.between(0, 7000))
     outs = [det.update(estimate(float(est.t_s[k]), est.values[k], True))
-            for k in range(6500, len(est))]
-    assert list(head.level) + [o.level for o in outs] == list(run.level)
-    np.testing.assert_array_equal([o.g_d for o in outs], run.g_d[6500:])
+            for k in range(7000, 11800)]
+    tail = det.run(est.between(11800, len(est)))
+    assert list(head.level) + [o.level for o in outs] + list(tail.level) == list(run.level)
+    np.testing.assert_array_equal([o.g_d for o in outs], run.g_d[7000:11800])
+    np.testing.assert_array_equal(tail.g_d, run.g_d[11800:])
     parts = Detector(model, DetectorConfig(), base)
     cuts = [0, 7000, 7001, 11000, len(est)]
     levels = np.concatenate([parts.run(est.between(a, b)).level
