@@ -6,7 +6,7 @@ import numpy as np
 from packoff_monitor.core.baseline import learn_baseline
 from packoff_monitor.core.detector import Detector, DetectorConfig
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
-from packoff_monitor.core.observer import estimate_labels, EstimateSeries
+from packoff_monitor.core.observer import Estimate, estimate_labels, EstimateSeries
 from packoff_monitor.core.synthetic import example_calibration, paper_well
 from packoff_monitor.rig import RigSeries
 import pytest
@@ -216,22 +216,21 @@ def test_the_density_allowance_leaves_the_flow_difference_alone(model):
 
 
 def _incident_during_a_change(model):
-    """Return estimates of a step to 1100 L/min at 600 s, θ_a 0.02 off the sweep (bound 0.03).
+    """Return estimates and a baseline: a step to 1100 L/min at 600 s, θ_a 0.02 off the sweep.
 
     A further +0.10 on θ_a (an incident) from 650 to 1100 s: it begins while μ0 settles.
     """
-    from packoff_monitor.core.observer import Estimate
     t = np.arange(0.0, 1550.0, 0.1)
     q = np.where(t >= 600.0, 1100.0, 1000.0)
     expected = np.interp(q * L_MIN, LEVELS, THETA_A)
     extra = np.where(t >= 600.0, 0.02, 0.0) + np.where((t >= 650.0) & (t < 1100.0), 0.10, 0.0)
     est = _estimates(model, q, expected + extra)
     base = learn_baseline(est, 0.0, 500.0, DetectorConfig())
-    return est, base, Estimate
+    return est, base
 
 
 def test_an_alarm_raised_while_settling_clears_when_its_incident_ends(model, monkeypatch):
-    est, base, estimate = _incident_during_a_change(model)
+    est, base = _incident_during_a_change(model)
     run = Detector(model, DetectorConfig(), base).run(est)
     kinds = [(e.event, e.incident) for e in run.events if e.event in ('raised', 'cleared')]
     assert kinds == [('raised', 'pack_off'), ('cleared', 'pack_off')], kinds
@@ -242,7 +241,7 @@ def test_an_alarm_raised_while_settling_clears_when_its_incident_ends(model, mon
     # rest in batch, and in chunks that cut where the settling changes.
     det = Detector(model, DetectorConfig(), base)
     head = det.run(est.between(0, 7000))
-    outs = [det.update(estimate(float(est.t_s[k]), est.values[k], True))
+    outs = [det.update(Estimate(float(est.t_s[k]), est.values[k], True))
             for k in range(7000, 11800)]
     tail = det.run(est.between(11800, len(est)))
     assert list(head.level) + [o.level for o in outs] + list(tail.level) == list(run.level)

@@ -233,7 +233,6 @@ class Detector:
         #: (level, incident, segment) of the last output :meth:`run` kept for publishing.
         self._published_key = ('ok', 'none', None)
         self._i_hold_until = -math.inf
-        self._settle_change = None  # the last _follow_alarm change that cut a chunk
         if b is None:
             return
         self._location = location_statistics(b, 0, self._weights)
@@ -858,16 +857,15 @@ class Detector:
                     saved = self._feature_state()
                     f = self.features(tc, vals[kidx[a:z]])
                     r = slice(a + 1, z + 1)
-                    end = self._step_chunk(tc, f, (lev[r], inc[r], seg[r], mag[r]), events,
-                                           want[a:z] if heartbeat_samples > 0 else None,
-                                           published, a)
+                    end, change = self._step_chunk(
+                        tc, f, (lev[r], inc[r], seg[r], mag[r]), events,
+                        want[a:z] if heartbeat_samples > 0 else None, published, a)
                     r = slice(a + 1, a + end + 2)
                     gd[r], gi[r] = f.g_d[:end + 1], f.g_i[:end + 1]
                     hold[r] = f.holds.holding[:end + 1]
-                    if end < z - a - 1:
+                    if change is not None:
                         # The settling changed after sample `end` (_follow_alarm): the
                         # features from there on are computed again, with the change.
-                        change = self._settle_change
                         self._set_feature_state(saved)
                         self.features(tc[:end + 1], vals[kidx[a:a + end + 1]])
                         self._apply_follow(change)
@@ -915,16 +913,17 @@ class Detector:
         return out
 
     def _step_chunk(self, t, f: Features, outs, events, want=None, published=None,
-                    offset: int = 0) -> int:
+                    offset: int = 0) -> tuple:
         """Step the state machine through a chunk, skipping where it is at rest.
 
         With ``want`` (bool per sample of the chunk), the outputs of the wanted
         samples and of every change of (level, incident, segment) go into
         ``published`` under their index (plus ``offset``): at a sample skipped
         at rest the output is :meth:`update`'s there, that of the verdict at rest.
-        Returns the index of the last sample stepped: the chunk's last, or the
-        one after which the settling changed (:meth:`_follow_alarm`), where
-        the features of the rest no longer hold.
+        Returns ``(end, change)``: the index of the last sample stepped (the
+        chunk's last, or the one after which the settling changed, where the
+        features of the rest no longer hold) and that change
+        (:meth:`_follow_alarm`; None when the chunk ran to its end).
         """
         lev, inc, seg, mag = outs
         n = len(t)
@@ -934,6 +933,7 @@ class Detector:
         ci = 0
         j = 0
         verdict = AT_REST
+        change = None
         last_j = -1
         stepped = set()
         rest_key = (AT_REST.level, AT_REST.incident, AT_REST.segment)
@@ -965,9 +965,9 @@ class Detector:
                 events.append(self._output(t_l[j], verdict, f, j))
             change = self._follow_alarm(verdict, f, j, t_l[j])
             if change is not None and j < n - 1:
-                self._settle_change = change
                 n = j + 1
                 break
+            change = None
             j += 1
         end = n - 1
         self._last = self._output(t_l[end], verdict if last_j == end else AT_REST, f, end)
@@ -975,7 +975,7 @@ class Detector:
             for j in np.flatnonzero(want[:n]).tolist():
                 if j not in stepped:
                     published[offset + j] = self._output(t_l[j], AT_REST, f, j)
-        return end
+        return end, change
 
     def _follow_alarm(self, verdict: Verdict, f: Features, j: int, t_s: float):
         """Keep settling while an alarm raised during a settling stands.
@@ -986,13 +986,13 @@ class Detector:
         the well after the incident, not a 30 s low-pass still holding part of
         it (:meth:`Settling.clear_alarm`). The change takes effect from the
         next sample, in :meth:`update` and :meth:`run` alike. Returns the
-        change made (for :meth:`_apply_follow`), or None.
+        change made, ``(raised, t_s)`` (for :meth:`_apply_follow`), or None.
         """
         st = self._settle_state
         change = None
         if verdict.event == 'raised' and not st.alarm and f.settling is not None \
                 and f.settling[j]:
-            change = (True, -math.inf)
+            change = (True, float(t_s))
         elif verdict.event == 'cleared' and st.alarm:
             change = (False, float(t_s))
         if change is not None:

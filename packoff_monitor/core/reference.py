@@ -228,7 +228,7 @@ class Settling:
         self.spacing = (hi - lo) / (n_lv - 1) if n_lv > 1 else math.nan
         self.q_ref = float(baseline.flow_ref_m3_s)
         self.spread_ref = model.calibration_spread(self.q_ref)
-        p_ref = getattr(baseline, 'choke_pressure_ref_pa', None)
+        p_ref = baseline.choke_pressure_ref_pa
         self.p_ref = math.nan if p_ref is None else float(p_ref)
         self.inv_beta = 1.0 / float(model.well.bulk_modulus_pa)
         self._cache = {}
