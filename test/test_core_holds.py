@@ -27,7 +27,10 @@ def test_a_choke_move_holds_whatever_its_speed(seconds):
     t, q, u = _series(10.0, _ramp(120.0, seconds, 4.0))
     hold = known_change_hold(t, q, u, CFG)
     assert not hold[t < 120.0].any()
-    assert hold[(t > 120.0 + seconds) & (t < 120.0 + seconds + CFG.settle_s - 5.0)].all()
+    # Once held, each further half limit (1 %) of the ramp extends the hold: it lasts
+    # settle_s past the ramp's last 1 %, whatever the ramp's speed.
+    last_step = 120.0 + seconds * 3.0 / 4.0
+    assert hold[(t > 120.0 + seconds) & (t < last_step + CFG.settle_s - 5.0)].all()
     assert not hold[t > 120.0 + seconds + CFG.settle_s + 15.0].any()
 
 
@@ -45,14 +48,17 @@ def test_a_controller_dithering_around_its_level_holds_nothing():
     assert not known_change_hold(t, q, u, CFG).any()
 
 
-def test_a_walk_holds_each_time_it_has_gone_the_limit():
-    # 0.5 % every 30 s: never 2 % within 10 s, but 2 % every two minutes.
-    t, q, u = _series(12.0, lambda t: 50.0 + 0.5 * np.floor(t / 30.0))
+def test_a_walk_holds_from_when_it_has_gone_the_limit_until_it_stops():
+    # 0.5 % every 30 s for 8 min: never 2 % within 10 s, but 2 % after two minutes; then
+    # each further 1 % (a minute) while held extends the hold.
+    t, q, u = _series(14.0, lambda t: 50.0 + 0.5 * np.floor(np.minimum(t, 480.0) / 30.0))
     rule = HoldRule(CFG)
     h = rule.apply(t, q, u, rule.new_state())
     starts = t[h.changing]
-    assert len(starts) >= 4
-    assert np.all(np.diff(starts) > 100.0) and np.all(np.diff(starts) < 150.0)
+    assert 110.0 < starts[0] < 160.0
+    assert np.all(np.diff(starts) > 50.0) and np.all(np.diff(starts) < 75.0)
+    assert h.holding[(t > starts[0]) & (t < 480.0 + CFG.settle_s - 35.0)].all()
+    assert not h.holding[t > 480.0 + CFG.settle_s + 15.0].any()
 
 
 @pytest.mark.parametrize('chunk', [1, 7, 333])

@@ -33,16 +33,23 @@ def test_the_spread_is_the_leave_one_out_error_and_grows_beyond_the_sweep(model)
     a = model.terms.index('a')
     spread = np.array([model.calibration_spread(q)[a] for q in LEVELS])
     # Interpolating 1000 from 800 and 1200 misses by 0.03; 1200 from 1000 and 1400 by 0.03;
-    # the end levels from the least-squares line of the next three: 600 from 800-1200
-    # (1.0, 1.0, 1.06: 0.96 at 600) by 0.04, 1400 from 800-1200 (1.08 at 1400) by 0.02.
-    np.testing.assert_allclose(spread, [0.04, 0.0, 0.03, 0.03, 0.02], atol=1e-9)
+    # the end levels from the next one with the least-squares slope of the next three
+    # (800-1200: 1.0, 1.0, 1.06, slope 0.06/400 L/min): 600 from 800 (0.97) by 0.03, 1400
+    # from 1200 (1.09) by 0.03.
+    np.testing.assert_allclose(spread, [0.03, 0.0, 0.03, 0.03, 0.03], atol=1e-9)
     assert model.calibration_spread(1100 * L_MIN)[a] == pytest.approx(0.03)
-    # Beyond the sweep θ continues along the end levels' line (1000-1400: 1.0, 1.06, 1.06,
-    # slope 0.06/400 L/min, 1.085 at 1500), where holding the end level's residual in Pa
-    # would have let it drift back towards 1; below, 600-1000 are flat.
-    assert model.expected_theta(1500 * L_MIN)[a] == pytest.approx(1.085)
+    # Beyond the sweep θ continues from the end level along the end levels' slope
+    # (1000-1400: 1.0, 1.06, 1.06, slope 0.06/400 L/min, 1.075 at 1500), where holding the
+    # end level's residual in Pa would have let it drift back towards 1; below, 600-1000
+    # are flat. It is continuous at the end levels.
+    assert model.expected_theta(1500 * L_MIN)[a] == pytest.approx(1.075)
     assert model.expected_theta(500 * L_MIN)[a] == pytest.approx(1.0)
-    assert model.calibration_spread(1500 * L_MIN)[a] == pytest.approx(0.02 * 1.5)
+    for q in LEVELS[[0, -1]]:
+        np.testing.assert_allclose(model.expected_theta(q * (1 + 1e-9)),
+                                   model.expected_theta(q * (1 - 1e-9)), atol=1e-8)
+        assert model.expected_delta_q(q * (1 + 1e-9)) == pytest.approx(
+            model.expected_delta_q(q * (1 - 1e-9)), abs=1e-12)
+    assert model.calibration_spread(1500 * L_MIN)[a] == pytest.approx(0.03 * 1.5)
     assert not model.outside_flow_range(LEVELS).any()
     assert model.outside_flow_range([500 * L_MIN, 1500 * L_MIN]).all()
 

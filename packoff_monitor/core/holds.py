@@ -18,6 +18,14 @@ after a connection on an MPD rig, or to hold the back-pressure),
   Small motion around a level (a controller holding a set point) never
   reaches the limit and holds nothing.
 
+While a hold stands, the distance rule's limits are halved
+(:attr:`HoldRule.HELD_FRACTION`): the rest of a move that began the hold
+extends it, so that the hold ends ``settle_s`` after the inputs stop moving,
+not after they last crossed the full limit (on a development well an MPD
+set-point move walked the choke 2 % over 84 s; the hold triggered 1 % into
+it and ended 38 s after the move, while θ̂_a still stood 6 σ off, and a
+pack-off was raised).
+
 :class:`HoldRule` is the one implementation: :meth:`HoldRule.apply` takes n
 samples and the carried :class:`HoldState` (like ``scipy.signal.lfilter``
 with ``zi``), so that the detector's streaming path is its n = 1 case, the
@@ -114,12 +122,22 @@ class HoldRule:
                          np.zeros((self.lookback_samples, 3)), 0,
                          reference=np.full(3, math.nan))
 
-    def _far(self, now: np.ndarray, state: HoldState, lim: np.ndarray) -> np.ndarray:
-        """Find the samples whose 1 s means are further than the limits from the reference.
+    #: While a hold stands, the distance rule's limits shrink to this share: the
+    #: rest of a slow move after the sample that began the hold (a ramp, an MPD
+    #: set-point move) extends it, so that it ends ``settle_s`` after the inputs
+    #: stop moving, not after they last crossed the full limit. Motion within this
+    #: share of the last trigger's level does not extend it.
+    HELD_FRACTION = 0.5
+
+    def _far(self, now: np.ndarray, state: HoldState, lim: np.ndarray, t: np.ndarray,
+             until: np.ndarray) -> np.ndarray:
+        """Find the samples whose 10 s means are further than the limits from the reference.
 
         The reference moves to each such sample's means (a recursion, run
         from one such sample to the next: a search per move, not a loop
-        over samples). Advances ``state.reference``.
+        over samples). Where a hold stands (t before ``until``, the fast
+        rule's hold per sample, or a hold this search started) the limits are
+        :attr:`HELD_FRACTION` of ``lim``. Advances ``state.reference``.
         """
         n = len(now)
         far = np.zeros(n, dtype=bool)
@@ -128,13 +146,16 @@ class HoldRule:
         if n and not np.isfinite(ref).all():
             ref = now[0].copy()
             i = 1
+        held_until = -math.inf
         while i < n:
             # Look a little ahead first: during a ramp the next move is close.
             step = 16
             hit = -1
             while i < n:
                 z = min(n, i + step)
-                out = (np.abs(now[i:z] - ref) > lim[i:z]).any(axis=1)
+                held = (t[i:z] < np.maximum(until[i:z], held_until))[:, None]
+                limit = np.where(held, self.HELD_FRACTION * lim[i:z], lim[i:z])
+                out = (np.abs(now[i:z] - ref) > limit).any(axis=1)
                 if out.any():
                     hit = i + int(out.argmax())
                     break
@@ -142,6 +163,7 @@ class HoldRule:
             if hit < 0:
                 break
             far[hit] = True
+            held_until = t[hit] + self.settle_s
             ref = now[hit].copy()
             i = hit + 1
         state.reference = ref
@@ -197,14 +219,20 @@ class HoldRule:
         ready = max(0, min(n, (terms - 1) * k - state.n_means))
         far = np.zeros(n, dtype=bool)
         lim = np.maximum(self.limits, self.relative * np.abs(now))
-        far[ready:] = self._far(avg[ready:], state, lim[ready:])
+        t = np.asarray(t_s, dtype=float)
+        fast = (moved > lim).any(axis=1)
+        # The hold the fast rule and the carried state give at each sample.
+        last_fast = np.maximum.accumulate(np.where(fast, np.arange(n), -1))
+        until = np.maximum(state.hold_until_s,
+                           np.where(last_fast >= 0, t[np.maximum(last_fast, 0)] + self.settle_s,
+                                    -math.inf))
+        far[ready:] = self._far(avg[ready:], state, lim[ready:], t[ready:], until[ready:])
         state.raw = ext[-k:]
         state.raw_sum = sums[-1]
         state.n_raw = min(state.n_raw + n, k)
         state.means = mext[-lb:]
         state.n_means = min(state.n_means + n, lb)
-        changing = (moved > lim).any(axis=1) | far
-        t = np.asarray(t_s, dtype=float)
+        changing = fast | far
         if changing.any():
             last = np.maximum.accumulate(np.where(changing, np.arange(n), -1))
             until = np.where(last >= 0, t[np.maximum(last, 0)] + self.settle_s,

@@ -907,19 +907,25 @@ def _flow_difference(block) -> float:
 def _continued(q: float, levels, values) -> np.ndarray:
     """Continue ``values`` (shape (L,) or (L, k)) beyond the levels along the end slope.
 
-    The least-squares line through the three levels nearest q's end (the two
-    there are, with only two), evaluated at q: two levels' slope would carry
-    one noisy level's error far beyond the sweep.
+    From the end level nearest q, with the slope of the least-squares line
+    through the three levels there (the two there are, with only two): two
+    levels' slope would carry one noisy level's error far beyond the sweep.
+    The line itself does not pass through the end level, and evaluating it
+    at q put a step into μ0's flow correction where the flow crossed the
+    sweep's end (on a development well 6-8 σ of the window means at once,
+    raised as a lost circulation 10 s later); continuing from the end level
+    keeps it continuous.
     """
     values = np.asarray(values, dtype=float)
     levels = np.asarray(levels, dtype=float)
     k = min(3, len(levels))
-    sel = slice(0, k) if q < levels[0] else slice(len(levels) - k, len(levels))
+    low = q < levels[0]
+    sel = slice(0, k) if low else slice(len(levels) - k, len(levels))
     x, y = levels[sel], values[sel]
-    xm = x.mean()
-    dx = x - xm
+    dx = x - x.mean()
     slope = np.tensordot(dx, y - y.mean(axis=0), axes=(0, 0)) / float(dx @ dx)
-    return y.mean(axis=0) + slope * (q - xm)
+    end = 0 if low else -1
+    return y[end] + slope * (q - x[end])
 
 
 def _leave_one_out(levels, values) -> np.ndarray:
