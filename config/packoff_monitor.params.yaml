@@ -56,7 +56,8 @@
     change_lookback_s: 10.0         # s
     flow_change_m3_s: 8.333333333333333e-05    # m3/s (5 L/min): a known flow change
     flow_change_fraction: 0.005     # [-], ... or this fraction of the flow, if more
-    choke_change_pct: 2.0           # %, a known choke move
+    choke_change_pct: 2.0           # %, a known choke move (at choke_reference_pct)
+    choke_reference_pct: 50.0       # %, a move counts relative to the opening (0: in points)
     settle_s: 90.0                  # s, confirmation held after a known change
     flow_correction: true
     rereference: calibrated         # mu0 after a change: calibrated | none

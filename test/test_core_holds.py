@@ -49,14 +49,15 @@ def test_a_controller_dithering_around_its_level_holds_nothing():
 
 
 def test_a_walk_holds_from_when_it_has_gone_the_limit_until_it_stops():
-    # 0.5 % every 30 s for 8 min: never 2 % within 10 s, but 2 % after two minutes; then
-    # each further 1 % (a minute) while held extends the hold.
+    # 0.5 % every 30 s for 8 min from 50 %: never 2 % within 10 s, but 2 % after two
+    # minutes; then each further 1 % at 50 % (a minute; relative, so a little more as the
+    # choke opens) while held extends the hold.
     t, q, u = _series(14.0, lambda t: 50.0 + 0.5 * np.floor(np.minimum(t, 480.0) / 30.0))
     rule = HoldRule(CFG)
     h = rule.apply(t, q, u, rule.new_state())
     starts = t[h.changing]
     assert 110.0 < starts[0] < 160.0
-    assert np.all(np.diff(starts) > 50.0) and np.all(np.diff(starts) < 75.0)
+    assert np.all(np.diff(starts) > 50.0) and np.all(np.diff(starts) < 95.0)
     assert h.holding[(t > starts[0]) & (t < 480.0 + CFG.settle_s - 35.0)].all()
     assert not h.holding[t > 480.0 + CFG.settle_s + 15.0].any()
 
@@ -88,3 +89,28 @@ def test_meter_noise_at_a_high_rate_holds_nothing():
     t = np.arange(0.0, 3600.0, 0.1)
     q = 3.0 * Q * (1.0 + 0.002 * np.random.default_rng(9).standard_normal(len(t)))
     assert not known_change_hold(t, q, np.full(len(t), 50.0), CFG).any()
+
+
+@pytest.mark.parametrize('level, pct, holds', [
+    (25.0, 1.2, True), (50.0, 1.2, False), (50.0, 2.4, True), (80.0, 2.4, False),
+    (80.0, 4.0, True)])
+def test_a_choke_move_counts_by_its_relative_change_of_opening(level, pct, holds):
+    # 2 % at 50 % changes a linear trim's area by 4 %; so does 1 % at 25 % and 3.2 % at 80 %.
+    t, q, u = _series(6.0, lambda t: level + pct * np.clip((t - 120.0) / 20.0, 0.0, 1.0))
+    hold = known_change_hold(t, q, u, CFG)
+    assert not hold[t < 120.0].any()
+    assert hold[t > 145.0].any() == holds
+
+
+def test_in_points_the_choke_rule_ignores_the_opening():
+    from dataclasses import replace
+    cfg = replace(CFG, choke_reference_pct=0.0)
+    for level, pct, holds in ((25.0, 1.2, False), (80.0, 2.4, True)):
+        t, q, u = _series(6.0, lambda t: level + pct * np.clip((t - 120.0) / 20.0, 0.0, 1.0))
+        assert known_change_hold(t, q, u, cfg)[t > 145.0].any() == holds
+
+
+def test_a_choke_closing_to_nothing_is_held_and_does_not_overflow():
+    t, q, u = _series(6.0, lambda t: np.where(t < 120.0, 5.0, 0.0))
+    hold = known_change_hold(t, q, u, CFG)
+    assert np.isfinite(hold).all() and hold[(t > 121.0) & (t < 200.0)].all()

@@ -94,7 +94,15 @@ class DetectorConfig:
         is relative: at 3000 L/min the 1 s means of a 0.1 % meter differ by
         1.6 L/min (1 σ) 10 s apart, and 5 L/min would hold on noise).
     choke_change_pct : float
-        ... or the choke opening moved by more than this, %.
+        ... or the choke opening moved by more than this at
+        ``choke_reference_pct``, %.
+    choke_reference_pct : float
+        A choke move counts by its relative change of opening, the relative
+        change of a linear trim's flow area (what moves the pressures):
+        ``choke_change_pct`` at this opening, in proportion to the opening
+        elsewhere (1 % at 25 %, 3 % at 75 %); openings below
+        :data:`~packoff_monitor.core.holds.CHOKE_FLOOR_PCT` count as that
+        (docs/method.md §5, "Holds"). 0: in points at any opening, %.
     settle_s : float
         Confirmation stays held this long after the inputs stop changing, s.
     flow_correction : bool
@@ -171,6 +179,7 @@ class DetectorConfig:
     flow_change_m3_s: float = 1.0e-3 * 5.0 / 60.0
     flow_change_fraction: float = 0.005
     choke_change_pct: float = 2.0
+    choke_reference_pct: float = 50.0
     settle_s: float = 90.0
     flow_correction: bool = True
     rereference: str = 'calibrated'

@@ -18,6 +18,15 @@ after a connection on an MPD rig, or to hold the back-pressure),
   Small motion around a level (a controller holding a set point) never
   reaches the limit and holds nothing.
 
+A choke move counts by its relative change of opening (the relative change
+of a linear trim's flow area, which is what moves the pressures: the choke
+pressure goes as 1/area²): the rule sees u_ref ln(u_c / u_ref), u_ref =
+``choke_reference_pct``, so that ``choke_change_pct`` holds at u_ref and in
+proportion to the opening elsewhere. At 25 % a move of 1 % changes the area
+by 4 %, as 2 % does at 50 %; on a development well's MPD choke at 25-31 %
+(65-70 bar) set-point moves of 1.2-1.7 % raised three alarms under a rule in
+points.
+
 While a hold stands, the distance rule's limits are halved
 (:attr:`HoldRule.HELD_FRACTION`): the rest of a move that began the hold
 extends it, so that the hold ends ``settle_s`` after the inputs stop moving,
@@ -38,6 +47,11 @@ import math
 
 import numpy as np
 
+#: Openings below this count as this in the relative choke rule, %: the log of a
+#: closing choke would grow without bound (a closed choke stops the flow, which
+#: the flow rule holds).
+CHOKE_FLOOR_PCT = 1.0
+
 
 @dataclass(slots=True)
 class HoldState:
@@ -46,7 +60,9 @@ class HoldState:
     Attributes
     ----------
     raw : ndarray, shape (k, 3)
-        The last k = 1 s of (q_p m³/s, u_c %, q_bpp m³/s), oldest first.
+        The last k = 1 s of (q_p m³/s, u_c as the rule sees it (u_ref
+        ln(u_c / u_ref), %, or u_c itself with ``choke_reference_pct`` 0),
+        q_bpp m³/s), oldest first.
     raw_sum : ndarray, shape (3,)
         Their running sum.
     n_raw : int
@@ -101,8 +117,8 @@ class HoldRule:
     Parameters
     ----------
     config : DetectorConfig
-        ``flow_change_m3_s``, ``choke_change_pct``, ``change_lookback_s``,
-        ``settle_s`` and ``sample_rate_hz``.
+        ``flow_change_m3_s``, ``choke_change_pct``, ``choke_reference_pct``,
+        ``change_lookback_s``, ``settle_s`` and ``sample_rate_hz``.
     """
 
     def __init__(self, config):
@@ -115,6 +131,7 @@ class HoldRule:
         self.relative = np.array([config.flow_change_fraction, 0.0,
                                   config.flow_change_fraction], dtype=float)
         self.settle_s = float(config.settle_s)
+        self.choke_reference_pct = float(config.choke_reference_pct)
 
     def new_state(self) -> HoldState:
         """State before the first sample."""
@@ -184,7 +201,12 @@ class HoldRule:
         n = len(q_p_m3_s)
         x = np.empty((n, 3))
         x[:, 0] = q_p_m3_s
-        x[:, 1] = u_c_pct
+        u_ref = self.choke_reference_pct
+        if u_ref > 0.0:
+            # Relative move of the opening, in points at u_ref (module docstring).
+            x[:, 1] = u_ref * np.log(np.maximum(u_c_pct, CHOKE_FLOOR_PCT) / u_ref)
+        else:
+            x[:, 1] = u_c_pct
         x[:, 2] = q_bpp_m3_s
         k, lb = self.mean_samples, self.lookback_samples
         # 1 s running means: the same additions, in the same order, for any n (the

@@ -150,6 +150,9 @@ DETECTOR = COMMON + (
     ParamSpec('choke_change_pct', _DET.choke_change_pct,
               'a choke opening change larger than this is a known operational change, %',
               0.0, 100.0),
+    ParamSpec('choke_reference_pct', _DET.choke_reference_pct,
+              'choke_change_pct holds at this opening, in proportion to the opening '
+              'elsewhere (a relative move); 0: in points at any opening, %', 0.0, 100.0),
     ParamSpec('settle_s', _DET.settle_s,
               'confirmation is held this long after the inputs stop changing, s',
               0.0, 86400.0),
