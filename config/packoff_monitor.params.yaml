@@ -24,6 +24,7 @@
     # --- observer: adaptive observer tuning (eq. 3) --------------------------------------
     theta_time_constant_s: 5.0      # s, theta_d, theta_b, theta_a at the nominal flow
     segment_time_constant_s: 5.0    # s, theta_a,i
+    max_time_constant_s: 18.0       # s, never slower at a low flow (0: no bound)
     state_gain_1_s: 1.0             # 1/s, K_x
     flow_time_constant_s: 10.0      # s, low-pass of the flow difference
     min_flow_m3_s: 0.0016666666666666668   # m3/s (100 L/min): below, estimates are invalid

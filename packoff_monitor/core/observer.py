@@ -82,6 +82,13 @@ class ObserverConfig:
         flow; during a choke or pump move the upper annulus carries less (or
         more) than the pump delivers for tens of seconds, which q_p read as a
         change of friction.
+    max_time_constant_s : float
+        The parameter law is never slower than this, s (0: no bound). At the
+        gain of ``theta_time_constant_s`` at the nominal flow the time constant
+        grows as 1/f̃² below it (about 90 s at 450 L/min on a well whose friction
+        goes as q^1.8); bounded here by a fifth of the detector's 90 s hold
+        (``settle_s``), so that θ̂ has converged to under 1 % of a change when
+        the hold ends (docs/method.md §2).
     local_flow_time_constant_s : float
         Low-pass of the stored volumes whose rate the local flows take, s:
         that of the θ̂ it corrects (``theta_time_constant_s``), so that the
@@ -102,6 +109,7 @@ class ObserverConfig:
     storage: str = 'well'
     local_flow: bool = True
     local_flow_time_constant_s: float = 5.0
+    max_time_constant_s: float = 18.0
 
 
 @dataclass(frozen=True)
@@ -289,6 +297,9 @@ class AdaptiveObserver:
         tau = np.full(n_terms, config.theta_time_constant_s, dtype=float)
         tau[3:] = config.segment_time_constant_s
         self._gamma_dt = self._dt / tau
+        # The slowest gain the law may take (max_time_constant_s; 0: none).
+        self._a_min = (self._dt / config.max_time_constant_s
+                       if config.max_time_constant_s > 0 else 0.0)
         self._a_lp = 1.0 - math.exp(-self._dt / config.flow_time_constant_s)
         self._a_local = 1.0 - math.exp(-self._dt / config.local_flow_time_constant_s)
         self._ca = model.annulus_compliance_m3_pa
@@ -520,6 +531,10 @@ class AdaptiveObserver:
             yl[:, law] += lin[:, term]
         ft = fl / lay.f_nom
         a = lay.gamma_dt * ft * ft
+        # Bounded below (never slower than max_time_constant_s, departure: at a low
+        # flow the normalised gradient's time constant grows as 1/f̃²) and above
+        # (dead-beat).
+        np.maximum(a, self._a_min, out=a)
         np.minimum(a, 1.0, out=a)
         theta = first_order(1.0 - a, a * yl / fl,
                             state.theta if lay.identity else state.theta[lay.first])
