@@ -1,5 +1,7 @@
 """The known-change hold: a move holds by how far the inputs went, not how fast."""
 
+from dataclasses import replace
+
 import numpy as np
 from packoff_monitor.core.detector_config import DetectorConfig
 from packoff_monitor.core.holds import HoldRule, known_change_hold
@@ -103,7 +105,6 @@ def test_a_choke_move_counts_by_its_relative_change_of_opening(level, pct, holds
 
 
 def test_in_points_the_choke_rule_ignores_the_opening():
-    from dataclasses import replace
     cfg = replace(CFG, choke_reference_pct=0.0)
     for level, pct, holds in ((25.0, 1.2, False), (80.0, 2.4, True)):
         t, q, u = _series(6.0, lambda t: level + pct * np.clip((t - 120.0) / 20.0, 0.0, 1.0))
@@ -112,5 +113,6 @@ def test_in_points_the_choke_rule_ignores_the_opening():
 
 def test_a_choke_closing_to_nothing_is_held_and_does_not_overflow():
     t, q, u = _series(6.0, lambda t: np.where(t < 120.0, 5.0, 0.0))
-    hold = known_change_hold(t, q, u, CFG)
-    assert np.isfinite(hold).all() and hold[(t > 121.0) & (t < 200.0)].all()
+    with np.errstate(divide='raise', invalid='raise', over='raise'):   # log(0), inf - inf
+        hold = known_change_hold(t, q, u, CFG)
+    assert hold[(t > 121.0) & (t < 200.0)].all()

@@ -65,8 +65,8 @@ def test_tracks_theta_with_time_constant(model):
     assert est.values[k, 1] == pytest.approx(1.0 + 0.2 * (1 - np.exp(-1)), abs=0.005)
 
 
-@pytest.mark.parametrize('bound_s, tau_s', [(18.0, 18.0), (0.0, None)])
-def test_at_a_low_flow_the_law_is_never_slower_than_its_bound(model, bound_s, tau_s):
+@pytest.mark.parametrize('bound_s', [18.0, 0.0])
+def test_at_a_low_flow_the_law_is_never_slower_than_its_bound(model, bound_s):
     """At 400 L/min the gain of τ = 5 s at 1000 L/min alone gives a time constant of minutes."""
     t = np.arange(0.0, 300.0, 0.1)
     theta = np.ones((len(t), 7))
@@ -75,7 +75,7 @@ def test_at_a_low_flow_the_law_is_never_slower_than_its_bound(model, bound_s, ta
     est = AdaptiveObserver(model, ObserverConfig(max_time_constant_s=bound_s,
                                                  local_flow=False)).run(s)
     k = np.searchsorted(t, 118.0)
-    if tau_s is not None:
+    if bound_s > 0:       # 18 s after the step: 1 - 1/e of it
         assert est.values[k, 1] == pytest.approx(1.0 + 0.2 * (1 - np.exp(-1)), abs=0.005)
     else:
         f = model.friction_pa(400 * L_MIN)[1] / model.friction_pa(1000 * L_MIN)[1]
