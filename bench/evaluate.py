@@ -473,7 +473,39 @@ def write_markdown(suite, summary, scale, path: Path, *, command: str, wall_s: f
              '`bench/wells/deep_heavy_6.yaml` (3400 m, 1400 kg/m³, N_a = 6), '
              '`bench/wells/shallow_heavy_3.yaml` (1800 m, 1400 kg/m³, 9⅝" hole, N_a = 3).')
     L.append('')
+    L += _random_suite_section(path.parent)
     path.write_text('\n'.join(L) + '\n', encoding='utf-8')
+
+
+#: The random suite's acceptance page (``--suite random --seeds test``, at the acceptance size).
+RANDOM_TEST_PAGE = 'evaluation_random_test_acceptance.md'
+
+
+def _random_suite_section(out_dir: Path) -> list:
+    """Lines that carry the test seeds' headline into this page, from their own page.
+
+    The random suite's test-seed run (wells no design choice was tuned on)
+    writes its page beside this one; its command and commit line, its
+    headline and its per-type table are repeated here, so that this page
+    reports both suites. Nothing when that page is not in ``out_dir``.
+    """
+    page = out_dir / RANDOM_TEST_PAGE
+    if not page.exists():
+        return []
+    lines = page.read_text(encoding='utf-8').splitlines()
+    keep, on = [], False
+    for line in lines:
+        if line.startswith('## '):
+            on = line in ('## Headline', '## By incident type (the product)')
+            if on:
+                line = '#' + line
+        if on:
+            keep.append(line)
+    ran = next((x for x in lines if x.startswith('`python bench/evaluate.py')), '')
+    return (['', '## Wells it was not tuned to: the random suite, test seeds', '',
+             f'From [`{RANDOM_TEST_PAGE}`]({RANDOM_TEST_PAGE}): {ran} The development '
+             'seeds, and what each design choice measured on them: '
+             '[`evaluation_random.md`](evaluation_random.md).', ''] + keep)
 
 
 def run_random(args) -> int:

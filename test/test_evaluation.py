@@ -164,6 +164,23 @@ def test_report_written(suite, tmp_path):
     assert math.isfinite(summary['glrt']['median_delay_s'])
 
 
+def test_the_report_repeats_the_test_seeds_headline_from_their_page(tmp_path):
+    """evaluation.md carries the random suite's test-seed tables when their page is beside it."""
+    spec = importlib.util.spec_from_file_location('evaluate', REPO / 'bench' / 'evaluate.py')
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod._random_suite_section(tmp_path) == []
+    (tmp_path / mod.RANDOM_TEST_PAGE).write_text(
+        '# Random suite\n\n`python bench/evaluate.py --suite random --seeds test`: 6 min.\n\n'
+        '## Wells\n\n- r7301\n\n## Headline\n\n| a |\n|---|\n| 6 |\n\n'
+        '## By incident type (the product)\n\n| pack_off | 71/72 |\n\n## Runs\n\n| r |\n',
+        encoding='utf-8')
+    text = '\n'.join(mod._random_suite_section(tmp_path))
+    assert '--seeds test`: 6 min.' in text and '### Headline' in text and '| 6 |' in text
+    assert '### By incident type' in text and '| pack_off | 71/72 |' in text
+    assert '- r7301' not in text and '## Runs' not in text
+
+
 def test_an_alarm_raised_on_top_of_another_is_scored_as_its_own():
     """Raised A, B raised on top, reclassified, cleared: two alarms, both ended by the clear."""
     from dataclasses import replace
