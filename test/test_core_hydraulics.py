@@ -200,3 +200,42 @@ def test_storage_factors_need_a_choke_flow_and_bridge_gaps():
     for part, k in model.calibration.storage_factors.items():
         assert factors[part] == pytest.approx(k, abs=0.02)
     assert len(rms) == 2 and rms[1] <= rms[0]
+
+
+def test_friction_elasticity_is_the_slope_the_sweep_measured():
+    """A yield-stress annulus: eq. (2)'s slope is not the friction's; the sweep's is.
+
+    The true friction of every term goes as c q^n (n 1.2 in the drillstring, 2
+    at the bit, 0.5 in the annulus, as a plug-like laminar flow); eq. (2) fitted
+    to the sweep's levels has a slope d ln f / d ln q far from 0.5 near the
+    sweep's top (0.84 at 1150 L/min), the calibrated steady law f + r (its
+    residuals) the true one.
+    """
+    well = paper_well()
+    cal = example_calibration(well)
+    levels = np.arange(400.0, 1300.0, 100.0) * L_MIN
+    exps = {t: (1.2 if t == 'd' else 2.0 if t == 'b' else 0.5) for t in cal.k1_pa}
+    k1, k2, resid = {}, {}, {}
+    for t, n in exps.items():
+        true = 3.0e6 * (levels / (1000 * L_MIN)) ** n
+        a = np.column_stack([levels ** 2, np.ones(len(levels))])
+        (k2[t], k1[t]), *_ = np.linalg.lstsq(a, true, rcond=None)
+        resid[t] = list(true - a @ np.array([k2[t], k1[t]]))
+    fitted = replace(cal, k1_pa=k1, k2_pa_s2_m6=k2, flow_levels_m3_s=tuple(levels),
+                     residual_pa=resid)
+    model = HydraulicsModel(well, fitted)
+    a = model.terms.index('a')
+    q = 1150 * L_MIN                  # near the sweep's top, where a well is often drilled
+    eq2 = 2.0 * q * q * model.k2_pa_s2_m6 / model.friction_pa(q)
+    assert eq2[a] > 0.8
+    e = model.friction_elasticity(q)
+    np.testing.assert_allclose(e, [exps[t] for t in model.terms], rtol=0.03)
+    # One value per flow and term for a series; held beyond the sweep, continuous within.
+    np.testing.assert_allclose(model.friction_elasticity(np.array([q, q]))[1], e)
+    np.testing.assert_allclose(model.friction_elasticity(2000 * L_MIN),
+                               model.friction_elasticity(levels[-1]))
+    np.testing.assert_allclose(model.friction_elasticity(levels[3] * (1 + 1e-9)),
+                               model.friction_elasticity(levels[3] * (1 - 1e-9)), atol=1e-6)
+    # Without a sweep: eq. (2)'s own slope.
+    bare = HydraulicsModel(well, replace(fitted, flow_levels_m3_s=(), residual_pa={}))
+    np.testing.assert_allclose(bare.friction_elasticity(q), eq2)

@@ -41,6 +41,10 @@ _COL = {c.key: j for j, c in enumerate(SCALAR_CHANNELS)}
 #: Pressure at which the well file's density holds, Pa.
 ATMOSPHERIC_PA = 101325.0
 _N_SCALAR = len(SCALAR_CHANNELS)
+#: Largest elasticity d ln f / d ln q a steady friction law is taken to have (a nozzle's
+#: is 2, a turbulent pipe's 1.75-2; a level chord beyond this is noise).
+ELASTICITY_MAX = 2.5
+
 #: The parts of the path whose V/β the calibration scales (:func:`fit_storage_factors`).
 STORAGE_PARTS = ('drillstring', 'annulus')
 #: Storage factors outside this range are not taken from a sweep (nor read from a file).
@@ -419,6 +423,63 @@ class HydraulicsModel:
         at_levels = np.column_stack([self._theta_levels,
                                      self._dq]).reshape(len(levels), len(self.terms) + 1)
         self._spread = _leave_one_out(levels, at_levels)
+        self._elasticity_levels = self._steady_elasticity_at_levels()
+
+    def _steady_elasticity_at_levels(self) -> np.ndarray:
+        """d ln S_j / d ln q of the calibrated steady law at each sweep level, shape (L, n_terms).
+
+        S_j(q) = θ_j(q) f_j(q) = f_j(q) + r_j(q), eq. (2) plus the level residual: the
+        friction the sweep measured. At each level the log-log chord between its two
+        neighbours (one-sided at the end levels); with fewer than two levels, eq. (2)'s
+        own, 2 k_2 q² / f.
+        """
+        lv = self._levels
+        if len(lv) < 2:
+            return np.zeros((len(lv), len(self.terms)))
+        s = (self.friction_pa(lv).reshape(len(lv), len(self.terms)) + self._resid.T)
+        lo = np.maximum(np.arange(len(lv)) - 1, 0)
+        hi = np.minimum(np.arange(len(lv)) + 1, len(lv) - 1)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            e = np.log(s[hi] / s[lo]) / np.log(lv[hi] / lv[lo])[:, None]
+        # A term whose steady friction is not positive at a level has no elasticity
+        # there: eq. (2)'s own is kept.
+        f = self.friction_pa(lv).reshape(len(lv), len(self.terms))
+        with np.errstate(divide='ignore', invalid='ignore'):
+            own = 2.0 * np.multiply.outer(lv * lv, self.k2_pa_s2_m6) / f
+        return np.clip(np.where(np.isfinite(e), e, own), 0.0, ELASTICITY_MAX)
+
+    def friction_elasticity(self, flow_m3_s) -> np.ndarray:
+        """Elasticity d ln S_j / d ln q of the friction the sweep measured, at flow q.
+
+        Departure (docs/method.md §2, "Local flows"): the observer evaluates each
+        term at its local flow, which differs from q_p by the few per cent a
+        pressure transient stores. How much the friction moves with that
+        difference is the slope of the friction the sweep measured, not of eq.
+        (2): the two-parameter fit k_2 q² + k_1 does not follow a yield-stress or
+        transitional mud's curve locally (on a development well's annulus 0.86
+        against the measured 0.55), and the local flow then over-corrected a choke
+        move by half again. Linear between the levels (of the chords at them,
+        :meth:`_steady_elasticity_at_levels`), held beyond the end levels;
+        eq. (2)'s own, 2 k_2 q² / f_j(q), without two levels.
+
+        Parameters
+        ----------
+        flow_m3_s : float or ndarray, shape (n,)
+
+        Returns
+        -------
+        ndarray, shape (n_terms,) or (n, n_terms)
+        """
+        q = np.asarray(flow_m3_s, dtype=float)
+        lv = self._levels
+        if len(lv) < 2:
+            f = self.friction_pa(q)
+            with np.errstate(divide='ignore', invalid='ignore'):
+                return 2.0 * np.multiply.outer(q * q, self.k2_pa_s2_m6) / f
+        e = self._elasticity_levels
+        k = np.clip(np.searchsorted(lv, q) - 1, 0, len(lv) - 2)
+        w = np.clip((q - lv[k]) / (lv[k + 1] - lv[k]), 0.0, 1.0)
+        return e[k] + np.multiply.outer(w, np.ones(len(self.terms))) * (e[k + 1] - e[k])
 
     def _regressand_map(self):
         """Write y = A @ row + c (eq. 1e-1h; compressible heads are linear in p too)."""

@@ -506,15 +506,20 @@ class AdaptiveObserver:
                              np.asarray(lp0, dtype=float))
             rate = np.diff(np.vstack([np.asarray(lp0, dtype=float)[None], lp]), axis=0)
             rate /= self._dt
-            q_loc = q_p[:, None] - np.matmul(self._upstream, rate[:, :, None])[:, :, 0]
-            f = q_loc * q_loc * model.k2_pa_s2_m6
+            stored_rate = np.matmul(self._upstream, rate[:, :, None])[:, :, 0]
+            # The friction at q_p moved along the slope of the friction the sweep
+            # measured (not eq. 2's, HydraulicsModel.friction_elasticity):
+            # f_j(q_p) (1 - ε_j(q_p) (q_p - q_j) / q_p).
+            f = (q_p * q_p)[:, None] * model.k2_pa_s2_m6
+            f += model.k1_pa
+            f *= 1.0 - model.friction_elasticity(q_p) * (stored_rate / q_p[:, None])
             path_lp = lp[-1].copy()
             lin = lin[:, :nt + 8]
         else:
             # Friction at q_b := q_p (the paper's assumption: bit flow is not measured).
             f = (q_p * q_p)[:, None] * model.k2_pa_s2_m6
+            f += model.k1_pa
             path_lp = None
-        f += model.k1_pa
         # Parameter law (eq. 3b-3c), departure: each friction term is a scalar linear
         # regression y_j = θ_j f_j(q_b) (eq. 1e-1h), and the output-error law
         # -Λ λᵀ (ẑ - z) of eq. (3b), ẑ_j = θ̂_j f_j, is the discrete normalised gradient
