@@ -426,7 +426,7 @@ class HydraulicsModel:
         self._elasticity_levels = self._steady_elasticity_at_levels()
 
     def _steady_elasticity_at_levels(self) -> np.ndarray:
-        """d ln S_j / d ln q of the calibrated steady law at each sweep level, shape (L, n_terms).
+        """Return d ln S_j / d ln q of the calibrated steady law at each level, shape (L, n_terms).
 
         S_j(q) = θ_j(q) f_j(q) = f_j(q) + r_j(q), eq. (2) plus the level residual: the
         friction the sweep measured. At each level the log-log chord between its two
@@ -465,10 +465,12 @@ class HydraulicsModel:
         Parameters
         ----------
         flow_m3_s : float or ndarray, shape (n,)
+            Pump flow, m³/s.
 
         Returns
         -------
         ndarray, shape (n_terms,) or (n, n_terms)
+            ε_j [-].
         """
         q = np.asarray(flow_m3_s, dtype=float)
         lv = self._levels
