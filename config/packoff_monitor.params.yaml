@@ -65,6 +65,7 @@
     rereference_settle_s: 300.0     # s, mu0 follows until this long after a hold
     rereference_spread: 2.0         # [-], bound in calibration spreads
     raise_explained: true           # raise only a change that fits an incident
+    bias_after_s: 300.0             # s, a warning fitting no incident: new reference
     noise_scaling: friction         # noise of theta at a lower flow: friction | none
     threshold: null_law             # h: null_law (g's law under H0) | weibull (paper)
     significance_sigma: 3.0         # [-]

@@ -581,3 +581,43 @@ def test_the_swing_past_mu0_when_a_large_shift_ends_is_no_new_alarm(model):
     assert runs[0].events[1].t_s > 560.0
     assert small == [('raised', 'drillstring_washout'), ('raised', 'bit_nozzle_plugging'),
                      ('cleared', 'bit_nozzle_plugging')]
+
+
+def test_a_warning_that_fits_no_incident_becomes_the_reference(model, quiet):
+    """θ_d up by 1 % and staying (no incident moves θ_d up): an operating-point bias.
+
+    The warning stands for ``bias_after_s``, then a ``rereferenced`` event takes its
+    shift as μ0's offset and the level goes back to ok; a pack-off minutes later is
+    raised against the new reference. Without the rule the warning stands to the end
+    and the pack-off is raised as nothing else than that warning's call. The batch
+    run and a loop of update() give the same events.
+    """
+    _, b = quiet
+    t = np.arange(0.0, 1400.0, DT)
+    th, _ = _packoff_theta(model, t, 2, 1100.0, 2.0e5, hold_s=600.0)
+    th[:, 0] += np.where(t >= 200.0, 0.01, 0.0)
+    est = AdaptiveObserver(model, SYNTHETIC).run(
+        synthetic_series(model, t, Q0, th, seed=SEED + 41))
+    cfg = DetectorConfig(bias_after_s=300.0)
+    run = Detector(model, cfg, b).run(est, heartbeat_samples=10)
+    kinds = [(e.event, e.incident, e.segment) for e in run.events]
+    assert kinds[:2] == [('rereferenced', 'none', None), ('raised', 'pack_off', 2)], kinds
+    bias = run.events[0]
+    # 300 s after the run above threshold began (its onset: the first of an unbroken run).
+    assert bias.t_s - bias.onset_s == pytest.approx(300.0, abs=0.15)
+    assert 200.0 + 300.0 <= bias.t_s < 1100.0 - 120.0
+    assert bias.level == 'ok' and 'Operating-point bias' in bias.message
+    assert 'calibrated' not in bias.message             # the flow is inside the sweep
+    between = (t > bias.t_s + 20.0) & (t < 1100.0)
+    assert set(run.level[between]) == {'ok'}
+    assert 1100.0 < run.events[1].t_s < 1100.0 + 60.0
+    # Streaming = batch.
+    det = Detector(model, cfg, b)
+    outs = [det.update(Estimate(float(est.t_s[k]), est.values[k], bool(est.valid[k])))
+            for k in range(len(est))]
+    assert [(o.event, round(o.t_s, 1)) for o in outs if o.event] == [
+        (e.event, round(e.t_s, 1)) for e in run.events]
+    # Without the rule the warning stands (with short breaks) until the pack-off.
+    old = Detector(model, dataclasses.replace(cfg, bias_after_s=0.0), b).run(est)
+    assert 'rereferenced' not in [e.event for e in old.events]
+    assert np.mean(old.level[(t > bias.t_s) & (t < 1100.0)] == 'warn') > 0.8

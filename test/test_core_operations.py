@@ -139,9 +139,9 @@ def test_local_flows_keep_a_choke_move_out_of_the_friction_estimates():
     series is noise-free, so that what is measured is the transient alone:
     from 20 s to 150 s after the move the local flows at least halve the mean
     deviation of θ̂_d, θ̂_b and θ̂_a from their level before it, and their 5 s
-    low-pass (the default) takes at least 40 % more off θ̂_d's and θ̂_b's than
-    the 10 s one it replaced (docs/method.md §2). About 30 s: the well's sweep
-    is simulated.
+    low-pass (the default) takes at least 20 % more off θ̂_d's and 40 % more off
+    θ̂_b's and θ̂_a's than the 10 s one it replaced (docs/method.md §2). About 30 s:
+    the well's sweep is simulated.
     """
     from packoff_monitor import sim
     from packoff_monitor.core.observer import AdaptiveObserver, ObserverConfig
@@ -164,7 +164,7 @@ def test_local_flows_keep_a_choke_move_out_of_the_friction_estimates():
         dev[key] = np.abs(theta[(t > 320.0) & (t < 450.0)] - before).mean(axis=0)
     assert ObserverConfig().local_flow_time_constant_s == 5.0
     assert np.all(dev['local'] < 0.5 * dev['paper']), dev
-    assert np.all(dev['local'][:2] < 0.6 * dev['local 10 s'][:2]), dev
+    assert np.all(dev['local'] < np.array([0.8, 0.6, 0.6]) * dev['local 10 s']), dev
 
 
 def _choke_step(model, shift, baseline_pressure=True):

@@ -282,3 +282,30 @@ def test_an_alarm_raised_on_top_of_another_is_cleared_with_it():
     assert all(r['cleared'] for r in raised)
     # each alarm's peak up to the clear that ended both
     assert [r['peak_t_s'] for r in raised] == [599.0, 599.0]
+
+
+def test_an_operating_point_bias_is_no_alarm_in_events_jsonl():
+    """A ``rereferenced`` event between two alarms: written, with no alarm id, counted as none."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from packoff_monitor.core.outputs import idle_output
+    from packoff_monitor.review.summary import alarm_records
+
+    base = idle_output('x', 0.0)
+
+    def event(kind, t, incident, segment=None):
+        return replace(base, t_s=t, onset_s=t - 10.0, event=kind, incident=incident,
+                       segment=segment)
+
+    t = np.arange(0.0, 1000.0, 1.0)
+    run = SimpleNamespace(t_s=t, magnitude_pa=np.full(len(t), np.nan))
+    recs = alarm_records([event('raised', 100.0, 'gas_influx'),
+                          event('cleared', 200.0, 'gas_influx'),
+                          event('rereferenced', 600.0, 'none'),
+                          event('raised', 900.0, 'pack_off', 2)], run, 0)
+    assert [r['event'] for r in recs] == ['raised', 'cleared', 'rereferenced', 'raised']
+    bias = recs[2]
+    assert bias['alarm_id'] is None and bias['incident'] == 'none'
+    assert bias['cleared'] is None and bias['peak_magnitude_pa'] is None
+    assert [r['alarm_id'] for r in recs if r['event'] == 'raised'] == [1, 2]

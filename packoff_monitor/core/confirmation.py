@@ -67,8 +67,9 @@ class Verdict:
     onset_s : float or None
         First sample of the run behind the verdict, s.
     event : str or None
-        ``'raised'``, ``'reclassified'`` or ``'cleared'`` on the sample where
-        that happens.
+        ``'raised'``, ``'reclassified'``, ``'peak'``, ``'cleared'`` or
+        ``'rereferenced'`` (the detector's, :attr:`DetectorConfig.bias_after_s`)
+        on the sample where that happens.
     restored : bool
         A warning for an alarm restored from the event log, not yet re-checked.
     anchor : str or None
@@ -275,6 +276,11 @@ class Confirmation:
             self.eased_s = None
             return Verdict('ok', act.incident, act.segment, act.onset_s, 'cleared')
         return Verdict('error', act.incident, act.segment, act.onset_s, anchor=move_anchor)
+
+    def drop_run(self) -> None:
+        """Forget the run above threshold (its shift was taken as the new reference)."""
+        self.run = 0
+        self.counts, self.seg_counts = {}, {}
 
     def _fits(self) -> bool:
         """Tell whether half a confirmation of the run was plausibly isolated as one type."""

@@ -43,7 +43,7 @@ from packoff_monitor.core.reference import FlowNoise, FlowReference, Settling
 from packoff_monitor.core.segments import (inv_cov, location_statistics, segment_weights,
                                            SegmentTopology)
 from packoff_monitor.errors import DataError
-from packoff_monitor.text import incident_message
+from packoff_monitor.text import incident_message, l_min
 
 __all__ = ['Baseline', 'DEFAULT_DIRECTIONS', 'Detector', 'DetectorConfig', 'DetectorOutput',
            'DetectorRun', 'idle_output', 'INCIDENTS', 'learn_baseline']
@@ -52,6 +52,23 @@ __all__ = ['Baseline', 'DEFAULT_DIRECTIONS', 'Detector', 'DetectorConfig', 'Dete
 _CHUNK = 1 << 15
 #: Samples whose on-top test is done at once against one anchor (Detector._on_top).
 _TOP_BLOCK = 128
+
+
+def bias_message(duration_s: float, flow_m3_s: float = None, flow_range_m3_s=None) -> str:
+    """Return the line of a ``rereferenced`` event: an operating-point bias, the new reference.
+
+    ``flow_range_m3_s``: the calibrated (lowest, highest) flow, named when
+    ``flow_m3_s`` lies outside it. (Here, not in :mod:`packoff_monitor.text`,
+    which the simulator imports: the evaluation's simulation cache is keyed
+    on its source.)
+    """
+    msg = ("Operating-point bias: the estimates moved from the baseline in no incident's "
+           f'pattern for {duration_s / 60:.0f} min')
+    if flow_m3_s is not None and flow_range_m3_s is not None:
+        lo, hi = flow_range_m3_s
+        msg += (f' at {l_min(flow_m3_s):.0f} L/min (calibrated {l_min(lo):.0f}-'
+                f'{l_min(hi):.0f} L/min)')
+    return msg + '; taken as the reference until the next operational change'
 
 
 @dataclass(frozen=True, slots=True)
@@ -515,7 +532,28 @@ class Detector:
         if (self._anchor_due is not None and conf.active is not None and t_s >= self._anchor_due
                 and f.full[j] and not holding):
             self._set_anchor(f, j, t_s)
-        return self._watch_peak(verdict, f, j)
+        verdict = self._watch_peak(verdict, f, j)
+        if self._bias_due(verdict, f, j, t_s):
+            # An operating-point bias (bias_after_s): the run's shift becomes μ0's offset
+            # from the next sample (_follow_alarm), and the warning ends.
+            conf.drop_run()
+            return Verdict('ok', 'none', None, verdict.onset_s, 'rereferenced')
+        return verdict
+
+    def _bias_due(self, verdict: Verdict, f: Features, j: int, t_s: float) -> bool:
+        """Tell whether a warning has stood ``bias_after_s`` without fitting any incident.
+
+        Only outside holds and settling (there μ0 is re-referenced by the
+        calibration's rule), with no alarm standing (a standing alarm's
+        shift is its incident's; ``steady_after_s`` says when it stops
+        growing) and never for a restored alarm being re-checked.
+        """
+        after = self.config.bias_after_s
+        return bool(after > 0 and verdict.level == 'warn' and verdict.event is None
+                    and not verdict.restored and self._confirm.active is None
+                    and verdict.onset_s is not None and t_s - verdict.onset_s >= after
+                    and not f.holds.holding[j]
+                    and (f.settling is None or not f.settling[j]))
 
     def _magnitude_of(self, verdict: Verdict, f: Features, j: int) -> float:
         """F̂_po a pack-off verdict reports: the sample's, or at a ``peak`` event the peak."""
@@ -708,7 +746,12 @@ class Detector:
         mag = None
         if incident == 'pack_off' and f is not None:
             mag = self._magnitude_of(verdict, f, j)
-        if verdict.event == 'cleared':
+        if verdict.event == 'rereferenced':
+            q = self._ref_state.q_level_m3_s
+            outside = math.isfinite(q) and bool(self.model.outside_flow_range(q))
+            msg = bias_message(float(t_s) - float(verdict.onset_s), q if outside else None,
+                               self.model.flow_range_m3_s if outside else None)
+        elif verdict.event == 'cleared':
             msg = 'Cleared: ' + incident_message(incident, confirmed=True, segment=segment,
                                                  top_m=top, bottom_m=bottom, last_segment=last)
         else:
@@ -992,19 +1035,36 @@ class Detector:
         change = None
         if verdict.event == 'raised' and not st.alarm and f.settling is not None \
                 and f.settling[j]:
-            change = (True, float(t_s))
+            change = ('raised', float(t_s))
         elif verdict.event == 'cleared' and st.alarm:
-            change = (False, float(t_s))
+            change = ('cleared', float(t_s))
+        elif verdict.event == 'rereferenced':
+            change = ('bias', float(t_s), f.delta_d[j].copy(), f.delta_i[j].copy())
         if change is not None:
             self._apply_follow(change)
         return change
 
     def _apply_follow(self, change) -> None:
-        """Set the settling's alarm flag (raised) or clear it (:meth:`Settling.clear_alarm`)."""
-        if change[0]:
+        """Apply a change of :meth:`_follow_alarm` to the feature state.
+
+        ``raised``: set the settling's alarm flag; ``cleared``: clear it
+        (:meth:`Settling.clear_alarm`); ``bias``: add the shift of Θ_D and
+        Θ_I at the sample to μ0's offsets (Θ_I's back to all segments by the
+        pseudo-inverse of the merging, with sensors out of use).
+        """
+        kind = change[0]
+        if kind == 'raised':
             self._settle_state.alarm = True
-        else:
+        elif kind == 'cleared':
             self._settling.clear_alarm(self._settle_state, change[1])
+        else:
+            rs = self._ref_state
+            d_i = change[3]
+            proj = self._location.proj
+            if proj is not None:
+                d_i = np.linalg.pinv(np.asarray(proj, dtype=float)) @ d_i
+            rs.offset_d = rs.offset_d + change[2]
+            rs.offset_i = rs.offset_i + d_i
 
     def _feature_state(self) -> tuple:
         """Copy what :meth:`features` advances (holds, μ0, settling, windows, magnitude)."""

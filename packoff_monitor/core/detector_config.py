@@ -139,6 +139,11 @@ class DetectorConfig:
         A standing alarm whose shift has not grown for this long (changes
         back towards μ0 do not count) says that it may be an operating-point
         change the baseline does not know, s.
+    bias_after_s : float
+        A warning that has stood this long outside holds and settling
+        without fitting any incident is an operating-point bias: μ0 takes the
+        current shift as its offset (until the next operational change) and
+        a ``rereferenced`` event says so, s (0: never; docs/method.md §5).
     covariance : str
         S of eq. (7): ``'sample'`` (the paper: covariance of the estimates)
         or ``'window'`` (M × covariance of the M-sample moving means, i.e.
@@ -190,6 +195,7 @@ class DetectorConfig:
     anchor_after_s: float = 30.0
     on_top_fraction: float = 0.05
     steady_after_s: float = 1800.0
+    bias_after_s: float = 300.0
     covariance: str = 'sample'
     threshold: str = 'null_law'
     raise_explained: bool = True

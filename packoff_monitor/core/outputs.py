@@ -32,7 +32,8 @@ class DetectorOutput:
     onset_s : float or None
         First sample of the run above threshold behind the current state, s.
     event : str or None
-        ``'raised'``, ``'reclassified'`` or ``'cleared'`` on the sample where that happens.
+        ``'raised'``, ``'reclassified'``, ``'peak'``, ``'cleared'`` or ``'rereferenced'``
+        (an operating-point bias taken as the new reference) on the sample where that happens.
     message : str
         One line for the driller (:func:`packoff_monitor.text.incident_message`).
     learning : bool

@@ -73,6 +73,10 @@ def alarm_records(events, run, start_ns: int) -> list:
             if rec['event'] == 'cleared':
                 cleared_at.update((a, rec['t_s']) for a in standing)
                 active, standing = None, []
+        else:
+            # Not an alarm's (a ``rereferenced`` operating-point bias: no alarm stands).
+            rec.update(alarm_id=None, peak_magnitude_pa=None, peak_t_s=None, peak_utc=None,
+                       cleared=None)
         records.append(rec)
     t_end = float(run.t_s[-1]) if len(run.t_s) else 0.0
     for rec in records:

@@ -170,6 +170,10 @@ DETECTOR = COMMON + (
               0.0, 86400.0),
     ParamSpec('rereference_spread', _DET.rereference_spread,
               'the bound of rereference=calibrated in calibration spreads [-]', 0.0, 100.0),
+    ParamSpec('bias_after_s', _DET.bias_after_s,
+              'a warning that fits no incident for this long is an operating-point bias: '
+              'mu0 takes the shift until the next operational change (0: never), s',
+              0.0, 86400.0),
     ParamSpec('raise_explained', _DET.raise_explained,
               'from a quiet state raise only a change that half a confirmation isolated '
               'plausibly as one incident; until then it is a warning'),
