@@ -257,20 +257,22 @@ def test_dask_local_cluster_runs_the_same_jobs(calibration, fleet, tmp_path):
     assert 'pump_pressure' in results[1].error
 
 
-def test_an_alarm_raised_on_top_of_another_is_cleared_with_it():
-    """events.jsonl: raised A, B raised on top, cleared: both alarms cleared, each its peak."""
+def _event(kind, t, incident, segment=None):
+    """A detector event (an idle output with the event's fields), onset 10 s before."""
     from dataclasses import replace
-    from types import SimpleNamespace
 
     from packoff_monitor.core.outputs import idle_output
+    return replace(idle_output('x', 0.0), t_s=t, onset_s=t - 10.0, event=kind,
+                   incident=incident, segment=segment)
+
+
+def test_an_alarm_raised_on_top_of_another_is_cleared_with_it():
+    """events.jsonl: raised A, B raised on top, cleared: both alarms cleared, each its peak."""
+    from types import SimpleNamespace
+
     from packoff_monitor.review.summary import alarm_records
 
-    base = idle_output('x', 0.0)
-
-    def event(kind, t, incident, segment=None):
-        return replace(base, t_s=t, onset_s=t - 10.0, event=kind, incident=incident,
-                       segment=segment)
-
+    event = _event
     t = np.arange(0.0, 1000.0, 1.0)
     mag = np.where((t > 90) & (t < 600), 1.0e5 + 10.0 * t, np.nan)
     run = SimpleNamespace(t_s=t, magnitude_pa=mag)
@@ -286,18 +288,11 @@ def test_an_alarm_raised_on_top_of_another_is_cleared_with_it():
 
 def test_an_operating_point_bias_is_no_alarm_in_events_jsonl():
     """A ``rereferenced`` event between two alarms: written, with no alarm id, counted as none."""
-    from dataclasses import replace
     from types import SimpleNamespace
 
-    from packoff_monitor.core.outputs import idle_output
     from packoff_monitor.review.summary import alarm_records
 
-    base = idle_output('x', 0.0)
-
-    def event(kind, t, incident, segment=None):
-        return replace(base, t_s=t, onset_s=t - 10.0, event=kind, incident=incident,
-                       segment=segment)
-
+    event = _event
     t = np.arange(0.0, 1000.0, 1.0)
     run = SimpleNamespace(t_s=t, magnitude_pa=np.full(len(t), np.nan))
     recs = alarm_records([event('raised', 100.0, 'gas_influx'),
