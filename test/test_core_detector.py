@@ -615,8 +615,8 @@ def test_a_warning_that_fits_no_incident_becomes_the_reference(model, quiet):
     det = Detector(model, cfg, b)
     outs = [det.update(Estimate(float(est.t_s[k]), est.values[k], bool(est.valid[k])))
             for k in range(len(est))]
-    assert [(o.event, round(o.t_s, 1)) for o in outs if o.event] == [
-        (e.event, round(e.t_s, 1)) for e in run.events]
+    assert [(o.event, round(o.t_s, 1), o.message) for o in outs if o.event] == [
+        (e.event, round(e.t_s, 1), e.message) for e in run.events]
     # Without the rule the warning stands (with short breaks) until the pack-off.
     old = Detector(model, dataclasses.replace(cfg, bias_after_s=0.0), b).run(est)
     assert 'rereferenced' not in [e.event for e in old.events]

@@ -104,6 +104,8 @@ class Features:
     settling : ndarray of bool, shape (n,), or None
         μ0 is re-referenced (:class:`~packoff_monitor.core.reference.Settling`;
         None: ``rereference: none``).
+    flow_level : ndarray, shape (n,), or None
+        The low-passed pump flow μ0 is corrected at, m³/s.
     """
 
     g_d: np.ndarray
@@ -123,6 +125,7 @@ class Features:
     noise_d: np.ndarray = None
     noise_i: np.ndarray = None
     settling: np.ndarray = None
+    flow_level: np.ndarray = None
 
 
 @dataclass(slots=True)
@@ -479,11 +482,12 @@ class Detector:
                         _scaled(delta_i[j], sc_i, j), beyond[j, 4:], gl_i.s_inv, m), 0.0)
             mu_a = mu_d[..., 2]
             parts.append((g_d, g_i, full, delta_d, delta_i,
-                          np.full(z - a, mu_a) if np.ndim(mu_a) == 0 else mu_a, sc_d, sc_i))
+                          np.full(z - a, mu_a) if np.ndim(mu_a) == 0 else mu_a, sc_d, sc_i,
+                          np.asarray(levels, dtype=float)))
         if len(parts) == 1:
-            g_d, g_i, full, delta_d, delta_i, mu_a, sc_d, sc_i = parts[0]
+            g_d, g_i, full, delta_d, delta_i, mu_a, sc_d, sc_i, flow_level = parts[0]
         else:
-            g_d, g_i, full, delta_d, delta_i, mu_a, sc_d, sc_i = (
+            g_d, g_i, full, delta_d, delta_i, mu_a, sc_d, sc_i, flow_level = (
                 None if x[0] is None else np.concatenate(x) for x in zip(*parts))
         # Magnitude (eq. 15).
         f_a = self._k2_a * q_p * q_p + self._k1_a
@@ -509,7 +513,8 @@ class Detector:
             loc[cand] = localize_many(delta_i[cand], self._location.s_inv,
                                       self._topology.deepest)
         return Features(g_d, g_i, full, above, low, holds, iso, plaus, loc, np.array(mags),
-                        np.array(rates), delta_d, delta_i, use_i, sc_d, sc_i, settling)
+                        np.array(rates), delta_d, delta_i, use_i, sc_d, sc_i, settling,
+                        flow_level)
 
     def _step(self, t_s: float, f: Features, j: int) -> Verdict:
         """Step the state machine on sample ``j`` of ``f``; keep the standing alarm's anchor."""
@@ -747,7 +752,7 @@ class Detector:
         if incident == 'pack_off' and f is not None:
             mag = self._magnitude_of(verdict, f, j)
         if verdict.event == 'rereferenced':
-            q = self._ref_state.q_level_m3_s
+            q = float(f.flow_level[j])
             outside = math.isfinite(q) and bool(self.model.outside_flow_range(q))
             msg = bias_message(float(t_s) - float(verdict.onset_s), q if outside else None,
                                self.model.flow_range_m3_s if outside else None)
@@ -1021,15 +1026,18 @@ class Detector:
         return end, change
 
     def _follow_alarm(self, verdict: Verdict, f: Features, j: int, t_s: float):
-        """Keep settling while an alarm raised during a settling stands.
+        """Feed back what the state machine decided into the features' state.
 
-        Set when an alarm is raised on a settling sample; when that alarm
-        clears, settling goes on for :attr:`Settling.after_alarm_s` more with
-        the low-pass of the shift started afresh, so that what μ0 keeps is
-        the well after the incident, not a 30 s low-pass still holding part of
-        it (:meth:`Settling.clear_alarm`). The change takes effect from the
-        next sample, in :meth:`update` and :meth:`run` alike. Returns the
-        change made, ``(raised, t_s)`` (for :meth:`_apply_follow`), or None.
+        An operating-point bias (a ``rereferenced`` verdict) moves μ0's
+        offsets by the sample's shift. Settling goes on while an alarm raised
+        on a settling sample stands; when that alarm clears, settling goes on
+        for :attr:`Settling.after_alarm_s` more with the low-pass of the shift
+        started afresh, so that what μ0 keeps is the well after the incident,
+        not a 30 s low-pass still holding part of it
+        (:meth:`Settling.clear_alarm`). The change takes effect from the next
+        sample, in :meth:`update` and :meth:`run` alike. Returns the change
+        made (``('raised' | 'cleared', t_s)`` or ``('bias', t_s, shift of
+        Θ_D, shift of Θ_I)``, for :meth:`_apply_follow`), or None.
         """
         st = self._settle_state
         change = None
