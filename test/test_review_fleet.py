@@ -258,7 +258,7 @@ def test_dask_local_cluster_runs_the_same_jobs(calibration, fleet, tmp_path):
 
 
 def _event(kind, t, incident, segment=None):
-    """A detector event (an idle output with the event's fields), onset 10 s before."""
+    """Return a detector event (an idle output with the event's fields), onset 10 s before."""
     from dataclasses import replace
 
     from packoff_monitor.core.outputs import idle_output

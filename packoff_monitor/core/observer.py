@@ -509,10 +509,14 @@ class AdaptiveObserver:
             stored_rate = np.matmul(self._upstream, rate[:, :, None])[:, :, 0]
             # The friction at q_p moved along the slope of the friction the sweep
             # measured (not eq. 2's, HydraulicsModel.friction_elasticity):
-            # f_j(q_p) (1 - ε_j(q_p) (q_p - q_j) / q_p).
+            # f_j(q_p) (q_j / q_p)^ε_j(q_p), the flow ratio within [1/2, 2] (a storage
+            # rate of half the pump flow is noise or a fault, not a transient to follow;
+            # the power keeps the friction positive, as f_j(q_j) of eq. 2 was).
             f = (q_p * q_p)[:, None] * model.k2_pa_s2_m6
             f += model.k1_pa
-            f *= 1.0 - model.friction_elasticity(q_p) * (stored_rate / q_p[:, None])
+            ratio = 1.0 - stored_rate / q_p[:, None]
+            np.clip(ratio, 0.5, 2.0, out=ratio)
+            f *= ratio ** model.friction_elasticity(q_p)
             path_lp = lp[-1].copy()
             lin = lin[:, :nt + 8]
         else:
