@@ -593,9 +593,9 @@ def test_a_warning_that_fits_no_incident_becomes_the_reference(model, quiet):
     run and a loop of update() give the same events.
     """
     _, b = quiet
-    t = np.arange(0.0, 1400.0, DT)
-    th, _ = _packoff_theta(model, t, 2, 1100.0, 2.0e5, hold_s=600.0)
-    th[:, 0] += np.where(t >= 200.0, 0.01, 0.0)
+    t = np.arange(0.0, 1000.0, DT)
+    th, _ = _packoff_theta(model, t, 2, 800.0, 2.0e5, hold_s=600.0)
+    th[:, 0] += np.where(t >= 100.0, 0.01, 0.0)
     est = AdaptiveObserver(model, SYNTHETIC).run(
         synthetic_series(model, t, Q0, th, seed=SEED + 41))
     cfg = DetectorConfig(bias_after_s=300.0)
@@ -605,12 +605,12 @@ def test_a_warning_that_fits_no_incident_becomes_the_reference(model, quiet):
     bias = run.events[0]
     # 300 s after the run above threshold began (its onset: the first of an unbroken run).
     assert bias.t_s - bias.onset_s == pytest.approx(300.0, abs=0.15)
-    assert 200.0 + 300.0 <= bias.t_s < 1100.0 - 120.0
+    assert 100.0 + 300.0 <= bias.t_s < 800.0 - 120.0
     assert bias.level == 'ok' and 'Operating-point bias' in bias.message
     assert 'calibrated' not in bias.message             # the flow is inside the sweep
-    between = (t > bias.t_s + 20.0) & (t < 1100.0)
+    between = (t > bias.t_s + 20.0) & (t < 800.0)
     assert set(run.level[between]) == {'ok'}
-    assert 1100.0 < run.events[1].t_s < 1100.0 + 60.0
+    assert 800.0 < run.events[1].t_s < 800.0 + 60.0
     # Streaming = batch.
     det = Detector(model, cfg, b)
     outs = [det.update(Estimate(float(est.t_s[k]), est.values[k], bool(est.valid[k])))
@@ -620,4 +620,4 @@ def test_a_warning_that_fits_no_incident_becomes_the_reference(model, quiet):
     # Without the rule the warning stands (with short breaks) until the pack-off.
     old = Detector(model, dataclasses.replace(cfg, bias_after_s=0.0), b).run(est)
     assert 'rereferenced' not in [e.event for e in old.events]
-    assert np.mean(old.level[(t > bias.t_s) & (t < 1100.0)] == 'warn') > 0.8
+    assert np.mean(old.level[(t > bias.t_s) & (t < 800.0)] == 'warn') > 0.8
