@@ -436,17 +436,21 @@ class HydraulicsModel:
         lv = self._levels
         if len(lv) < 2:
             return np.zeros((len(lv), len(self.terms)))
-        s = (self.friction_pa(lv).reshape(len(lv), len(self.terms)) + self._resid.T)
+        s = self.friction_pa(lv).reshape(len(lv), len(self.terms)) + self._resid.T
         lo = np.maximum(np.arange(len(lv)) - 1, 0)
         hi = np.minimum(np.arange(len(lv)) + 1, len(lv) - 1)
         with np.errstate(divide='ignore', invalid='ignore'):
             e = np.log(s[hi] / s[lo]) / np.log(lv[hi] / lv[lo])[:, None]
         # A term whose steady friction is not positive at a level has no elasticity
         # there: eq. (2)'s own is kept.
-        f = self.friction_pa(lv).reshape(len(lv), len(self.terms))
-        with np.errstate(divide='ignore', invalid='ignore'):
-            own = 2.0 * np.multiply.outer(lv * lv, self.k2_pa_s2_m6) / f
+        own = self._equation_elasticity(lv)
         return np.clip(np.where(np.isfinite(e), e, own), 0.0, ELASTICITY_MAX)
+
+    def _equation_elasticity(self, flow_m3_s) -> np.ndarray:
+        """Return eq. (2)'s own d ln f_j / d ln q = 2 k_2 q² / f_j(q), shape of friction_pa."""
+        q = np.asarray(flow_m3_s, dtype=float)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            return 2.0 * np.multiply.outer(q * q, self.k2_pa_s2_m6) / self.friction_pa(q)
 
     def friction_elasticity(self, flow_m3_s) -> np.ndarray:
         """Elasticity d ln S_j / d ln q of the friction the sweep measured, at flow q.
@@ -475,13 +479,11 @@ class HydraulicsModel:
         q = np.asarray(flow_m3_s, dtype=float)
         lv = self._levels
         if len(lv) < 2:
-            f = self.friction_pa(q)
-            with np.errstate(divide='ignore', invalid='ignore'):
-                return 2.0 * np.multiply.outer(q * q, self.k2_pa_s2_m6) / f
+            return self._equation_elasticity(q)
         e = self._elasticity_levels
         k = np.clip(np.searchsorted(lv, q) - 1, 0, len(lv) - 2)
         w = np.clip((q - lv[k]) / (lv[k + 1] - lv[k]), 0.0, 1.0)
-        return e[k] + np.multiply.outer(w, np.ones(len(self.terms))) * (e[k + 1] - e[k])
+        return e[k] + w[..., None] * (e[k + 1] - e[k])
 
     def _regressand_map(self):
         """Write y = A @ row + c (eq. 1e-1h; compressible heads are linear in p too)."""

@@ -493,8 +493,11 @@ class AdaptiveObserver:
         # stored volume Σ (V/β) p̄, the measured parts u_p, u_c, u_q of eq. (3a), and
         # p_p, p_c, q_p (where x̂ restarts).
         lin = np.matmul(self._lin, clean[:, :, None])[:, :, 0] + self._lin_offset
+        # Friction at q_b := q_p (the paper's assumption: the bit flow is not measured) ...
+        f = (q_p * q_p)[:, None] * model.k2_pa_s2_m6
+        f += model.k1_pa
         if self.config.local_flow:
-            # Departure (``local_flow``): friction at the flow through each term, the
+            # ... departure (``local_flow``): friction at the flow through each term, the
             # pump flow less d/dt LP((V/β) p̄) of the parts upstream of it (the bit flow
             # is not measured; q_b := q_p of the paper holds only at steady flow).
             stored = lin[:, nt + 8:]
@@ -512,17 +515,12 @@ class AdaptiveObserver:
             # f_j(q_p) (q_j / q_p)^ε_j(q_p), the flow ratio within [1/2, 2] (a storage
             # rate of half the pump flow is noise or a fault, not a transient to follow;
             # the power keeps the friction positive, as f_j(q_j) of eq. 2 was).
-            f = (q_p * q_p)[:, None] * model.k2_pa_s2_m6
-            f += model.k1_pa
             ratio = 1.0 - stored_rate / q_p[:, None]
             np.clip(ratio, 0.5, 2.0, out=ratio)
             f *= ratio ** model.friction_elasticity(q_p)
             path_lp = lp[-1].copy()
             lin = lin[:, :nt + 8]
         else:
-            # Friction at q_b := q_p (the paper's assumption: bit flow is not measured).
-            f = (q_p * q_p)[:, None] * model.k2_pa_s2_m6
-            f += model.k1_pa
             path_lp = None
         # Parameter law (eq. 3b-3c), departure: each friction term is a scalar linear
         # regression y_j = θ_j f_j(q_b) (eq. 1e-1h), and the output-error law
