@@ -51,6 +51,7 @@
     window_samples: 100             # samples, GLRT window M
     p_fa: 1.0e-06                   # [-], false-alarm probability of the thresholds
     confirm_samples: 100            # samples above threshold before an alarm (10 s)
+    strong_factor: 4.0              # [-], g beyond 4 h confirms sooner (0: by count)
     clear_samples: 600              # samples below the clearing level before it clears
     clear_fraction: 0.8             # [-], clearing level / threshold
     detect_on_location: true        # also raise on the location test

@@ -159,9 +159,12 @@ def test_a_standing_alarm_says_it_is_steady(model, quiet):
     """A +2 bar pack-off that stays: after steady_after_s without change the message says so.
 
     The core-model twin of test_core_bags.py::test_a_standing_alarm_says_when_it_is_steady.
+    The estimates creep by a few per cent for minutes after the ramp (taken
+    as growth, which restarts the count: here up to about 1100 s), so the
+    message is looked for 10 min after that.
     """
     _, b = quiet
-    t = np.arange(0.0, 1200.0, DT)
+    t = np.arange(0.0, 1800.0, DT)
     th, _ = _packoff_theta(model, t, 1, 650.0, 2.0e5, hold_s=3600.0)
     est = AdaptiveObserver(model, SYNTHETIC).run(
         synthetic_series(model, t, Q0, th, seed=SEED + 40))
@@ -169,10 +172,9 @@ def test_a_standing_alarm_says_it_is_steady(model, quiet):
     assert [(e.event, e.incident, e.segment) for e in run.events] == [
         ('raised', 'pack_off', 1), ('peak', 'pack_off', 1)]
     msgs = {round(o.t_s): o.message for o in run.outputs if o.level == 'error'}
-    # The friction stops growing at 710 s; the observer settles until the peak event.
-    peak_s = run.events[1].t_s
+    # The friction stops growing at 710 s.
     early = [m for t, m in msgs.items() if t < 710.0 + 300.0 - 30.0]
-    late = [m for t, m in msgs.items() if t > peak_s + 300.0 + 60.0]
+    late = [m for t, m in msgs.items() if t > 1700.0]
     assert early and not any('steady for' in m for m in early)
     assert late and all('steady for' in m and 're-learn the baseline' in m for m in late)
 
@@ -621,3 +623,44 @@ def test_a_warning_that_fits_no_incident_becomes_the_reference(model, quiet):
     old = Detector(model, dataclasses.replace(cfg, bias_after_s=0.0), b).run(est)
     assert 'rereferenced' not in [e.event for e in old.events]
     assert np.mean(old.level[(t > bias.t_s) & (t < 800.0)] == 'warn') > 0.8
+
+
+def test_a_change_far_above_threshold_is_confirmed_sooner(model, quiet):
+    """An abrupt 10 bar pack-off: its run confirms after 50-99 samples, not 100.
+
+    Each sample beyond 4 h counts 1 + ln(g / 4 h): the raise comes at least
+    half a confirmation after the run began and before a whole one; by count
+    alone (``strong_factor`` 0) it comes a whole one after. A 1.2 bar pack-off
+    that builds over a minute sits near h when its run begins and gains
+    little. Streaming = batch.
+    """
+    _, b = quiet
+    t = np.arange(0.0, 500.0, DT)
+    th, _ = _packoff_theta(model, t, 2, 200.0, 10.0e5, rise_s=0.1, hold_s=200.0)
+    est = AdaptiveObserver(model, SYNTHETIC).run(
+        synthetic_series(model, t, Q0, th, seed=SEED + 43))
+    cfg = DetectorConfig()
+    assert cfg.strong_factor == 4.0
+    run = Detector(model, cfg, b).run(est)
+    raised = [e for e in run.events if e.event == 'raised']
+    assert [(e.incident, e.segment) for e in raised] == [('pack_off', 2)]
+    run_s = raised[0].t_s - raised[0].onset_s
+    assert 4.85 <= run_s < 9.0, run_s          # 50 samples at the least
+    count = Detector(model, dataclasses.replace(cfg, strong_factor=0.0), b).run(est)
+    first = [e for e in count.events if e.event == 'raised'][0]
+    assert first.onset_s == pytest.approx(raised[0].onset_s)
+    assert first.t_s - first.onset_s == pytest.approx(9.9, abs=0.05)
+    det = Detector(model, cfg, b)
+    outs = [det.update(Estimate(float(est.t_s[k]), est.values[k], bool(est.valid[k])))
+            for k in range(len(est))]
+    assert [(o.event, round(o.t_s, 1)) for o in outs if o.event] == [
+        (e.event, round(e.t_s, 1)) for e in run.events]
+    # A small build-up: raised no sooner than by count, within a few samples.
+    th, _ = _packoff_theta(model, t, 2, 200.0, 1.2e5, rise_s=60.0, hold_s=200.0)
+    est = AdaptiveObserver(model, SYNTHETIC).run(
+        synthetic_series(model, t, Q0, th, seed=SEED + 44))
+    slow = [e for e in Detector(model, cfg, b).run(est).events if e.event == 'raised']
+    slow0 = [e for e in Detector(model, dataclasses.replace(cfg, strong_factor=0.0), b)
+             .run(est).events if e.event == 'raised']
+    assert len(slow) == len(slow0) == 1
+    assert 0.0 <= slow0[0].t_s - slow[0].t_s < 3.0

@@ -7,7 +7,10 @@ no alarm, no run, no restore pending, and the sample neither above threshold
 nor outside a hold - then the step would change nothing and say ``ok``).
 
 Confirmation and clearing: ``confirm_samples`` consecutive samples above
-threshold outside a hold raise the alarm (the paper's 100 samples = 10 s);
+threshold outside a hold raise the alarm (the paper's 100 samples = 10 s),
+or half as many once the run's samples, each counted 1 + its strength (the
+detector's ``strong_factor``: ln(g / (k h)) beyond k h), sum to
+``confirm_samples``;
 ``clear_samples`` samples with both g below ``clear_fraction`` h clear it
 (hysteresis, not in the paper; samples between that level and h pause the
 count, samples above h restart it). The incident raised is the majority of
@@ -118,11 +121,13 @@ class Confirmation:
 
     __slots__ = ('confirm', 'clear', 'explained', 'run', 'onset_s', 'counts', 'seg_counts',
                  'active', 'quiet', 'restore_pending', 'anchored', 'top_run', 'top_onset_s',
-                 'top_counts', 'top_seg_counts', 'settle_s', 'eased_s', 'top_sizes')
+                 'top_counts', 'top_seg_counts', 'settle_s', 'eased_s', 'top_sizes',
+                 'evidence')
 
     def __init__(self, confirm_samples: int, clear_samples: int, explained: bool = False,
                  settle_s: float = 0.0):
         self.confirm = int(confirm_samples)
+        self.evidence = 0.0           # the run's samples, each 1 + its strength
         self.settle_s = float(settle_s)
         self.clear = int(clear_samples)
         self.explained = bool(explained)
@@ -170,7 +175,7 @@ class Confirmation:
 
     def step(self, t_s: float, above: bool, low: bool, holding: bool, changing: bool,
              hold_end: bool, full: bool, incident: str, plausible: bool,
-             segment, top: OnTop = None) -> Verdict:
+             segment, top: OnTop = None, strength: float = 0.0) -> Verdict:
         """Advance by one sample.
 
         Parameters
@@ -189,6 +194,9 @@ class Confirmation:
             The sample's localization (meaningful for a pack-off).
         top : OnTop or None
             The on-top test, for an anchored alarm with a full window.
+        strength : float
+            What the sample counts towards confirmation beyond 1
+            (:attr:`~packoff_monitor.core.detector.Features.strength`; 0: a sample).
         """
         if changing:
             self.run = 0            # a run that began with the move does not count
@@ -216,7 +224,9 @@ class Confirmation:
             if self.run == 0:
                 self.onset_s = t_s
                 self.counts, self.seg_counts = {}, {}
+                self.evidence = 0.0
             self.run += 1
+            self.evidence += 1.0 + strength
             now_inc = incident
             if plausible:
                 self.counts[incident] = self.counts.get(incident, 0) + 1
@@ -229,7 +239,7 @@ class Confirmation:
             self.counts, self.seg_counts = {}, {}
         act = self.active
         if act is None:
-            if self.run >= self.confirm and (not self.explained or self._fits()):
+            if self._confirmed() and (not self.explained or self._fits()):
                 inc = _majority(self.counts) if self.counts else now_inc
                 seg = None
                 if inc == 'pack_off':
@@ -281,6 +291,11 @@ class Confirmation:
         """Forget the run above threshold (its shift was taken as the new reference)."""
         self.run = 0
         self.counts, self.seg_counts = {}, {}
+
+    def _confirmed(self) -> bool:
+        """Tell whether the run above threshold is long or strong enough to raise."""
+        return self.run >= self.confirm or (
+            2 * self.run >= self.confirm and self.evidence >= self.confirm)
 
     def _fits(self) -> bool:
         """Tell whether half a confirmation of the run was plausibly isolated as one type."""

@@ -106,6 +106,9 @@ class Features:
         None: ``rereference: none``).
     flow_level : ndarray, shape (n,), or None
         The low-passed pump flow μ0 is corrected at, m³/s.
+    strength : ndarray, shape (n,), or None
+        ln(g / (k h)) of the statistic in use furthest above its threshold
+        where that is positive, else 0 (k = :attr:`DetectorConfig.strong_factor`).
     """
 
     g_d: np.ndarray
@@ -126,6 +129,7 @@ class Features:
     noise_i: np.ndarray = None
     settling: np.ndarray = None
     flow_level: np.ndarray = None
+    strength: np.ndarray = None
 
 
 @dataclass(slots=True)
@@ -497,11 +501,16 @@ class Detector:
         h_i = self._location.h_i
         above = g_d > b.h_d
         low = g_d < cfg.clear_fraction * b.h_d
+        ratio = g_d / b.h_d
         use_i = np.zeros(n, dtype=bool)
         if cfg.detect_on_location:
             use_i = t_s >= self._i_hold_until
             above |= use_i & (g_i > h_i)
             low &= ~use_i | (g_i < cfg.clear_fraction * h_i)
+            ratio = np.maximum(ratio, np.where(use_i, g_i / h_i, 0.0))
+        strength = np.zeros(n)
+        if cfg.strong_factor > 0.0:
+            strength = np.log(np.where(above, np.maximum(ratio / cfg.strong_factor, 1.0), 1.0))
         # Isolation and localization of every sample above threshold outside a hold.
         iso = np.zeros(n, dtype=np.intp)
         plaus = np.zeros(n, dtype=bool)
@@ -514,7 +523,7 @@ class Detector:
                                       self._topology.deepest)
         return Features(g_d, g_i, full, above, low, holds, iso, plaus, loc, np.array(mags),
                         np.array(rates), delta_d, delta_i, use_i, sc_d, sc_i, settling,
-                        flow_level)
+                        flow_level, strength)
 
     def _step(self, t_s: float, f: Features, j: int) -> Verdict:
         """Step the state machine on sample ``j`` of ``f``; keep the standing alarm's anchor."""
@@ -527,11 +536,17 @@ class Detector:
         verdict = conf.step(t_s, bool(f.above[j]), bool(f.low[j]), holding,
                             bool(holds.changing[j]), bool(holds.hold_end[j]), bool(f.full[j]),
                             INCIDENTS[f.incident[j]], bool(f.plausible[j]), int(f.segment[j]),
-                            top)
+                            top, float(f.strength[j]))
         if verdict.anchor:
             self._set_anchor(f, j, t_s, easing_only=verdict.anchor == 'easing')
         elif verdict.event == 'raised':
-            self._anchor_due = t_s + self.config.anchor_after_s
+            # anchor_after_s after a whole confirmation of the run at the least: a run
+            # confirmed sooner (strong_factor) leaves its shift as long to settle
+            # before it becomes the reference as one confirmed by count.
+            cfg = self.config
+            full_s = t_s if verdict.onset_s is None else (
+                float(verdict.onset_s) + (cfg.confirm_samples - 1) / cfg.sample_rate_hz)
+            self._anchor_due = max(t_s, full_s) + cfg.anchor_after_s
         elif conf.active is None:
             self._drop_anchor()
         if (self._anchor_due is not None and conf.active is not None and t_s >= self._anchor_due

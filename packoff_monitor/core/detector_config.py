@@ -69,6 +69,13 @@ class DetectorConfig:
         P_FA of the thresholds (eq. 14) [-].
     confirm_samples : int
         Consecutive samples of g above h before an alarm is raised.
+    strong_factor : float
+        Samples of a run above threshold where g exceeds this many times h
+        count 1 + ln(g / (``strong_factor`` h)) each instead of 1 towards
+        ``confirm_samples``, and such a run confirms once that sum reaches
+        ``confirm_samples`` after half as many samples: a change far beyond
+        what the operations' transients reach is raised sooner (not in the
+        paper; docs/method.md §5, "Confirmation"). 0: by count alone [-].
     clear_samples : int
         Samples of g below ``clear_fraction`` h before an alarm is cleared;
         samples between that level and h pause the count, a sample above h
@@ -125,7 +132,8 @@ class DetectorConfig:
         Low-pass of F̂_po (eq. 15), s.
     anchor_after_s : float
         A standing alarm's shift is taken as the reference for further
-        changes this long after it was raised, s: a change on top of it
+        changes this long after it was raised (after a whole confirmation
+        of its run, if ``strong_factor`` raised it sooner), s: a change on top of it
         (another incident, another segment) is then detected with the same
         window, threshold and confirmation as from a quiet state.
     on_top_fraction : float
@@ -175,6 +183,7 @@ class DetectorConfig:
     window_samples: int = 100
     p_fa: float = 1.0e-6
     confirm_samples: int = 100
+    strong_factor: float = 4.0
     clear_samples: int = 600
     clear_fraction: float = 0.8
     sample_rate_hz: float = 10.0

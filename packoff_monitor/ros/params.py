@@ -136,6 +136,10 @@ DETECTOR = COMMON + (
     ParamSpec('confirm_samples', _DET.confirm_samples,
               'consecutive samples above threshold before an alarm is raised, samples',
               1, 1000000),
+    ParamSpec('strong_factor', _DET.strong_factor,
+              'samples with g beyond this many times h count 1 + ln(g / (k h)) towards the '
+              'confirmation, which then needs at least half its samples (0: by count) [-]',
+              0.0, 1.0e6),
     ParamSpec('clear_samples', _DET.clear_samples,
               'samples below the clearing level before an alarm is cleared, samples',
               1, 10000000),
