@@ -15,6 +15,7 @@ from typing import Callable, List, Optional, Tuple
 
 import numpy as np
 from packoff_monitor.alarm import LEVELS, Status
+from packoff_monitor.core.hydraulics import flow_range_text
 from packoff_monitor.text import l_min
 
 #: Screening reasons counted per input (packoff_monitor.core.screen.REASONS names).
@@ -606,15 +607,17 @@ def flow_range_statuses(name: str, hardware_id: str, model, flow_m3_s, outside_s
     outside = np.zeros(n, bool)
     outside[finite] = model.outside_flow_range(q[finite])
 
+    span = flow_range_text((lo, hi))
+
     def out_of_range(rows):
         return [f'pump flow {l_min(x):.0f} L/min {"above" if x > hi else "below"} the '
-                f'calibrated range {l_min(lo):.0f}-{l_min(hi):.0f} L/min: the friction is '
+                f'calibrated range {span}: the friction is '
                 'extrapolated there (not an incident by itself); calibrate over this rate'
                 for x in q[rows].tolist()]
 
     def within(rows):
-        return [f'pump flow {l_min(x):.0f} L/min within the calibrated range '
-                f'{l_min(lo):.0f}-{l_min(hi):.0f} L/min' for x in q[rows].tolist()]
+        return [f'pump flow {l_min(x):.0f} L/min within the calibrated range {span}'
+                for x in q[rows].tolist()]
 
     level, text = _worst_first(n, (
         (not math.isfinite(lo), 'warn', 'the calibration holds no flow levels: the flow '

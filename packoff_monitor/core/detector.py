@@ -34,7 +34,7 @@ from packoff_monitor.core.detector_config import (DEFAULT_DIRECTIONS, DetectorCo
                                                   EstimateColumns, INCIDENTS)
 from packoff_monitor.core.glrt import g_many, MovingGlrt
 from packoff_monitor.core.holds import HoldRule, Holds
-from packoff_monitor.core.hydraulics import HydraulicsModel
+from packoff_monitor.core.hydraulics import flow_range_text, HydraulicsModel
 from packoff_monitor.core.isolation import Isolator, localize_many
 from packoff_monitor.core.magnitude import Magnitude, PeakWatch
 from packoff_monitor.core.observer import Estimate, EstimateSeries
@@ -58,16 +58,12 @@ def bias_message(duration_s: float, flow_m3_s: float = None, flow_range_m3_s=Non
     """Return the line of a ``rereferenced`` event: an operating-point bias, the new reference.
 
     ``flow_range_m3_s``: the calibrated (lowest, highest) flow, named when
-    ``flow_m3_s`` lies outside it. (Here, not in :mod:`packoff_monitor.text`,
-    which the simulator imports: the evaluation's simulation cache is keyed
-    on its source.)
+    ``flow_m3_s`` lies outside it (:func:`~packoff_monitor.core.hydraulics.flow_range_text`).
     """
     msg = ("Operating-point bias: the estimates moved from the baseline in no incident's "
            f'pattern for {duration_s / 60:.0f} min')
     if flow_m3_s is not None and flow_range_m3_s is not None:
-        lo, hi = flow_range_m3_s
-        msg += (f' at {l_min(flow_m3_s):.0f} L/min (calibrated {l_min(lo):.0f}-'
-                f'{l_min(hi):.0f} L/min)')
+        msg += f' at {l_min(flow_m3_s):.0f} L/min (calibrated {flow_range_text(flow_range_m3_s)})'
     return msg + '; taken as the reference until the next operational change'
 
 

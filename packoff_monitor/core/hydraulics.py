@@ -33,6 +33,7 @@ from typing import Mapping
 import numpy as np
 from packoff_monitor.errors import CalibrationError
 from packoff_monitor.rig import RigSample, RigSeries, SCALAR_CHANNELS
+from packoff_monitor.text import l_min
 from packoff_monitor.well import GRAVITY_M_S2, load_yaml, Well, yaml_float
 from scipy import signal
 import yaml
@@ -361,6 +362,16 @@ class Calibration:
         if well is not None:
             cal.check_well(well, str(path), warn)
         return cal
+
+
+def flow_range_text(flow_range_m3_s) -> str:
+    """Return a calibrated flow range (lowest, highest, m³/s) in words: ``300-1100 L/min``.
+
+    The one rendering of :attr:`HydraulicsModel.flow_range_m3_s` in messages
+    (the flow-range status, the review's note, the operating-point bias).
+    """
+    lo, hi = flow_range_m3_s
+    return f'{l_min(lo):.0f}-{l_min(hi):.0f} L/min'
 
 
 class HydraulicsModel:

@@ -144,12 +144,12 @@ def outside_flow_note(model, q_p_m3_s, outside, rate_hz: float) -> str:
     samples the detector node counts on its flow-range status (computed once
     by the caller, who also writes that status).
     """
+    from packoff_monitor.core.hydraulics import flow_range_text
     from packoff_monitor.text import l_min
     if not outside.any():
         return ''
-    lo, hi = model.flow_range_m3_s
     far = q_p_m3_s[outside]
-    return (f'pump flow outside the calibrated range {l_min(lo):.0f}-{l_min(hi):.0f} L/min for '
+    return (f'pump flow outside the calibrated range {flow_range_text(model.flow_range_m3_s)} for '
             f'{outside.sum() / rate_hz:.0f} s ({l_min(far.min()):.0f}-{l_min(far.max()):.0f} '
             'L/min): the friction is extrapolated there (not an incident by itself); calibrate '
             'over these rates')
