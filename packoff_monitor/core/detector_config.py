@@ -75,7 +75,8 @@ class DetectorConfig:
         ``confirm_samples``, and such a run confirms once that sum reaches
         ``confirm_samples`` after half as many samples: a change far beyond
         what the operations' transients reach is raised sooner (not in the
-        paper; docs/method.md §5, "Confirmation"). 0: by count alone [-].
+        paper; docs/method.md §5, "A change far above threshold is confirmed
+        sooner"). 0: by count alone [-].
     clear_samples : int
         Samples of g below ``clear_fraction`` h before an alarm is cleared;
         samples between that level and h pause the count, a sample above h
