@@ -10,7 +10,8 @@ Confirmation and clearing: ``confirm_samples`` consecutive samples above
 threshold outside a hold raise the alarm (the paper's 100 samples = 10 s),
 or half as many once the run's samples, each counted 1 + its strength (the
 detector's ``strong_factor``: ln(g / (k h)) beyond k h), sum to
-``confirm_samples``;
+``confirm_samples`` and half a confirmation of votes name one type (and one
+segment, for a pack-off);
 ``clear_samples`` samples with both g below ``clear_fraction`` h clear it
 (hysteresis, not in the paper; samples between that level and h pause the
 count, samples above h restart it). The incident raised is the majority of
@@ -293,9 +294,21 @@ class Confirmation:
         self.counts, self.seg_counts = {}, {}
 
     def _confirmed(self) -> bool:
-        """Tell whether the run above threshold is long or strong enough to raise."""
-        return self.run >= self.confirm or (
-            2 * self.run >= self.confirm and self.evidence >= self.confirm)
+        """Tell whether the run above threshold is long or strong enough to raise.
+
+        Sooner than a whole confirmation only once the call is as clear as the
+        plausibility gate asks of a type: half a confirmation's votes for one
+        incident and, for a pack-off, for one segment (a build-up localizes
+        unsteadily in its first seconds).
+        """
+        if self.run >= self.confirm:
+            return True
+        if 2 * self.run < self.confirm or self.evidence < self.confirm or not self.counts:
+            return False
+        half = 2 * max(self.counts.values()) >= self.confirm
+        if half and _majority(self.counts) == 'pack_off':
+            half = bool(self.seg_counts) and 2 * max(self.seg_counts.values()) >= self.confirm
+        return half
 
     def _fits(self) -> bool:
         """Tell whether half a confirmation of the run was plausibly isolated as one type."""

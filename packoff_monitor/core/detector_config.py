@@ -73,7 +73,8 @@ class DetectorConfig:
         Samples of a run above threshold where g exceeds this many times h
         count 1 + ln(g / (``strong_factor`` h)) each instead of 1 towards
         ``confirm_samples``, and such a run confirms once that sum reaches
-        ``confirm_samples`` after half as many samples: a change far beyond
+        ``confirm_samples`` after half as many samples, half of them
+        plausibly one type (and, for a pack-off, one segment): a change far beyond
         what the operations' transients reach is raised sooner (not in the
         paper; docs/method.md §5, "A change far above threshold is confirmed
         sooner"). 0: by count alone [-].
