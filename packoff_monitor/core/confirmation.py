@@ -303,12 +303,10 @@ class Confirmation:
         """
         if self.run >= self.confirm:
             return True
-        if 2 * self.run < self.confirm or self.evidence < self.confirm or not self.counts:
+        if 2 * self.run < self.confirm or self.evidence < self.confirm or not self._fits():
             return False
-        half = 2 * max(self.counts.values()) >= self.confirm
-        if half and _majority(self.counts) == 'pack_off':
-            half = bool(self.seg_counts) and 2 * max(self.seg_counts.values()) >= self.confirm
-        return half
+        return _majority(self.counts) != 'pack_off' or (
+            bool(self.seg_counts) and 2 * max(self.seg_counts.values()) >= self.confirm)
 
     def _fits(self) -> bool:
         """Tell whether half a confirmation of the run was plausibly isolated as one type."""
