@@ -7,6 +7,12 @@ an offline review counts on a bag) that returns the product's ROS-free
 snapshots and sends the statuses; the offline review can build the very same
 statuses from a bag. Levels, words and keys are those of docs/deployment.md
 ("Watch it").
+
+Size: about 640 lines, because every status of both nodes (inputs, observer,
+baseline, estimates, sensors, flow range) is written here as one table of
+names, keys and texts beside the one KeyValue rendering they share, each with
+its column form for a review's bag; split up, two nodes' statuses could drift
+apart again.
 """
 
 from dataclasses import dataclass, field

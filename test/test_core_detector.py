@@ -179,6 +179,26 @@ def test_a_standing_alarm_says_it_is_steady(model, quiet):
     assert late and all('steady for' in m and 're-learn the baseline' in m for m in late)
 
 
+def _events_streamed_around(det, est, spans):
+    """Events of ``det`` over ``est``: update() per sample in ``spans``, run() between them.
+
+    ``spans`` are (start, stop) sample indices, in order; the state carries
+    over between the two paths, so the events equal one run()'s (and one
+    loop of update()'s) wherever the paths agree sample for sample.
+    """
+    out, k = [], 0
+    for a, z in list(spans) + [(len(est), len(est))]:
+        if a > k:
+            out += [(e.event, round(e.t_s, 1), e.message)
+                    for e in det.run(est.between(k, a)).events]
+        for j in range(a, z):
+            o = det.update(Estimate(float(est.t_s[j]), est.values[j], bool(est.valid[j])))
+            if o.event:
+                out.append((o.event, round(o.t_s, 1), o.message))
+        k = max(k, z)
+    return out
+
+
 def _baseline_for_isolation(sd):
     """Return a baseline with diagonal S = diag(sd²) for Θ_D and Θ_I."""
     s = np.diag(np.asarray(sd, dtype=float) ** 2)
@@ -267,32 +287,45 @@ def test_stream_batch_and_chunks_agree(model, quiet):
     np.testing.assert_array_equal(g, one.g_d)
 
 
-# Without a baseline: slow. Fast lane (learned on line as learn_baseline learns, none before):
-#   test_core_session.py::test_learns_on_start_saves_and_diagnoses_as_the_review
-@pytest.mark.parametrize('in_use', [pytest.param(False, marks=pytest.mark.slow), True],
-                         ids=['no baseline', 'baseline in use'])
+@pytest.mark.parametrize('in_use', [False, True], ids=['no baseline', 'baseline in use'])
 def test_online_learning_equals_offline(model, quiet, in_use):
-    """start_learning / stop_learning learns what learn_baseline learns, with or without one."""
+    """start_learning / stop_learning learns what learn_baseline learns, with or without one.
+
+    One estimate at a time (update()) around the start (100 s) and the stop (900 s) of
+    learning, run() between them and to a minute after: the two paths carry one state.
+    """
     est, b = quiet
     det = Detector(model, DetectorConfig(), b if in_use else None)
+    k_start, k_stop, k_end = (int(np.searchsorted(est.t_s, x)) for x in (100.0, 900.0, 960.0))
     out = None
-    g_learning = []
-    # to a minute after learning ends (900 s): the new baseline in use, nothing raised
-    for e in est.between(0, int(np.searchsorted(est.t_s, 960.0))):
-        if e.t_s == pytest.approx(100.0):
-            det.start_learning(e.t_s)
-        out = det.update(e)
-        assert out.level == 'ok' and out.incident == 'none'
-        if out.learning:
-            g_learning.append(out.g_d)
-        if e.t_s == pytest.approx(900.0):
-            assert out.learning
-            base = det.stop_learning()
+    levels, g_learning = [], []
+    base = None
+    for a, z, stream in ((0, k_start - 50, False), (k_start - 50, k_start + 50, True),
+                         (k_start + 50, k_stop - 50, False), (k_stop - 50, k_stop + 50, True),
+                         (k_stop + 50, k_end, False)):
+        if not stream:
+            part = det.run(est.between(a, z))
+            levels += list(part.level) + list(part.incident)
+            if det.learning:
+                g_learning += list(part.g_d)
+            continue
+        for e in est.between(a, z):
+            if e.t_s == pytest.approx(100.0):
+                det.start_learning(e.t_s)
+            out = det.update(e)
+            levels += [out.level, out.incident]
+            if out.learning:
+                g_learning.append(out.g_d)
+            if e.t_s == pytest.approx(900.0):
+                assert out.learning
+                base = det.stop_learning()
+    # To a minute after learning ends: the new baseline in use, nothing raised.
+    assert set(levels) == {'ok', 'none'}
     # With a baseline in use, detection went on while learning (g_D evaluated).
     assert (max(g_learning) > 0.0) == in_use
     np.testing.assert_allclose(base.mu0_d, b.mu0_d, rtol=1e-12)
     assert base.h_d == pytest.approx(b.h_d, rel=1e-9)
-    assert not out.learning and det.baseline is base
+    assert not det.learning and det.baseline is base
     with pytest.raises(DataError):
         det.stop_learning()
 
@@ -613,11 +646,10 @@ def test_a_warning_that_fits_no_incident_becomes_the_reference(model, quiet):
     between = (t > bias.t_s + 20.0) & (t < 800.0)
     assert set(run.level[between]) == {'ok'}
     assert 800.0 < run.events[1].t_s < 800.0 + 60.0
-    # Streaming = batch.
-    det = Detector(model, cfg, b)
-    outs = [det.update(Estimate(float(est.t_s[k]), est.values[k], bool(est.valid[k])))
-            for k in range(len(est))]
-    assert [(o.event, round(o.t_s, 1), o.message) for o in outs if o.event] == [
+    # Streaming = batch: one estimate at a time around the bias and the pack-off's raise.
+    k_bias, k_raise = (int(np.searchsorted(est.t_s, e.t_s)) for e in run.events[:2])
+    spans = [(k_bias - 200, k_bias + 200), (k_raise - 200, k_raise + 200)]
+    assert _events_streamed_around(Detector(model, cfg, b), est, spans) == [
         (e.event, round(e.t_s, 1), e.message) for e in run.events]
     # Without the rule the warning stands (with short breaks) until the pack-off.
     old = Detector(model, dataclasses.replace(cfg, bias_after_s=0.0), b).run(est)
@@ -650,11 +682,10 @@ def test_a_change_far_above_threshold_is_confirmed_sooner(model, quiet):
     first = [e for e in count.events if e.event == 'raised'][0]
     assert first.onset_s == pytest.approx(raised[0].onset_s)
     assert first.t_s - first.onset_s == pytest.approx(9.9, abs=0.05)
-    det = Detector(model, cfg, b)
-    outs = [det.update(Estimate(float(est.t_s[k]), est.values[k], bool(est.valid[k])))
-            for k in range(len(est))]
-    assert [(o.event, round(o.t_s, 1)) for o in outs if o.event] == [
-        (e.event, round(e.t_s, 1)) for e in run.events]
+    # Streaming = batch, one estimate at a time from before the run began to after the raise.
+    k0, k1 = (int(np.searchsorted(est.t_s, x)) for x in (raised[0].onset_s, raised[0].t_s))
+    assert _events_streamed_around(Detector(model, cfg, b), est, [(k0 - 100, k1 + 100)]) == [
+        (e.event, round(e.t_s, 1), e.message) for e in run.events]
     # A small build-up: raised no sooner than by count, within a few samples.
     th, _ = _packoff_theta(model, t, 2, 200.0, 1.2e5, rise_s=60.0, hold_s=200.0)
     est = AdaptiveObserver(model, SYNTHETIC).run(

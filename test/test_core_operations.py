@@ -247,13 +247,20 @@ def test_an_alarm_raised_while_settling_clears_when_its_incident_ends(model, mon
     # The same, one estimate at a time around the raise (710 s) and the clear (1168 s), the
     # rest in batch, and in chunks that cut where the settling changes.
     det = Detector(model, DetectorConfig(), base)
-    head = det.run(est.between(0, 7000))
-    outs = [det.update(Estimate(float(est.t_s[k]), est.values[k], True))
-            for k in range(7000, 11800)]
-    tail = det.run(est.between(11800, len(est)))
-    assert list(head.level) + [o.level for o in outs] + list(tail.level) == list(run.level)
-    np.testing.assert_array_equal([o.g_d for o in outs], run.g_d[7000:11800])
-    np.testing.assert_array_equal(tail.g_d, run.g_d[11800:])
+    levels, g_d = [], []
+    for a, z, stream in ((0, 7000, False), (7000, 7300, True), (7300, 11500, False),
+                         (11500, 11800, True), (11800, len(est), False)):
+        if stream:
+            outs = [det.update(Estimate(float(est.t_s[k]), est.values[k], True))
+                    for k in range(a, z)]
+            levels += [o.level for o in outs]
+            g_d += [o.g_d for o in outs]
+        else:
+            part = det.run(est.between(a, z))
+            levels += list(part.level)
+            g_d += list(part.g_d)
+    assert levels == list(run.level)
+    np.testing.assert_array_equal(g_d, run.g_d)
     parts = Detector(model, DetectorConfig(), base)
     cuts = [0, 7000, 7001, 11000, len(est)]
     levels = np.concatenate([parts.run(est.between(a, b)).level

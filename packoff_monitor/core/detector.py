@@ -19,7 +19,7 @@ incidents, estimate columns), :mod:`~packoff_monitor.core.baseline`,
 adds what a long-running detector process needs (event log, learning, reset).
 The records it returns are :mod:`~packoff_monitor.core.outputs`'.
 
-About 1050 lines: the streaming and the batch path and the features function
+About 1120 lines: the streaming and the batch path and the features function
 they share stay in one module, so that they are read (and kept) as one code.
 """
 
