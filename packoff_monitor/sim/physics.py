@@ -345,10 +345,11 @@ def friction_pressure_drop_pa(flow_m3_s, density_kg_m3, area_m2, diameter_m, len
             * (fq * length_m / diameter_m + k_local * np.abs(flow_m3_s)) * flow_m3_s)
 
 
-def _orifice(dp_pa, delta_pa=100.0):
-    """phi(dp) = dp / sqrt(|dp| + delta) (~ sign(dp) sqrt|dp|) and its derivative."""
-    a = np.abs(dp_pa) + delta_pa
-    return dp_pa / np.sqrt(a), (0.5 * np.abs(dp_pa) + delta_pa) / a ** 1.5
+def _orifice(dp_pa: float, delta_pa: float = 100.0):
+    """phi(dp) = dp / sqrt(|dp| + delta) (~ sign(dp) sqrt|dp|) and its derivative (scalars)."""
+    dp_pa = float(dp_pa)
+    a = abs(dp_pa) + delta_pa
+    return dp_pa / math.sqrt(a), (0.5 * abs(dp_pa) + delta_pa) / a ** 1.5
 
 
 @dataclass
@@ -416,9 +417,12 @@ class WellModel:
         self.n = n
         p = self.params
         self._rt_m = GAS_CONSTANT_J_MOL_K * p.temperature_k / p.gas_molar_mass_kg_mol
-        self._ab = np.zeros((5, 2 * (n + 1)))
         self._rhs = np.zeros(2 * (n + 1))
+        # LAPACK's band storage: rows 0-1 are dgbsv's fill-in (need not be set), rows 2-6
+        # the matrix; the step assembles into rows 2-6 in place (``self._ab``)
         self._abx = np.zeros((7, 2 * (n + 1)))
+        self._ab = self._abx[2:]
+        self._per_dt = {}
         # drillstring faces then annulus faces, for one vectorised friction call
         self._area = np.concatenate([g.area_d_m2, g.area_a_m2])
         self._diam = np.concatenate([g.diameter_d_m, g.diameter_a_m])
@@ -438,6 +442,40 @@ class WellModel:
         cw, cc = g.wall_compliance_m3_pa, g.casing_compliance_m3_pa
         self._cw = cw
         self._cc = cc
+        self._slip = g.area_a_m2 * p.gas_slip_m_s
+        self._rho0_beta = p.density_kg_m3 / p.bulk_modulus_pa
+
+    def _step_constants(self, dt_s: float):
+        """Return what :meth:`step` needs of ``dt_s`` that does not change between steps.
+
+        Returns (comp_d, comp_a, cwt, cct, band): the storage of the liquid per node, the
+        pipe wall's and the casing's compliance over dt (None without), and the band
+        matrix's part from them alone. Each is computed with the same operations in the
+        same order as the step computed it every time before, so the floats are the same
+        (a run's results do not change); computed once per time step length.
+        """
+        got = self._per_dt.get(dt_s)
+        if got is not None:
+            return got
+        g, p = self.grid, self.params
+        comp_d = g.volume_d_m3 / p.bulk_modulus_pa / dt_s
+        comp_a = g.volume_a_m3 / p.bulk_modulus_pa / dt_s
+        band = np.zeros_like(self._ab)
+        band[2, 0::2] = comp_d
+        band[2, 1::2] = comp_a
+        cwt = cct = None
+        if self._cw is not None:
+            cwt = self._cw / dt_s
+            band[2, 0::2] += cwt
+            band[2, 1::2] += cwt
+            band[1, 1::2] -= cwt
+            band[3, 0::2] -= cwt
+        if self._cc is not None:
+            cct = self._cc / dt_s
+            band[2, 1::2] += cct
+        got = (comp_d, comp_a, cwt, cct, band)
+        self._per_dt[dt_s] = got
+        return got
 
     # ----------------------------------------------------------------- helpers
     def choke_cv_m2(self, opening_pct: float) -> float:
@@ -482,10 +520,11 @@ class WellModel:
         """Advance ``st`` in place by one linearised backward Euler step of ``dt_s`` s."""
         g, p = self.grid, self.params
         n = self.n
-        rho0_beta = p.density_kg_m3 / p.bulk_modulus_pa
+        rho0_beta = self._rho0_beta
         rho_d = p.density_kg_m3 + rho0_beta * (st.p_d - ATMOSPHERIC_PA)
         rho_la = p.density_kg_m3 + rho0_beta * (st.p_a - ATMOSPHERIC_PA)
-        gas = fc.gas is not None or st.m_g.any()
+        # count_nonzero: ndarray.any's Python-level dispatch cost more than the test
+        gas = fc.gas is not None or np.count_nonzero(st.m_g) > 0
         if gas:
             pg = np.maximum(st.p_a, 1.0e4)
             rho_g = pg / self._rt_m
@@ -524,8 +563,10 @@ class WellModel:
         m_b = rho_bit * self.nozzle_length_m / an / dt_s
         b_b = 1.0 / (m_b + c_b)
         a_b = b_b * m_b * st.q_b
-        comp_d = g.volume_d_m3 / p.bulk_modulus_pa / dt_s
-        slip = g.area_a_m2 * p.gas_slip_m_s
+        comp_d, comp_a, cwt, cct, band = self._step_constants(dt_s)
+        slip = self._slip
+        ab = self._ab
+        ab[:] = band
         if gas:
             # gas expansion into the downstream (shallower) node of each annulus face
             up_gas = (st.q_a + slip) > 0.0
@@ -534,30 +575,25 @@ class WellModel:
             cexp = 1.0 + alpha_up * (ratio - 1.0)
             slip_src = alpha_up * slip * (ratio - 1.0)
             comp_a = (g.volume_a_m3 * (1.0 - alpha) / p.bulk_modulus_pa + vg / pg) / dt_s
+            diag_a = comp_a
+            if cwt is not None:
+                diag_a = diag_a + cwt
+            if cct is not None:
+                diag_a = diag_a + cct
+            ab[2, 1::2] = diag_a
         else:
             cexp = 1.0
             slip_src = 0.0
-            comp_a = g.volume_a_m3 / p.bulk_modulus_pa / dt_s
-        ab = self._ab
-        ab[:] = 0.0
         rhs = self._rhs
         rhs[0::2] = comp_d * st.p_d
         rhs[1::2] = comp_a * st.p_a
-        ab[2, 0::2] = comp_d
-        ab[2, 1::2] = comp_a
-        if self._cw is not None:
+        if cwt is not None:
             # pipe wall: (C_w/dt) d(p_d - p_a) leaves the bore and enters the annulus
-            cwt = self._cw / dt_s
+            # (its band entries are in ``band``)
             dpw = cwt * (st.p_d - st.p_a)
-            ab[2, 0::2] += cwt
-            ab[2, 1::2] += cwt
-            ab[1, 1::2] -= cwt
-            ab[3, 0::2] -= cwt
             rhs[0::2] += dpw
             rhs[1::2] -= dpw
-        if self._cc is not None:
-            cct = self._cc / dt_s
-            ab[2, 1::2] += cct
+        if cct is not None:
             rhs[1::2] += cct * st.p_a
         # drillstring faces k: node 2k -> 2k+2
         ab[2, 0:2 * n:2] += b_d
@@ -626,7 +662,6 @@ class WellModel:
             gas_kv = fc.gas[0] * self._rt_m / pg[-1]
             ab[2, i_a] += gas_kv
             rhs[i_a] += gas_kv * fc.gas[1]
-        self._abx[2:] = ab
         _, _, x, info = _dgbsv(2, 2, self._abx, rhs, overwrite_ab=1, overwrite_b=0)
         if info != 0:
             raise FloatingPointError(f'singular hydraulic system (dgbsv info {info})')
@@ -637,9 +672,10 @@ class WellModel:
         st.q_b = float(a_b + b_b * (p_d_new[-1] - p_a_new[-1]))
         fl = self.flows
         fl.choke_m3_s = float(qc0 + qc1 * (p_a_new[0] - st.p_a[0]))
-        fl.washout_m3_s = sum(w0 + w1 * (p_d_new[k] - p_a_new[k]) for k, w0, w1 in wash_lin)
+        fl.washout_m3_s = sum(w0 + w1 * (p_d_new[k] - p_a_new[k]) for k, w0, w1 in wash_lin) \
+            if wash_lin else 0
         q_loss_nodes = [(k, c * (p_a_new[k] - pf)) for k, c, pf in loss_lin]
-        fl.loss_m3_s = float(sum(q for _, q in q_loss_nodes))
+        fl.loss_m3_s = float(sum(q for _, q in q_loss_nodes)) if q_loss_nodes else 0.0
         # gas mass transport (explicit upwind, with the new face flows)
         if gas:
             vflux = st.q_a + slip

@@ -60,6 +60,14 @@ from typing import Mapping
 import numpy as np
 from packoff_monitor.errors import ScenarioError
 
+try:
+    # np.interp's compiled kernel: np.interp checks for complex values and a period, then
+    # calls it with the same arrays, so the floats are the same; the checks were a quarter
+    # of the friction law's cost at every step. Any other numpy: np.interp itself.
+    from numpy._core.multiarray import interp as _interp
+except ImportError:   # pragma: no cover
+    _interp = np.interp
+
 #: Wall-shear-stress excess over the yield stress tabulated for the inversion, Pa.
 _DELTA_PA = np.logspace(-5.0, 4.0, 721)
 #: Smallest velocity the secant friction is evaluated at, m/s (a gelled mud at rest).
@@ -182,7 +190,7 @@ class LaminarLaw:
         Beyond the table's upper end the last power law is extended.
         """
         log_f = self._log_f_slot if slot else self._log_f_pipe
-        inside = np.interp(x, log_f, self._log_delta)
+        inside = _interp(x, log_f, self._log_delta)
         beyond = self._log_delta[-1] + self.rheology.flow_index * (x - log_f[-1])
         return np.where(x > log_f[-1], beyond, inside)
 
