@@ -352,6 +352,16 @@ def _orifice(dp_pa: float, delta_pa: float = 100.0):
     return dp_pa / math.sqrt(a), (0.5 * abs(dp_pa) + delta_pa) / a ** 1.5
 
 
+def _annulus_diagonal(comp_a, cwt, cct):
+    """Annulus nodes' storage on the band's diagonal: liquid (and gas), pipe wall, casing.
+
+    One order of the additions (the floats of a run depend on it), for the step with gas
+    and the per-dt band without; ``cwt``/``cct`` None when the well has no such compliance.
+    """
+    diag = comp_a if cwt is None else comp_a + cwt
+    return diag if cct is None else diag + cct
+
+
 @dataclass
 class State:
     """Mutable state of the well model (SI)."""
@@ -460,19 +470,14 @@ class WellModel:
         g, p = self.grid, self.params
         comp_d = g.volume_d_m3 / p.bulk_modulus_pa / dt_s
         comp_a = g.volume_a_m3 / p.bulk_modulus_pa / dt_s
+        cwt = None if self._cw is None else self._cw / dt_s
+        cct = None if self._cc is None else self._cc / dt_s
         band = np.zeros_like(self._ab)
-        band[2, 0::2] = comp_d
-        band[2, 1::2] = comp_a
-        cwt = cct = None
-        if self._cw is not None:
-            cwt = self._cw / dt_s
-            band[2, 0::2] += cwt
-            band[2, 1::2] += cwt
+        band[2, 0::2] = comp_d if cwt is None else comp_d + cwt
+        band[2, 1::2] = _annulus_diagonal(comp_a, cwt, cct)
+        if cwt is not None:
             band[1, 1::2] -= cwt
             band[3, 0::2] -= cwt
-        if self._cc is not None:
-            cct = self._cc / dt_s
-            band[2, 1::2] += cct
         got = (comp_d, comp_a, cwt, cct, band)
         self._per_dt[dt_s] = got
         return got
@@ -575,12 +580,7 @@ class WellModel:
             cexp = 1.0 + alpha_up * (ratio - 1.0)
             slip_src = alpha_up * slip * (ratio - 1.0)
             comp_a = (g.volume_a_m3 * (1.0 - alpha) / p.bulk_modulus_pa + vg / pg) / dt_s
-            diag_a = comp_a
-            if cwt is not None:
-                diag_a = diag_a + cwt
-            if cct is not None:
-                diag_a = diag_a + cct
-            ab[2, 1::2] = diag_a
+            ab[2, 1::2] = _annulus_diagonal(comp_a, cwt, cct)
         else:
             cexp = 1.0
             slip_src = 0.0
