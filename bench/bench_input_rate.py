@@ -7,7 +7,7 @@ Run from the repo root::
 
 A rig whose sensors publish far faster than the observer samples (10 Hz):
 ``--publishers`` processes share the 7 + N_a input topics of the paper well
-(11 for its four annulus sensors) and publish each of them at ``--rate-hz``
+(11 for its four annulus sensors; no MPD set point) and publish each of them at ``--rate-hz``
 in live time (no sim time) for ``--seconds``, the values being a fault-free
 simulated series held for a 10 Hz period. The observer (``sample_rate_hz``
 10) and the detector (a baseline learned offline) run as real processes over
@@ -40,6 +40,7 @@ import numpy as np
 from packoff_monitor.bag.series import read_rig_series
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
 from packoff_monitor.core.pipeline import diagnose
+from packoff_monitor.rig import channels
 from packoff_monitor.well import load_well
 from packoff_testbed import node_harness as harness
 from packoff_testbed.bench_support import make_bag, pct, proc_status
@@ -70,7 +71,7 @@ def publish_worker(args) -> int:
 
     rows = np.load(args.rows)
     cols = [int(c) for c in args.topics.split(',')]
-    chans = channels(rows.shape[1] - 7)
+    chans = channels(rows.shape[1] - 8)
     rclpy.init(args=[])
     node = rclpy.create_node(f'packoff_rig_{cols[0]}', start_parameter_services=False)
     qos = QoSProfile(depth=1000, reliability=(ReliabilityPolicy.BEST_EFFORT if args.best_effort
@@ -148,7 +149,9 @@ def run(tmp: Path, seconds: float, rate_hz: float, n_pub: int, domain: int,
         best_effort: bool = False) -> dict:
     """Start the nodes and the publishers; measure; return the figures."""
     cal, baseline, rows, n_a = prepare(tmp, seconds)
-    n_topics = 7 + n_a
+    # Every rig input but the MPD set point (the paper well has no MPD system).
+    inputs = [j for j, c in enumerate(channels(n_a)) if c.key != 'mpd_setpoint_pa']
+    n_topics = len(inputs)
     params = harness.write_params(tmp / 'live.yaml', {
         'well_file': str(WELL), 'calibration_file': str(cal), 'baseline_file': str(baseline),
         'event_log_file': '', 'input_best_effort': best_effort})
@@ -185,7 +188,7 @@ def run(tmp: Path, seconds: float, rate_hz: float, n_pub: int, domain: int,
                             60.0, list(nodes.values())):
             raise SystemExit('nodes did not come up')
         t0 = time.monotonic() + 10.0
-        groups = [list(range(n_topics))[i::n_pub] for i in range(n_pub)]
+        groups = [inputs[i::n_pub] for i in range(n_pub)]
         for i, g in enumerate(groups):
             cmd = [sys.executable, str(Path(__file__).resolve()), '--publish-worker',
                    '--rows', rows, '--topics', ','.join(map(str, g)), '--rate-hz', rate_hz,

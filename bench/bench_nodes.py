@@ -84,10 +84,11 @@ def bench_latency(tmp, cal, baseline, series, start_s, end_s, domain=95):
     procs = [harness.start(n, ['--ros-args', '--params-file', params], domain_id=domain,
                            log_path=tmp / f'{n}_live.log') for n in ('observer', 'detector')]
     try:
-        chans = channels(series.n_annulus)
+        chans = [(j, c) for j, c in enumerate(channels(series.n_annulus))
+                 if c.key != 'mpd_setpoint_pa']
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         pubs = [w.node.create_publisher(FluidPressure if c.msgtype == FLUID_PRESSURE
-                                        else Float64, c.topic, qos) for c in chans]
+                                        else Float64, c.topic, qos) for _, c in chans]
         ok = w.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs)
                           and w.diagnostics, 30.0, procs)
         if not ok:
@@ -99,7 +100,7 @@ def bench_latency(tmp, cal, baseline, series, start_s, end_s, domain=95):
             due = t0 + (k - k0) * 0.1
             w.spin_until(lambda: time.monotonic() >= due, 1.0)   # spin while waiting
             row = series.matrix[k]
-            for j, (c, p) in enumerate(zip(chans, pubs)):
+            for (j, c), p in zip(chans, pubs):
                 if c.msgtype == FLUID_PRESSURE:
                     m = FluidPressure(fluid_pressure=float(row[j]))
                     m.header.stamp = w.node.get_clock().now().to_msg()

@@ -97,7 +97,8 @@ def time_gather(path, *, mcap_message_index: bool = False) -> float:
         pairs = np.array(entries, dtype=np.int64).reshape(-1, 2)
         return mcap_index.MessageEntries(pairs[:, 0], pairs[:, 1])
 
-    topics = {absolute(c.topic): c.msgtype for c in channels(load_well(WELL).n_annulus)}
+    topics = {absolute(c.topic): c.msgtype for c in channels(load_well(WELL).n_annulus)
+              if c.key != 'mpd_setpoint_pa'}     # the bench bag has no MPD set point
     patch = (mock.patch.object(mcap_index.IndexedFile, '_message_index', by_mcap)
              if mcap_message_index else contextlib.nullcontext())
     with patch:

@@ -527,7 +527,8 @@ def run_random(args) -> int:
     drawn = rs.build_random_suite(seeds, **kw)
     for rw in drawn.wells.values():
         say(rs.describe_well(rw))
-    suite = rs.evaluate_random_suite(drawn, jobs=args.jobs, progress=say)
+    suite = rs.evaluate_random_suite(drawn, jobs=args.jobs, progress=say,
+                                     setpoint=not args.no_setpoint)
     wall_s = time.perf_counter() - t0
     if args.save:
         with open(args.save, 'wb') as f:
@@ -538,7 +539,8 @@ def run_random(args) -> int:
             ('wells', args.wells), ('nominal_hours', args.nominal_hours),
             ('incident_runs', args.incident_runs),
             ('incidents_per_run', args.incidents_per_run), ('jobs', args.jobs))
-        if v is not None and not (k == 'jobs' and v == 1)])
+        if v is not None and not (k == 'jobs' and v == 1)]
+        + (['--no-setpoint'] if args.no_setpoint else []))
     lines = [f'# Random suite, {args.seeds} seeds {", ".join(map(str, seeds))}', '',
              f'`{cmd}`: {wall_s / 60.0:.1f} min wall, commit '
              f'`{_git("rev-parse", "--short", "HEAD")}`.',
@@ -597,6 +599,8 @@ def main(argv=None) -> int:
                         help='directory of evaluation.md and evaluation_delay.png')
     parser.add_argument('--jobs', type=int, default=1, help='worker processes (default 1)')
     parser.add_argument('--no-scale', action='store_true', help='skip the core cost table')
+    parser.add_argument('--no-setpoint', action='store_true',
+                        help='random suite: the MPD systems do not give their set point')
     parser.add_argument('--save', type=Path, help='also pickle the results here')
     parser.add_argument('--sim-cache', type=Path,
                         help='keep the simulated runs in this directory and take them from '

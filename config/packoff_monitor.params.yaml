@@ -34,6 +34,8 @@
     stale_timeout_s: 1.0            # s, an input older than this is stale on /diagnostics
     input_best_effort: false        # true: best-effort subscriptions (match any publisher);
                                     # /diagnostics names a best-effort publisher this misses
+    mpd_setpoint: false             # true: the MPD system publishes its set point on
+                                    # rig/mpd/pressure_setpoint (NaN when not in automatic)
     input_queue_depth: 10000        # messages per rig topic subscription
     clock_best_effort: false        # true for `ros2 bag play --clock` (best-effort /clock)
     sim_sample_delay_s: 10.0        # s of sim time, only with use_sim_time (replay)
@@ -60,6 +62,7 @@
     flow_change_fraction: 0.005     # [-], ... or this fraction of the flow, if more
     choke_change_pct: 2.0           # %, a known choke move (at choke_reference_pct)
     choke_reference_pct: 50.0       # %, a move counts relative to the opening (0: in points)
+    setpoint_change_pa: 50000.0     # Pa (0.5 bar), a known MPD set-point move
     settle_s: 90.0                  # s, confirmation held after a known change
     flow_correction: true
     rereference: calibrated         # mu0 after a change: calibrated | none

@@ -38,7 +38,14 @@ SCALAR_CHANNELS = (
     Channel('backpressure_pump_flow_m3_s', 'rig/backpressure_pump_flow', FLOAT64, 'm3/s'),
     Channel('choke_flow_m3_s', 'rig/choke_flow', FLOAT64, 'm3/s'),
     Channel('choke_opening_pct', 'rig/choke_opening', FLOAT64, '%'),
+    Channel('mpd_setpoint_pa', 'rig/mpd/pressure_setpoint', FLUID_PRESSURE, 'Pa'),
 )
+
+#: Channels a rig may not have (docs/interface.md, "Channels a rig may not have"): the
+#: back-pressure pump flow (no back-pressure pump), the choke flow (no meter) and the
+#: set point of an MPD system's automatic choke control (no MPD system; NaN while the
+#: controller is not in automatic control).
+OPTIONAL_KEYS = ('backpressure_pump_flow_m3_s', 'choke_flow_m3_s', 'mpd_setpoint_pa')
 
 
 def annulus_channel(i: int) -> Channel:
@@ -50,7 +57,7 @@ def annulus_channel(i: int) -> Channel:
 def channels(n_annulus: int) -> tuple:
     """All input channels for a well with ``n_annulus`` annulus sensors.
 
-    Order: the seven scalar channels, then annulus sensors 1..N_a. This is
+    Order: the eight scalar channels, then annulus sensors 1..N_a. This is
     the column order of :attr:`RigSeries.matrix`.
     """
     return SCALAR_CHANNELS + tuple(annulus_channel(i + 1) for i in range(n_annulus))
@@ -61,6 +68,8 @@ class RigSample:
     """One zero-order-hold sample of every channel at time ``t_s``.
 
     Pressures in Pa, flows in m³/s, choke opening in % (0-100).
+    ``mpd_setpoint_pa`` is the MPD choke controller's set point (Pa; NaN
+    without one, or while it is not in automatic control).
     ``annulus_pressure_pa`` has shape (N_a,), sensor 1 (deepest) first.
     """
 
@@ -72,10 +81,11 @@ class RigSample:
     backpressure_pump_flow_m3_s: float
     choke_flow_m3_s: float
     choke_opening_pct: float
+    mpd_setpoint_pa: float
     annulus_pressure_pa: np.ndarray
 
     def as_vector(self) -> np.ndarray:
-        """Values in :func:`channels` order, shape (7 + N_a,)."""
+        """Values in :func:`channels` order, shape (8 + N_a,)."""
         return np.concatenate([[getattr(self, c.key) for c in SCALAR_CHANNELS],
                                np.asarray(self.annulus_pressure_pa, dtype=float)])
 
@@ -95,7 +105,7 @@ class RigSeries:
     ----------
     t_s : ndarray, shape (n,)
         Sample times, s since the bag's first message.
-    matrix : ndarray, shape (n, 7 + N_a)
+    matrix : ndarray, shape (n, 8 + N_a)
         Values in :func:`channels` order, SI units.
     start_ns : int
         Absolute time (ns since the epoch) of ``t_s = 0``.

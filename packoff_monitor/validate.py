@@ -20,6 +20,7 @@ LIMITS = {
     'backpressure_pump_flow_m3_s': (-1.0e-3, 0.2),
     'choke_flow_m3_s': (-1.0e-2, 0.3),
     'choke_opening_pct': (-0.5, 100.5),
+    'mpd_setpoint_pa': (0.0, 3.0e8),             # a surface or a bottom-hole pressure
 }
 _ANNULUS_LIMITS = (0.5e5, 3.0e8)
 
@@ -96,6 +97,8 @@ def check_series(series, starts_s=None) -> list:
         low, high = limits(ch.key)
         with np.errstate(invalid='ignore'):
             bad = ~np.isfinite(col) | (col < low) | (col > high)
+        if ch.key == 'mpd_setpoint_pa':
+            bad &= ~np.isnan(col)     # NaN: no set point (not in automatic control)
         early = _before_start(series, ch.key, starts_s)
         bad &= ~early
         n_bad = int(bad.sum())

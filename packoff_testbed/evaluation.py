@@ -32,6 +32,7 @@ from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, EstimateSeries, ObserverConfig
 from packoff_monitor.core.pipeline import screen_and_estimate
 from packoff_monitor.core.synthetic import example_calibration, synthetic_series
+from packoff_monitor.rig import channels, RigSeries
 from packoff_monitor.text import m3_s
 from packoff_monitor.well import Well, well_from_dict
 from packoff_testbed.sim_cache import simulate_cached
@@ -694,13 +695,23 @@ class RunResult:
 
 def evaluate_run(spec: RunSpec, well: Well, model: HydraulicsModel,
                  observer_config: ObserverConfig = ObserverConfig(),
-                 detector_config: DetectorConfig = DetectorConfig()) -> RunResult:
-    """Simulate one run and apply the GLRT, the χ² GLRT and the baselines' statistics."""
+                 detector_config: DetectorConfig = DetectorConfig(),
+                 setpoint: bool = True) -> RunResult:
+    """Simulate one run and apply the GLRT, the χ² GLRT and the baselines' statistics.
+
+    ``setpoint`` False: the product is not given the MPD controller's set point
+    (a rig whose MPD system does not publish it).
+    """
     t0 = time.process_time()
     sim = simulate_cached(spec.raw, spec.name, well)
     t1 = time.process_time()
+    given = sim.series
+    if not setpoint:
+        m = given.matrix.copy()
+        m[:, [c.key for c in channels(given.n_annulus)].index('mpd_setpoint_pa')] = np.nan
+        given = RigSeries(given.t_s, m, given.start_ns)
     # The product's path (review and the nodes): screened inputs, then the observer.
-    est, _, _ = screen_and_estimate(sim.series, model, observer_config)
+    est, _, _ = screen_and_estimate(given, model, observer_config)
     b = learn_baseline(est, BASELINE_S[0], BASELINE_S[1], detector_config, model=model)
     k0 = int(np.searchsorted(est.t_s, MONITOR_FROM_S))
     watched = EstimateSeries(est.t_s[k0:], est.values[k0:], est.labels, est.valid[k0:])

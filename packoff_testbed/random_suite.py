@@ -593,16 +593,18 @@ def _calibrate_job(rw):
 
 def _run_job(args):
     from packoff_testbed.evaluation import evaluate_run
-    spec, well, model = args
-    return evaluate_run(spec, well, model)
+    spec, well, model, setpoint = args
+    return evaluate_run(spec, well, model, setpoint=setpoint)
 
 
-def evaluate_random_suite(suite: RandomSuite, *, jobs: int = 1, progress=None):
+def evaluate_random_suite(suite: RandomSuite, *, jobs: int = 1, progress=None,
+                          setpoint: bool = True):
     """Calibrate each drawn well on its sweep, then run every run through the product.
 
     Uses :func:`packoff_testbed.evaluation.evaluate_run` and ``score_suite``
     unchanged (the same scoring as the hand-placed suite). Returns the
-    :class:`packoff_testbed.evaluation.SuiteResult`.
+    :class:`packoff_testbed.evaluation.SuiteResult`. ``setpoint`` False: the
+    wells' MPD systems do not give the product their set point.
     """
     import time
     from packoff_testbed.evaluation import run_jobs, score_suite
@@ -622,7 +624,7 @@ def evaluate_random_suite(suite: RandomSuite, *, jobs: int = 1, progress=None):
             say(f'calibrated {rw.key}')
     cal_s = time.perf_counter() - tc
     wells = suite.well_objects()
-    work = [(s, wells[s.well_key], models[s.well_key]) for s in suite.specs]
+    work = [(s, wells[s.well_key], models[s.well_key], setpoint) for s in suite.specs]
     order = {s.name: i for i, s in enumerate(suite.specs)}
     results = []
 

@@ -24,7 +24,7 @@ SEED = 20261213
 def _series(n=50, n_annulus=4, seed=SEED):
     rng = np.random.default_rng(seed)
     t_s = np.arange(n) * 0.1
-    matrix = rng.uniform(1e5, 4e7, size=(n, 7 + n_annulus))
+    matrix = rng.uniform(1e5, 4e7, size=(n, 8 + n_annulus))
     return RigSeries(t_s=t_s, matrix=matrix, start_ns=1_700_000_000_123_000_000)
 
 
@@ -190,7 +190,7 @@ def test_diagnosis_bag_round_trip(tmp_path):
 def _long_series(n=30000, n_annulus=4):
     rng = np.random.default_rng(SEED + 1)
     return RigSeries(t_s=np.arange(n) * 0.1,
-                     matrix=rng.uniform(1e5, 1e7, size=(n, 7 + n_annulus)),
+                     matrix=rng.uniform(1e5, 1e7, size=(n, 8 + n_annulus)),
                      start_ns=10**18)
 
 

@@ -225,8 +225,9 @@ def _detector_state(det):
     c, h, r, st = det._confirm, det._holds, det._ref_state, det._settle_state
     return {'run': c.run, 'onset': c.onset_s, 'counts': dict(c.counts),
             'seg_counts': dict(c.seg_counts), 'active': c.active, 'quiet': c.quiet,
-            'restore': c.restore_pending, 'holding': h.holding, 'hold_until': h.hold_until_s,
-            'raw_n': h.n_raw, 'mean_n': h.n_means,
+            'restore': c.restore_pending, 'holding': h.holding,
+            'hold_until': h.inputs.hold_until_s, 'raw_n': h.inputs.n_raw,
+            'mean_n': h.inputs.n_means, 'mpd': h.mpd is None, 'extend': h.extend,
             'settle': (st.active, st.last_end_s, tuple(r.offset_d), tuple(r.offset_i)),
             'glrt': (g_d._i, g_d._n, g_i._i, g_i._n),
             'corr_q': r.corr_q_m3_s, 'q_level': r.q_level_m3_s,
@@ -244,10 +245,14 @@ def _same_state(a, b):
     assert sa == sb
     np.testing.assert_allclose(a._glrt_d._sum, b._glrt_d._sum, rtol=RTOL)
     np.testing.assert_allclose(a._glrt_i._buf, b._glrt_i._buf, rtol=RTOL)
-    np.testing.assert_array_equal(a._holds.raw, b._holds.raw)
-    np.testing.assert_array_equal(a._holds.means, b._holds.means)
-    np.testing.assert_array_equal(a._holds.raw_sum, b._holds.raw_sum)
-    np.testing.assert_array_equal(a._holds.reference, b._holds.reference)
+    for ra, rb in ((a._holds.inputs, b._holds.inputs), (a._holds.mpd, b._holds.mpd)):
+        if ra is None or rb is None:
+            assert ra is rb is None
+            continue
+        np.testing.assert_array_equal(ra.raw, rb.raw)
+        np.testing.assert_array_equal(ra.means, rb.means)
+        np.testing.assert_array_equal(ra.raw_sum, rb.raw_sum)
+        np.testing.assert_array_equal(ra.reference, rb.reference)
     pa, pb = a._settle_state.mean, b._settle_state.mean
     assert (pa is None) == (pb is None)
     if pa is not None:

@@ -116,3 +116,69 @@ def test_a_choke_closing_to_nothing_is_held_and_does_not_overflow():
     with np.errstate(divide='raise', invalid='raise', over='raise'):   # log(0), inf - inf
         hold = known_change_hold(t, q, u, CFG)
     assert hold[(t > 121.0) & (t < 200.0)].all()
+
+
+# --- with the MPD set point (core/holds.py, "With the MPD set point") ----------------------
+
+def _mpd(minutes=12.0, sp_step_at=None, choke_move_at=None, choke_pct=4.0):
+    """Return an MPD well at 60 bar: a set-point step of +2 bar and/or a choke walk of 4 %."""
+    t, q, _ = _series(minutes, lambda t: 0.0 * t)
+    sp = np.full(len(t), 60e5)
+    u = np.full(len(t), 30.0)
+    if sp_step_at is not None:
+        sp[t >= sp_step_at] += 2e5
+    if choke_move_at is not None:
+        # The controller walks the choke over 60 s, and on for as long again.
+        u += choke_pct * np.clip((t - choke_move_at) / 120.0, 0.0, 1.0)
+    return t, q, u, sp
+
+
+def test_with_a_set_point_the_choke_alone_starts_no_hold():
+    # A controller answering an incident at a steady set point: the incident's alarm must
+    # not be held (without the set point the same choke motion holds).
+    t, q, u, sp = _mpd(choke_move_at=120.0)
+    assert known_change_hold(t, q, u, CFG)[t > 130.0].any()
+    assert not known_change_hold(t, q, u, CFG, setpoint_pa=sp).any()
+
+
+def test_a_set_point_move_holds_and_the_choke_walking_after_it_extends_the_hold():
+    t, q, u, sp = _mpd(sp_step_at=120.0, choke_move_at=121.0)
+    hold = known_change_hold(t, q, u, CFG, setpoint_pa=sp)
+    assert not hold[t < 120.0].any()
+    # The set point alone would release settle_s after its step (210 s); the choke is
+    # still walking until 241 s and holds on to its own settle_s after that.
+    assert hold[(t > 120.5) & (t < 300.0)].all()
+    assert not hold[t > 241.0 + CFG.settle_s + 15.0].any()
+    alone = known_change_hold(t, q, np.full(len(t), 30.0), CFG, setpoint_pa=sp)
+    assert not alone[t > 120.0 + CFG.settle_s + 15.0].any()
+
+
+def test_a_pump_step_still_holds_with_a_set_point():
+    t, q, u, sp = _mpd()
+    q = np.where(t >= 200.0, 1.1 * q, q)
+    hold = known_change_hold(t, q, u, CFG, setpoint_pa=sp)
+    assert hold[(t > 201.0) & (t < 280.0)].all()
+
+
+def test_without_a_set_point_at_some_samples_the_choke_rule_holds_there():
+    # The controller leaves automatic control (NaN) at 60 s: then the choke starts holds.
+    t, q, u, sp = _mpd(choke_move_at=120.0)
+    sp[t >= 60.0] = np.nan
+    hold = known_change_hold(t, q, u, CFG, setpoint_pa=sp)
+    np.testing.assert_array_equal(hold, known_change_hold(t, q, u, CFG))
+
+
+def test_the_set_point_rule_in_pieces_equals_one_pass():
+    # The streaming path (n = 1) and chunks carry the latch and the set-point rule's state.
+    t, q, u, sp = _mpd(sp_step_at=120.0, choke_move_at=121.0)
+    sp[:50] = np.nan                      # the set point arrives after 5 s
+    rule = HoldRule(CFG)
+    whole = rule.apply(t, q, u, rule.new_state(), 0.0, sp)
+    state = rule.new_state()
+    cuts = [0, 1, 2, 49, 50, 51, 777, 1200, 1210, 3000, len(t)]
+    parts = [rule.apply(t[a:b], q[a:b], u[a:b], state, 0.0, sp[a:b])
+             for a, b in zip(cuts[:-1], cuts[1:])]
+    for name in ('changing', 'holding', 'hold_end', 'prev_holding'):
+        np.testing.assert_array_equal(np.concatenate([getattr(p, name) for p in parts]),
+                                      getattr(whole, name), err_msg=name)
+    assert whole.holding.any() and whole.hold_end.any()

@@ -24,7 +24,8 @@ def test_labels_fixed_order():
     """The order others code against."""
     assert estimate_labels(2) == ('theta_d', 'theta_b', 'theta_a', 'theta_a1', 'theta_a2',
                                   'delta_q_m3_s', 'p_p_hat_pa', 'p_c_hat_pa', 'q_b_hat_m3_s',
-                                  'q_p_m3_s', 'u_c_pct', 'q_bpp_m3_s', 'sensors_out')
+                                  'q_p_m3_s', 'u_c_pct', 'q_bpp_m3_s', 'mpd_setpoint_pa',
+                                  'sensors_out')
 
 
 def test_converges_to_true_theta(model):

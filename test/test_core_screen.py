@@ -11,7 +11,7 @@ from packoff_monitor.rig import RigSample, RigSeries
 import pytest
 
 PP, PD, QP = 0, 2, 3
-A1, A2, A3 = 7, 8, 9
+A1, A2, A3 = 8, 9, 10
 
 
 @pytest.fixture(scope='module')
@@ -28,7 +28,7 @@ def packoff_series(paper_series):
 
 def _rows(n, seed=1):
     rng = np.random.default_rng(seed)
-    base = np.array([150e5, 10e5, 260e5, 1000 / 60e3, 0.0, 1000 / 60e3, 50.0,
+    base = np.array([150e5, 10e5, 260e5, 1000 / 60e3, 0.0, 1000 / 60e3, 50.0, np.nan,
                      250e5, 200e5, 130e5, 40e5])
     m = base * (1 + 0.001 * rng.standard_normal((n, len(base))))
     m[:, 4], m[:, 6] = 0.0, 50.0          # set points: exact repeats are normal

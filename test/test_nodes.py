@@ -23,7 +23,7 @@ import numpy as np
 from packoff_monitor.bag.series import read_rig_series
 from packoff_monitor.bag.write import write_rig_bag
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
-from packoff_monitor.core.pipeline import diagnose
+from packoff_monitor.core.pipeline import diagnose, screen_and_estimate
 from packoff_monitor.rig import RigSeries
 from packoff_monitor.well import load_well
 from packoff_testbed import node_harness as harness
@@ -256,6 +256,8 @@ def test_replay_gives_the_offline_diagnosis(rig_factory, short_tail, calibration
     names = {s.name for s in w.diagnostics}
     assert 'packoff_monitor/observer' in names
     assert 'packoff_monitor/observer/input/rig/pump_pressure' in names
+    # Without mpd_setpoint the MPD set point is not an input (test below: with it).
+    assert not any('mpd' in n for n in names)
     assert 'packoff_monitor/detector/baseline' in names
     assert all(s.hardware_id for s in w.diagnostics)
     # A late subscriber gets the current state at once (transient local).
@@ -265,6 +267,45 @@ def test_replay_gives_the_offline_diagnosis(rig_factory, short_tail, calibration
         assert late.alarms[0][1].name == 'packoff_monitor/incident'
     finally:
         late.close()
+
+
+MPD_SCENARIO = f"""\
+description: automatic choke control holding 15 bar, the set point moved to 17 bar at 150 s
+well: {WELL}
+duration_s: 300.0
+sample_rate_hz: 10.0
+seed: 11
+noise: {{relative_std: 0.001}}
+pump_flow_l_min: 1000.0
+choke: {{pressure_setpoint_pa: [[0, 15.0e+5], [150, 15.0e+5], [151, 17.0e+5]]}}
+"""
+
+
+def test_the_mpd_set_point_is_an_input_with_mpd_setpoint(rig_factory, calibration, tmp_path):
+    """With ``mpd_setpoint`` the observer takes the MPD set point as the review does."""
+    scenario = tmp_path / 'mpd.scenario.yaml'
+    scenario.write_text(MPD_SCENARIO, encoding='utf-8')
+    proc = run_tool('simulate', scenario, '--out', tmp_path / 'mpd')
+    assert proc.returncode == 0, proc.stderr
+    well = load_well(WELL)
+    series = read_rig_series(tmp_path / 'mpd', well.n_annulus)
+    offline, _, _ = screen_and_estimate(
+        series, HydraulicsModel(well, Calibration.load(calibration)))
+    sp = offline.column('mpd_setpoint_pa')
+    assert sp[0] == 15.0e5 and sp[-1] == 17.0e5
+    rig = rig_factory(mpd_setpoint=True)
+    rig.watcher.watch_estimates()
+    rig.start('observer')
+    rig.wait_ready(names=('observer',))
+    rig.play(tmp_path / 'mpd')
+    w = rig.watcher
+    assert w.spin_until(lambda: len(w.estimates) >= len(offline.t_s), 60.0), len(w.estimates)
+    labels = w.estimates[-1][1].layout.dim[0].label.split(',')
+    n = len(labels) - 3
+    online = np.array([m.data[:n] for _, m in w.estimates[:len(offline.t_s)]])
+    np.testing.assert_array_equal(online, offline.values)
+    names = {s.name for s in w.diagnostics}
+    assert 'packoff_monitor/observer/input/rig/mpd/pressure_setpoint' in names
 
 
 def _final_call(events):

@@ -180,4 +180,4 @@ def test_a_drawn_mpd_run_simulates_and_holds_its_set_point(dev_suite):
     m = res.clean.matrix
     assert np.all(np.isfinite(m))
     sp = rw.setpoint_pa
-    assert np.max(np.abs(m[:, 7] - sp)) < 0.1e5
+    assert np.max(np.abs(m[:, 8] - sp)) < 0.1e5

@@ -156,19 +156,19 @@ def test_spike_test_at_a_topics_own_rate():
     rng = np.random.default_rng(13)
     n = 6000
     t = np.arange(n) * 0.1
-    m = np.tile([50e5, 10e5, 250e5, 0.0167, 0.0, 0.0167, 50.0, 250e5, 200e5, 120e5, 30e5],
-                (n, 1))
+    m = np.tile([50e5, 10e5, 250e5, 0.0167, 0.0, 0.0167, 50.0, np.nan, 250e5, 200e5, 120e5,
+                 30e5], (n, 1))
     m = m * (1 + 0.001 * rng.standard_normal(m.shape))
     m[:, 4] = 0.0
     readings = 250e5 * (1 + 0.001 * rng.standard_normal(n // 10))     # 0.25 bar noise
     readings[300] += 30e5                                              # one real spike
-    m[:, 7] = np.repeat(readings, 10)                                  # held at 10 Hz
+    m[:, 8] = np.repeat(readings, 10)                                  # held at 10 Hz
     _, _, reasons, _ = InputScreen(4).run(t, m)
-    spikes = np.flatnonzero(reasons[:, 7] == SPIKE)
+    spikes = np.flatnonzero(reasons[:, 8] == SPIKE)
     assert list(spikes) == list(range(3000, 3010)), spikes      # the one spike, held
     stream = InputScreen(4)
-    one = np.array([stream.update(t[k], m[k])[0][7] for k in range(n)])
-    assert np.array_equal(np.isnan(one), reasons[:, 7] != 0)
+    one = np.array([stream.update(t[k], m[k])[0][8] for k in range(n)])
+    assert np.array_equal(np.isnan(one), reasons[:, 8] != 0)
 
 
 # ------------------------------------------------------------------- the report's answer

@@ -19,7 +19,7 @@ BAR = 1.0e5
 SEED = 20261213
 
 # column indices of RigSeries.matrix (packoff_monitor.rig.channels)
-PP, PC, PD, QP, QBPP, QC, UC, PA1 = range(8)
+PP, PC, PD, QP, QBPP, QC, UC, SP, PA1 = range(9)
 
 
 def _well(**changes):
@@ -281,6 +281,9 @@ def test_noise_statistics_and_seed():
     err = (noisy - clean)[ref]
     mean = np.abs(clean[ref].mean(axis=0))
     for j in range(clean.shape[1]):
+        if j == SP:                             # a fixed choke: no MPD set point
+            assert np.isnan(clean[:, j]).all() and np.isnan(noisy[:, j]).all()
+            continue
         if j in (UC, QBPP):
             assert np.all(err[:, j] == 0.0)     # a command / a zero channel: no noise
             continue

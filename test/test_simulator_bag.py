@@ -47,6 +47,9 @@ def test_bag_holds_the_simulated_series(simulated):
     assert series.start_ns == expected.series.start_ns
     topics = bag_topics(out)
     for c in channels(4):
+        if c.key == 'mpd_setpoint_pa':     # a fixed choke: no MPD set point written
+            assert '/' + c.topic not in topics
+            continue
         assert topics['/' + c.topic] == c.msgtype
     for topic, msgtype in TRUTH_TOPICS.items():
         assert topics[topic] == msgtype

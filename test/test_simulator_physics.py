@@ -22,7 +22,7 @@ from scipy.optimize import brentq
 REPO = Path(__file__).resolve().parents[1]
 PAPER_WELL = REPO / 'bags' / 'paper_well.yaml'
 BAR = 1.0e5
-PC, PA1, UC = 1, 7, 6
+PC, PA1, UC = 1, 8, 6
 
 
 def _well(**extra):

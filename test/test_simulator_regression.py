@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from packoff_monitor.bag.series import read_rig_series
+from packoff_monitor.rig import channels
 from packoff_monitor.sim import scenario_from_dict, simulate
 from packoff_monitor.well import load_yaml
 import pytest
@@ -59,7 +60,10 @@ def test_defaults_reproduce_the_reference_series_exactly(name):
     raw = copy.deepcopy(MIXED) if name == 'mixed' else _short(name)
     result = simulate(scenario_from_dict(raw, source=name, base_dir=BAGS))
     expected = np.load(REFERENCE)[f'{name}_clean']
-    np.testing.assert_allclose(result.clean.matrix[::5], expected, rtol=RTOL, atol=0.0)
+    # The reference predates the MPD set point channel (a command, not physics).
+    sp = [c.key for c in channels(4)].index('mpd_setpoint_pa')
+    np.testing.assert_allclose(np.delete(result.clean.matrix[::5], sp, axis=1), expected,
+                               rtol=RTOL, atol=0.0)
 
 
 @pytest.mark.slow   # fast lane: test_defaults_reproduce_the_reference_series_exactly

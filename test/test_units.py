@@ -345,6 +345,6 @@ def test_dead_deepest_sensor_uses_the_next_one(sweep_series):
 
     series = sweep_series
     m = series.matrix.copy()
-    m[:, 7] = np.nan
+    m[:, 8] = np.nan
     got = check_hydrostatic_head(RigSeries(series.t_s, m), well_from_dict(WELL), 'bag')
     assert got[0] == 2

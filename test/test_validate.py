@@ -31,15 +31,15 @@ def test_sporadic_bad_samples_are_masked_and_named():
     s = _series()
     m = s.matrix.copy()
     m[10, 0] = np.nan
-    m[20:25, 7] = 250.0          # annulus sensor 1 reporting bar
+    m[20:25, 8] = 250.0          # annulus sensor 1 reporting bar
     s = RigSeries(s.t_s, m)
     lines = []
     out = screen_series(s, 'bag', warn=lines.append)
     assert [r.topic for r in check_series(s)] == ['/rig/pump_pressure',
                                                   '/rig/downhole/annulus_pressure_1']
     assert len(lines) == 2 and 'annulus_pressure_1' in lines[1] and '5 implausible' in lines[1]
-    assert np.isnan(out.matrix[20:25, 7]).all() and not np.isnan(out.matrix[25:, 7]).any()
-    assert s.matrix[20, 7] == 250.0  # the caller's series is untouched
+    assert np.isnan(out.matrix[20:25, 8]).all() and not np.isnan(out.matrix[25:, 8]).any()
+    assert s.matrix[20, 8] == 250.0  # the caller's series is untouched
 
 
 def test_mostly_bad_channel_is_refused():

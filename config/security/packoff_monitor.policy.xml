@@ -32,6 +32,7 @@
             <topic>rig/backpressure_pump_flow</topic>
             <topic>rig/choke_flow</topic>
             <topic>rig/choke_opening</topic>
+            <topic>rig/mpd/pressure_setpoint</topic>
             <topic>/clock</topic>
             <topic>/parameter_events</topic>
           </topics>
@@ -117,6 +118,7 @@
             <topic>rig/backpressure_pump_flow</topic>
             <topic>rig/choke_flow</topic>
             <topic>rig/choke_opening</topic>
+            <topic>rig/mpd/pressure_setpoint</topic>
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
           </topics>

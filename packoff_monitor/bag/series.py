@@ -15,12 +15,9 @@ from packoff_monitor.bag.errors import BagError
 from packoff_monitor.bag.read import read_channels
 from packoff_monitor.bag.topics import absolute
 from packoff_monitor.core.sampling import grid_ns, period_ns, zero_order_hold
-from packoff_monitor.rig import channels, RigSeries
-
-
-#: Channels a rig may not have (docs/interface.md, "Channels a rig may not have"): a bag
-#: without their topics is read with NaN columns, as the core treats them.
-OPTIONAL_KEYS = ('backpressure_pump_flow_m3_s', 'choke_flow_m3_s')
+# OPTIONAL_KEYS: channels a rig may not have (the table is rig.py's): a bag without their
+# topics is read with NaN columns, as the core treats them.
+from packoff_monitor.rig import channels, OPTIONAL_KEYS, RigSeries  # noqa: F401, I101
 
 
 @dataclass(frozen=True)
@@ -107,7 +104,7 @@ def read_rig_series(path, n_annulus: int, *, sample_rate_hz: float = 10.0,
         See :func:`packoff_monitor.bag.read.read_channels`.
     optional : collection of str
         Channel keys (of :data:`OPTIONAL_KEYS`) whose topic the bag may lack:
-        their column is NaN throughout.
+        their column is NaN throughout. The MPD set point may always be lacking.
 
     Returns
     -------
@@ -122,7 +119,9 @@ def read_rig_series(path, n_annulus: int, *, sample_rate_hz: float = 10.0,
     remap = {absolute(k): absolute(v) for k, v in (remap or {}).items()}
     chans = channels(n_annulus)
     topics = [remap.get(absolute(c.topic), absolute(c.topic)) for c in chans]
-    opt = {t for t, c in zip(topics, chans) if c.key in optional}
+    # The MPD set point is optional for every reader: no other channel needs it.
+    opt = {t for t, c in zip(topics, chans)
+           if c.key in optional or c.key == 'mpd_setpoint_pa'}
     data, start_ns, damage = read_channels(
         path, {t: c.msgtype for t, c in zip(topics, chans)}, stop_on_damage=stop_on_damage,
         progress=progress, optional=opt)

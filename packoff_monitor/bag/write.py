@@ -17,7 +17,7 @@ from packoff_monitor.bag.codec import (DIAGNOSTIC_ARRAY, encode_diagnostic_array
 from packoff_monitor.bag.errors import BagError
 from packoff_monitor.bag.topics import absolute
 from packoff_monitor.bag.typestore import TYPESTORE
-from packoff_monitor.rig import channels, FLOAT64, RigSeries
+from packoff_monitor.rig import channels, FLOAT64, OPTIONAL_KEYS, RigSeries
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
 from rosbags.rosbag2 import Writer
@@ -169,7 +169,9 @@ def write_rig_bag(path, series: RigSeries, *, frame_id: str = '', extra=None,
     path : path-like
         The bag directory to create.
     series : RigSeries
-        Samples; NaN values are written as they are (a sensor that lies).
+        Samples; NaN values are written as they are (a sensor that lies), except
+        that a channel a rig may not have (:data:`packoff_monitor.rig.OPTIONAL_KEYS`)
+        whose column is NaN throughout is not written (the rig has no such channel).
     frame_id : str
         Header frame id for the pressure messages.
     extra : callable or None
@@ -183,15 +185,17 @@ def write_rig_bag(path, series: RigSeries, *, frame_id: str = '', extra=None,
         stamps. Log times stay the sample times.
     """
     chans = channels(series.n_annulus)
+    keep = [j for j, c in enumerate(chans)
+            if c.key not in OPTIONAL_KEYS or not np.isnan(series.matrix[:, j]).all()]
     stamp_ns = series.start_ns + np.round(np.asarray(series.t_s) * 1e9).astype(np.int64)
     headers = header_stamps_ns or {}
-    encoded = [encode_values(c.msgtype, headers.get(j, stamp_ns), series.matrix[:, j],
+    encoded = [encode_values(chans[j].msgtype, headers.get(j, stamp_ns), series.matrix[:, j],
                              frame_id=frame_id)
-               for j, c in enumerate(chans)]
+               for j in keep]
     with BagWriter(path, compress=compress) as bag:
-        for c in chans:
-            bag.add_connection(absolute(c.topic), c.msgtype)
-        topics = [absolute(c.topic) for c in chans]
+        for j in keep:
+            bag.add_connection(absolute(chans[j].topic), chans[j].msgtype)
+        topics = [absolute(chans[j].topic) for j in keep]
         for k, t_ns in enumerate(stamp_ns.tolist()):
             for j, topic in enumerate(topics):
                 bag.write_raw(topic, t_ns, encoded[j][k])

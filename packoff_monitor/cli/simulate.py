@@ -84,7 +84,8 @@ def summary(result, out: Path, sidecar: Path, elapsed_s: float) -> str:
     pump = result.clean.column('pump_flow_m3_s')
     lines = [f'{out}: {len(s)} samples at {sc.sample_rate_hz:g} Hz, '
              f'{sc.duration_s / 60.0:.1f} min of well {sc.well.name!r} '
-             f'({s.matrix.shape[1]} rig topics + {len(TRUTH_TOPICS)} truth topics), '
+             f'({int(np.isfinite(s.matrix).any(axis=0).sum())} rig topics + '
+             f'{len(TRUTH_TOPICS)} truth topics), '
              f'simulated in {elapsed_s:.1f} s',
              f'  pump flow {l_min(pump.min()):.0f}-{l_min(pump.max()):.0f} L/min, '
              f'pump pressure {bar(result.clean.column("pump_pressure_pa").mean()):.1f} bar '

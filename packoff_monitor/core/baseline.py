@@ -247,7 +247,7 @@ def learn_baseline(estimates: EstimateSeries, start_s: float, end_s: float,
         raise DataError(str(exc)) from None
     t = np.asarray(estimates.t_s)
     sel = (t >= start_s) & (t <= end_s) & np.asarray(estimates.valid, dtype=bool)
-    sel &= np.all(np.isfinite(estimates.values), axis=1)
+    sel &= cols.finite_rows(estimates.values)
     sel &= estimates.values[:, cols.sensors_out] == 0
     vals = estimates.values[sel]
     m = config.window_samples

@@ -105,7 +105,7 @@ def _selection(estimates, start_s, end_s, cols) -> np.ndarray:
     """Rows learn_baseline learns from: valid, finite, all sensors in use, in the interval."""
     t = np.asarray(estimates.t_s)
     sel = (t >= start_s) & (t <= end_s) & np.asarray(estimates.valid, dtype=bool)
-    sel &= np.all(np.isfinite(estimates.values), axis=1)
+    sel &= cols.finite_rows(estimates.values)
     sel &= estimates.values[:, cols.sensors_out] == 0
     return sel
 

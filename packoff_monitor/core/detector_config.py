@@ -105,6 +105,11 @@ class DetectorConfig:
     choke_change_pct : float
         ... or the choke opening moved by more than this at
         ``choke_reference_pct``, %.
+    setpoint_change_pa : float
+        On a well whose MPD system gives its set point: a set-point move of
+        more than this starts a hold (and the choke's motion only extends
+        one, :mod:`packoff_monitor.core.holds`), Pa (0.5 bar; 1 bar raised
+        more false alarms on the development wells).
     choke_reference_pct : float
         A choke move counts by its relative change of opening, the relative
         change of a linear trim's flow area (what moves the pressures):
@@ -196,6 +201,7 @@ class DetectorConfig:
     flow_change_fraction: float = 0.005
     choke_change_pct: float = 2.0
     choke_reference_pct: float = 50.0
+    setpoint_change_pa: float = 0.5e5
     settle_s: float = 90.0
     flow_correction: bool = True
     rereference: str = 'calibrated'
@@ -227,9 +233,10 @@ class EstimateColumns:
         Columns of Θ_D (:data:`THETA_D_LABELS`).
     theta_i : ndarray of int, shape (N_a,)
         Columns of Θ_I (``theta_a1..theta_aN``).
-    q_p, u_c, q_bpp, sensors_out : int
+    q_p, u_c, q_bpp, setpoint, sensors_out : int
         Columns of the pump flow (m³/s), the choke opening (%), the
-        back-pressure pump flow (m³/s) and the mask of annulus sensors out of use.
+        back-pressure pump flow (m³/s), the MPD set point (Pa, NaN without
+        one) and the mask of annulus sensors out of use.
     p_c : int
         Column of the observer's choke pressure p̂_c (Pa).
     """
@@ -240,6 +247,7 @@ class EstimateColumns:
     q_p: int
     u_c: int
     q_bpp: int
+    setpoint: int
     sensors_out: int
     p_c: int
 
@@ -253,8 +261,19 @@ class EstimateColumns:
                                      for i in range(n_annulus)]),
                    q_p=labels.index('q_p_m3_s'), u_c=labels.index('u_c_pct'),
                    q_bpp=labels.index('q_bpp_m3_s'),
+                   setpoint=labels.index('mpd_setpoint_pa'),
                    sensors_out=labels.index('sensors_out'),
                    p_c=labels.index('p_c_hat_pa'))
+
+    def finite_rows(self, values) -> np.ndarray:
+        """Return which rows of ``values`` (n, n_labels) are finite but for the set point.
+
+        The MPD set point is NaN on a rig without one (or while its controller
+        is not in automatic control): that does not make an estimate unusable.
+        """
+        finite = np.isfinite(values)
+        finite[:, self.setpoint] = True
+        return finite.all(axis=1)
 
     @classmethod
     def from_labels(cls, labels) -> 'EstimateColumns':

@@ -35,6 +35,27 @@ set-point move walked the choke 2 % over 84 s; the hold triggered 1 % into
 it and ended 38 s after the move, while θ̂_a still stood 6 σ off, and a
 pack-off was raised).
 
+**With the MPD set point** (the optional input ``rig/mpd/pressure_setpoint``,
+the set point of an MPD system's automatic choke control): an MPD controller
+moves the choke *because* the well's pressures moved, and an incident moves
+them first, so the choke's own motion cannot tell an operation from an
+incident. On wells under automatic control the holds are then *started* by
+the set point, the pump flow and the back-pressure pump flow (the set point
+moved by more than ``setpoint_change_pa``, fast or far as above), and the
+choke's motion only *extends* a standing hold: from the first sample a
+set-point hold covers, a hold the choke rule gives goes on counting until
+the choke rule holds no more. So a controller still walking the choke after
+a set-point step or through a pump ramp stays held, and a controller
+answering a pack-off at a steady set point does not hide it. At samples
+without a set point (NaN: no MPD system, or its controller not in automatic
+control) the choke starts holds as before. Measured on the 36 development
+wells (docs/evaluation_random.md, "The MPD set point as an input"): without
+the set point the choke rule held through the controller's answer to five
+abrupt pack-offs on bottom-hole control, which were raised 113-167 s late;
+the set point alone, with the choke ignored, raised more false alarms than
+today's rule (a controller still walking the choke after the set point
+stopped).
+
 :class:`HoldRule` is the one implementation: :meth:`HoldRule.apply` takes n
 samples and the carried :class:`HoldState` (like ``scipy.signal.lfilter``
 with ``zi``), so that the detector's streaming path is its n = 1 case, the
@@ -54,8 +75,8 @@ CHOKE_FLOOR_PCT = 1.0
 
 
 @dataclass(slots=True)
-class HoldState:
-    """What :meth:`HoldRule.apply` carries from one call to the next.
+class RuleState:
+    """What one rule of :class:`HoldRule` carries from one call to the next.
 
     Attributes
     ----------
@@ -73,8 +94,6 @@ class HoldState:
         Means in ``means`` so far (≤ L).
     hold_until_s : float
         Confirmation is held before this time, s.
-    holding : bool
-        Whether the last sample was held.
     reference : ndarray, shape (3,)
         Where the inputs last moved (1 s means; NaN before the first sample).
     """
@@ -85,8 +104,35 @@ class HoldState:
     means: np.ndarray
     n_means: int
     hold_until_s: float = -math.inf
-    holding: bool = False
     reference: np.ndarray = None
+
+
+@dataclass(slots=True)
+class HoldState:
+    """What :meth:`HoldRule.apply` carries from one call to the next.
+
+    Attributes
+    ----------
+    inputs : RuleState
+        The rule over q_p, u_c and q_bpp.
+    mpd : RuleState or None
+        The rule over q_p, the MPD set point and q_bpp, from the first sample
+        with a set point on (None before).
+    extend : bool
+        The choke rule's hold extends the set-point rule's (the latch of the
+        module docstring).
+    setpoint_pa : float
+        The last finite set point (what a NaN one counts as in the set-point
+        rule), Pa.
+    holding : bool
+        Whether the last sample was held.
+    """
+
+    inputs: RuleState
+    mpd: RuleState = None
+    extend: bool = False
+    setpoint_pa: float = math.nan
+    holding: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,17 +173,23 @@ class HoldRule:
         self.lookback_samples = max(1, int(round(config.change_lookback_s / dt)))
         self.limits = np.array([config.flow_change_m3_s, config.choke_change_pct,
                                 config.flow_change_m3_s], dtype=float)
+        # The set-point rule: the choke's column is the MPD set point, Pa.
+        self.mpd_limits = np.array([config.flow_change_m3_s, config.setpoint_change_pa,
+                                    config.flow_change_m3_s], dtype=float)
         # The flow limits grow with the flow: the noise of a flow meter is relative.
         self.relative = np.array([config.flow_change_fraction, 0.0,
                                   config.flow_change_fraction], dtype=float)
         self.settle_s = float(config.settle_s)
         self.choke_reference_pct = float(config.choke_reference_pct)
 
-    def new_state(self) -> HoldState:
-        """State before the first sample."""
-        return HoldState(np.zeros((self.mean_samples, 3)), np.zeros(3), 0,
+    def _new_rule_state(self) -> RuleState:
+        return RuleState(np.zeros((self.mean_samples, 3)), np.zeros(3), 0,
                          np.zeros((self.lookback_samples, 3)), 0,
                          reference=np.full(3, math.nan))
+
+    def new_state(self) -> HoldState:
+        """State before the first sample."""
+        return HoldState(self._new_rule_state())
 
     #: While a hold stands, the distance rule's limits shrink to this share: the
     #: rest of a slow move after the sample that began the hold (a ramp, an MPD
@@ -146,7 +198,7 @@ class HoldRule:
     #: share of the last trigger's level does not extend it.
     HELD_FRACTION = 0.5
 
-    def _far(self, now: np.ndarray, state: HoldState, lim: np.ndarray, t: np.ndarray,
+    def _far(self, now: np.ndarray, state: RuleState, lim: np.ndarray, t: np.ndarray,
              until: np.ndarray) -> np.ndarray:
         """Find the samples whose 10 s means are further than the limits from the reference.
 
@@ -186,28 +238,14 @@ class HoldRule:
         state.reference = ref
         return far
 
-    def apply(self, t_s, q_p_m3_s, u_c_pct, state: HoldState, q_bpp_m3_s=0.0) -> Holds:
-        """Return the holds of n samples; advance ``state`` as n calls with one sample each would.
+    def _rule(self, t, x, state: RuleState, limits) -> tuple:
+        """Return (changing, holding) of one rule over inputs ``x`` (shape (n, 3)).
 
-        Parameters
-        ----------
-        t_s, q_p_m3_s, u_c_pct : ndarray, shape (n,)
-            Times (s), pump flow (m³/s) and choke opening (%, finite).
-        state : HoldState
-            Carried state, updated in place.
-        q_bpp_m3_s : ndarray, shape (n,), or float
-            Back-pressure pump flow (m³/s, finite; 0 on a rig without one).
+        The fast and the distance rule of the module docstring on the 1 s
+        means of x's columns, with ``limits`` (and the relative flow limits);
+        advances ``state`` as n calls with one sample each would.
         """
-        n = len(q_p_m3_s)
-        x = np.empty((n, 3))
-        x[:, 0] = q_p_m3_s
-        u_ref = self.choke_reference_pct
-        if u_ref > 0.0:
-            # Relative move of the opening, in points at u_ref (module docstring).
-            x[:, 1] = u_ref * np.log(np.maximum(u_c_pct, CHOKE_FLOOR_PCT) / u_ref)
-        else:
-            x[:, 1] = u_c_pct
-        x[:, 2] = q_bpp_m3_s
+        n = len(x)
         k, lb = self.mean_samples, self.lookback_samples
         # 1 s running means: the same additions, in the same order, for any n (the
         # branches depend on the carried state only, never on n).
@@ -240,8 +278,7 @@ class HoldRule:
         avg /= terms
         ready = max(0, min(n, (terms - 1) * k - state.n_means))
         far = np.zeros(n, dtype=bool)
-        lim = np.maximum(self.limits, self.relative * np.abs(now))
-        t = np.asarray(t_s, dtype=float)
+        lim = np.maximum(limits, self.relative * np.abs(now))
         fast = (moved > lim).any(axis=1)
         # The hold the fast rule and the carried state give at each sample.
         last_fast = np.maximum.accumulate(np.where(fast, np.arange(n), -1))
@@ -263,12 +300,77 @@ class HoldRule:
             state.hold_until_s = float(until[-1])
         else:
             holding = t < state.hold_until_s
+        return changing, holding
+
+    def apply(self, t_s, q_p_m3_s, u_c_pct, state: HoldState, q_bpp_m3_s=0.0,
+              setpoint_pa=None) -> Holds:
+        """Return the holds of n samples; advance ``state`` as n calls with one sample each would.
+
+        Parameters
+        ----------
+        t_s, q_p_m3_s, u_c_pct : ndarray, shape (n,)
+            Times (s), pump flow (m³/s) and choke opening (%, finite).
+        state : HoldState
+            Carried state, updated in place.
+        q_bpp_m3_s : ndarray, shape (n,), or float
+            Back-pressure pump flow (m³/s, finite; 0 on a rig without one).
+        setpoint_pa : ndarray, shape (n,), or None
+            The MPD set point, Pa (NaN where there is none; None: none at all).
+        """
+        t = np.asarray(t_s, dtype=float)
+        n = len(t)
+        x = np.empty((n, 3))
+        x[:, 0] = q_p_m3_s
+        u_ref = self.choke_reference_pct
+        if u_ref > 0.0:
+            # Relative move of the opening, in points at u_ref (module docstring).
+            x[:, 1] = u_ref * np.log(np.maximum(u_c_pct, CHOKE_FLOOR_PCT) / u_ref)
+        else:
+            x[:, 1] = u_c_pct
+        x[:, 2] = q_bpp_m3_s
+        changing, holding = self._rule(t, x, state.inputs, self.limits)
+        if n and (state.mpd is not None or setpoint_pa is not None):
+            changing, holding = self._with_setpoint(t, x, setpoint_pa, state, changing, holding)
         prev = np.concatenate(((state.holding,), holding[:-1]))
-        state.holding = bool(holding[-1])
+        if n:
+            state.holding = bool(holding[-1])
         return Holds(changing, holding, prev & ~holding, prev)
 
+    def _with_setpoint(self, t, x, setpoint_pa, state: HoldState, changing, holding) -> tuple:
+        """Combine the choke rule's verdict with the set-point rule's (module docstring)."""
+        n = len(t)
+        sp = (np.full(n, math.nan) if setpoint_pa is None
+              else np.broadcast_to(np.asarray(setpoint_pa, dtype=float), (n,)))
+        have = np.isfinite(sp)
+        f = 0
+        if state.mpd is None:
+            if not have.any():
+                return changing, holding
+            f = int(have.argmax())           # the first set point: the rule starts there
+            state.mpd = self._new_rule_state()
+        steps = np.arange(n - f)
+        # A missing set point counts as the last one (the rule's means stay continuous).
+        last = np.maximum.accumulate(np.where(have[f:], steps, -1))
+        xm = x[f:].copy()
+        xm[:, 1] = np.where(last >= 0, sp[f:][np.maximum(last, 0)], state.setpoint_pa)
+        state.setpoint_pa = float(xm[-1, 1])
+        m_changing, m_holding = self._rule(t[f:], xm, state.mpd, self.mpd_limits)
+        # The latch: set where the set-point rule holds, reset where neither rule holds.
+        c_holding = holding[f:]
+        last_set = np.maximum.accumulate(np.where(m_holding, steps, -1))
+        last_reset = np.maximum.accumulate(np.where(~m_holding & ~c_holding, steps, -1))
+        extend = np.where((last_set < 0) & (last_reset < 0), state.extend, last_set > last_reset)
+        state.extend = bool(extend[-1])
+        held = m_holding | (extend & c_holding)
+        moved = m_changing | (changing[f:] & held)
+        holding, changing = holding.copy(), changing.copy()
+        holding[f:] = np.where(have[f:], held, c_holding)
+        changing[f:] = np.where(have[f:], moved, changing[f:])
+        return changing, holding
 
-def known_change_hold(t_s, q_p_m3_s, u_c_pct, config, q_bpp_m3_s=None) -> np.ndarray:
+
+def known_change_hold(t_s, q_p_m3_s, u_c_pct, config, q_bpp_m3_s=None,
+                      setpoint_pa=None) -> np.ndarray:
     """Return where the detector's hold rule holds confirmation on a whole series.
 
     Parameters
@@ -278,6 +380,8 @@ def known_change_hold(t_s, q_p_m3_s, u_c_pct, config, q_bpp_m3_s=None) -> np.nda
         opening (%); NaN counts as 0, as in the detector.
     q_bpp_m3_s : ndarray, shape (n,), or None
         Back-pressure pump flow (m³/s; None or NaN: 0).
+    setpoint_pa : ndarray, shape (n,), or None
+        The MPD set point (Pa; None or NaN: none).
     config : DetectorConfig
         The detector's tuning (its sample rate may be that of the series,
         e.g. 1 Hz for 1 s means).
@@ -292,4 +396,4 @@ def known_change_hold(t_s, q_p_m3_s, u_c_pct, config, q_bpp_m3_s=None) -> np.nda
     if len(q) == 0:
         return np.zeros(0, dtype=bool)
     b = 0.0 if q_bpp_m3_s is None else np.nan_to_num(np.asarray(q_bpp_m3_s, dtype=float))
-    return rule.apply(t_s, q, u, rule.new_state(), b).holding
+    return rule.apply(t_s, q, u, rule.new_state(), b, setpoint_pa).holding

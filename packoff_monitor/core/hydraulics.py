@@ -422,6 +422,10 @@ class HydraulicsModel:
             [rho_g * depths[0], 0.0, -rho_g * depths[0]], -rho_g * (depths[:-1] - depths[1:])])
         self.n_annulus = well.n_annulus
         self._y_matrix, self._y_offset_pa = self._regressand_map()
+        # measured_friction_pa leaves out the MPD set point (in no regressand, maybe NaN).
+        self._y_keep = np.array([j for j in range(_N_SCALAR + well.n_annulus)
+                                 if j != _COL['mpd_setpoint_pa']])
+        self._y_matrix_kept = np.ascontiguousarray(self._y_matrix[:, self._y_keep])
         levels = np.asarray(calibration.flow_levels_m3_s, dtype=float)
         self._levels = levels
         self._resid = np.array([calibration.residual_pa.get(t, np.zeros(len(levels)))
@@ -588,7 +592,7 @@ class HydraulicsModel:
 
         Parameters
         ----------
-        matrix : ndarray, shape (7 + N_a,) or (n, 7 + N_a)
+        matrix : ndarray, shape (8 + N_a,) or (n, 8 + N_a)
             Samples in :func:`packoff_monitor.rig.channels` order, SI.
 
         Returns
@@ -596,8 +600,8 @@ class HydraulicsModel:
         ndarray, shape (n_terms,) or (n, n_terms)
             y_j, Pa.
         """
-        m = np.asarray(matrix, dtype=float)
-        return m @ self._y_matrix.T + self._y_offset_pa
+        m = np.asarray(matrix, dtype=float)[..., self._y_keep]
+        return m @ self._y_matrix_kept.T + self._y_offset_pa
 
     def choke_flow_m3_s(self, opening_pct, choke_pressure_pa):
         """q_c = g_c(u_c) sqrt(|p_c - p_c,0|) (eq. 1b), m³/s; NaN without a choke table."""
@@ -825,7 +829,8 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
     """
     levels = find_steady_levels(series, steady_min_s=steady_min_s, settle_s=settle_s,
                                 rel_tol=rel_tol, settle_fraction=settle_fraction)
-    m = np.asarray(series.matrix, dtype=float)
+    m = np.array(series.matrix, dtype=float)
+    m[:, _COL['mpd_setpoint_pa']] = 0.0     # in no equation of the fit; NaN without one
     model_terms = FRICTION_TERMS(well.n_annulus)
     dummy = Calibration(k1_pa=dict.fromkeys(model_terms, 0.0),
                         k2_pa_s2_m6=dict.fromkeys(model_terms, 0.0),
@@ -1030,5 +1035,5 @@ def _leave_one_out(levels, values) -> np.ndarray:
 
 
 def sample_matrix(sample: RigSample) -> np.ndarray:
-    """Return a :class:`RigSample` as one row, shape (7 + N_a,), channels order."""
+    """Return a :class:`RigSample` as one row, shape (8 + N_a,), channels order."""
     return sample.as_vector()

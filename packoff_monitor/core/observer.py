@@ -33,14 +33,15 @@ def estimate_labels(n_annulus: int) -> tuple:
 
     ``theta_d, theta_b, theta_a, theta_a1..theta_aN`` [-], ``delta_q_m3_s``,
     ``p_p_hat_pa``, ``p_c_hat_pa``, ``q_b_hat_m3_s``, then the inputs
-    ``q_p_m3_s``, ``u_c_pct`` (%) and ``q_bpp_m3_s``, and ``sensors_out``: the annulus sensors
+    ``q_p_m3_s``, ``u_c_pct`` (%), ``q_bpp_m3_s`` and ``mpd_setpoint_pa`` (the MPD
+    controller's set point, NaN without one), and ``sensors_out``: the annulus sensors
     out of use (bit ``i - 1`` for sensor ``i``, :mod:`packoff_monitor.core.screen`),
     whose segments the estimate merges.
     """
     return (('theta_d', 'theta_b', 'theta_a')
             + tuple(f'theta_a{i + 1}' for i in range(n_annulus))
             + ('delta_q_m3_s', 'p_p_hat_pa', 'p_c_hat_pa', 'q_b_hat_m3_s', 'q_p_m3_s',
-               'u_c_pct', 'q_bpp_m3_s', 'sensors_out'))
+               'u_c_pct', 'q_bpp_m3_s', 'mpd_setpoint_pa', 'sensors_out'))
 
 
 @dataclass(frozen=True)
@@ -283,7 +284,8 @@ class AdaptiveObserver:
         # (estimate column, sample column) of the inputs the estimate repeats.
         self._inputs = ((lab['q_p_m3_s'], self._col['pump_flow_m3_s']),
                         (lab['u_c_pct'], self._col['choke_opening_pct']),
-                        (lab['q_bpp_m3_s'], self._col['backpressure_pump_flow_m3_s']))
+                        (lab['q_bpp_m3_s'], self._col['backpressure_pump_flow_m3_s']),
+                        (lab['mpd_setpoint_pa'], self._col['mpd_setpoint_pa']))
         # Columns of θ̂, Δq̂, x̂ in the estimate: what a bad sample holds.
         self._held_cols = np.array([lab[name] for name in self.labels[:n_terms]]
                                    + [lab['delta_q_m3_s'], lab['p_p_hat_pa'],
@@ -329,6 +331,10 @@ class AdaptiveObserver:
             up[3 + i, 1:1 + i] = 1.0
             up[3 + i, 1 + i] = 0.5
         self._upstream = up
+        # The linear part leaves out the MPD set point (no equation uses it): a zero
+        # column would change how the products are summed, so the floats.
+        self._lin_cols = np.array([j for j in range(self._width)
+                                   if j != self._col['mpd_setpoint_pa']])
         self._lin, self._lin_offset = self._linear_rows()
         self._layouts = {}
         self.reset()
@@ -419,7 +425,7 @@ class AdaptiveObserver:
 
     # ------------------------------------------------------------------- step
     def advance(self, state: ObserverState, m: np.ndarray):
-        """Process samples ``m`` (shape (n, 7 + N_a)) from ``state``: the observer step.
+        """Process samples ``m`` (shape (n, 8 + N_a)) from ``state``: the observer step.
 
         A pure function of ``state`` (whose ``sensors_out`` says which annulus
         sensors are in use) and ``m``; returns ``(state_after, values, valid)``,
@@ -492,7 +498,8 @@ class AdaptiveObserver:
         # Linear in the sample: the regressands y_j (eq. 1e-1h), q_c - q_bpp - q_p, the
         # stored volume Σ (V/β) p̄, the measured parts u_p, u_c, u_q of eq. (3a), and
         # p_p, p_c, q_p (where x̂ restarts).
-        lin = np.matmul(self._lin, clean[:, :, None])[:, :, 0] + self._lin_offset
+        lin = np.matmul(self._lin, clean.take(self._lin_cols, axis=1)[:, :, None])[:, :, 0]
+        lin += self._lin_offset
         # Friction at q_b := q_p (the paper's assumption: the bit flow is not measured) ...
         f = (q_p * q_p)[:, None] * model.k2_pa_s2_m6
         f += model.k1_pa
@@ -641,9 +648,11 @@ class AdaptiveObserver:
         rows[3, [qbpp, qc, pc]] = 1.0 / self._ca, -1.0 / self._ca, k
         rows[4, [pp, pc, qp]] = 1.0 / self._m, -1.0 / self._m, k
         rows[5, pp] = rows[6, pc] = rows[7, qp] = 1.0
+        keep = self._lin_cols
         if not cfg.local_flow:
-            return np.vstack([y_matrix, rows]), np.concatenate([y_offset, np.zeros(8)])
-        return (np.vstack([y_matrix, rows, self._w_parts]),
+            return (np.vstack([y_matrix, rows])[:, keep],
+                    np.concatenate([y_offset, np.zeros(8)]))
+        return (np.vstack([y_matrix, rows, self._w_parts])[:, keep],
                 np.concatenate([y_offset, np.zeros(8 + len(self._w_parts))]))
 
     # ---------------------------------------------------------------- callers

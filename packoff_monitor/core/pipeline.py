@@ -26,7 +26,7 @@ class Diagnosis:
         Raised / cleared events in time order (``run.events``).
     sensor_events : list of SensorEvent
         Inputs frozen, out of use and back (:mod:`packoff_monitor.core.screen`).
-    reasons : ndarray of int8, shape (n, 7 + N_a) or None
+    reasons : ndarray of int8, shape (n, 8 + N_a) or None
         Why each masked value was masked (:data:`screen.REASONS`).
     """
 
@@ -69,7 +69,7 @@ def diagnose(series: RigSeries, model: HydraulicsModel,
     Parameters
     ----------
     series : RigSeries
-        The rig data, shape (n, 7 + N_a).
+        The rig data, shape (n, 8 + N_a).
     model : HydraulicsModel
         Well and calibration.
     observer_config, detector_config

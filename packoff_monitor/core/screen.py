@@ -30,7 +30,8 @@ What a sensor cannot do, per channel of the sampled rows:
   pressure transmitter has noise well above its resolution, so an exactly
   repeated value is a stuck transmitter or a topic that stopped (the node's
   zero-order hold repeats the last value). Flows and the choke opening may
-  be set points and repeat legitimately: they are not tested.
+  be set points and repeat legitimately: they are not tested, nor is the MPD
+  controller's set point (a command, constant between moves).
 
 A masked sample makes the observer hold its adaptation for that sample
 (:class:`~packoff_monitor.core.observer.AdaptiveObserver`). An **annulus
@@ -145,7 +146,7 @@ def sensors_text(sensors_out: int, sep: str = ', ') -> str:
 
 
 class InputScreen:
-    """Screens sampled rows of ``7 + n_annulus`` channels (see the module docstring)."""
+    """Screens sampled rows of ``8 + n_annulus`` channels (see the module docstring)."""
 
     def __init__(self, n_annulus: int, config: ScreenConfig = ScreenConfig()):
         """Set up the screen for a well with ``n_annulus`` annulus sensors."""

@@ -104,7 +104,8 @@ def synthetic_series(model: HydraulicsModel, t_s, flow_m3_s, theta, *, noise_rel
     rate = np.gradient(stored, t) if n > 1 else np.zeros(n)
     m[:, 5] = q + delta_q_m3_s - rate
     m[:, 6] = choke_opening_pct
-    m[:, 7:] = p_a
+    m[:, 7] = np.nan                      # no MPD set point
+    m[:, 8:] = p_a
     rng = np.random.default_rng(seed)
     scale = noise_rel * np.abs(m.mean(axis=0))
     m = m + rng.standard_normal(m.shape) * scale

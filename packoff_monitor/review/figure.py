@@ -67,6 +67,9 @@ def write_report(path, name, well, series, diag, truth, choice, records, warning
         pressures[f'p_a,{i + 1} ({well.annulus_sensor_depths_m[i]:.0f} m)'] = \
             series.annulus_pressure_pa[:, i]
     pressures['p_c (choke)'] = series.column('choke_pressure_pa')
+    setpoint = series.column('mpd_setpoint_pa')
+    if np.isfinite(setpoint).any():
+        pressures['MPD set point'] = setpoint
     flows = {'q_p (pump)': series.column('pump_flow_m3_s'),
              'q_c (choke)': series.column('choke_flow_m3_s'),
              'q_bpp (back-pressure pump)': series.column('backpressure_pump_flow_m3_s')}

@@ -23,7 +23,7 @@ def channel_rows(stats, reasons, t_s) -> list:
     ----------
     stats : sequence of ChannelStats
         :attr:`packoff_monitor.bag.series.BagSeries.channels`.
-    reasons : ndarray of int8, shape (n, 7 + N_a) or None
+    reasons : ndarray of int8, shape (n, 8 + N_a) or None
         The screen's reasons (:data:`packoff_monitor.core.screen.REASONS`).
     t_s : ndarray, shape (n,)
         Sample times, s.

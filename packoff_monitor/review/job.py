@@ -26,6 +26,10 @@ CANNOT_TELL = {
         'flow out taken from the calibrated choke characteristic (eq. 1b) instead of a '
         'meter: Δq̂ is only as good as that fit, so a small lost circulation or gas influx '
         'shows later or not at all'),
+    'mpd_setpoint_pa': (
+        "no MPD set point: on a well under automatic choke control, the choke's own moves "
+        'start the holds, so an incident the controller answers at once may be held and '
+        'raised late'),
     'choke_flow_m3_s/no_table': (
         'no choke flow meter and no choke characteristic in the calibration: flow out '
         'taken as flow in, Δq̂ = 0, so lost circulation and gas influx cannot be told from '

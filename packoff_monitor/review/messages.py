@@ -123,6 +123,8 @@ def health_messages(diag, series, sample_rate_hz: float, well, model,
     statuses = []
     for j, ch in enumerate(chans):
         i = j - n_fixed
+        if ch.key == 'mpd_setpoint_pa' and not present[-1:, j].any():
+            continue    # no MPD set point: the observer node does not subscribe to it
         statuses.append(input_statuses(input_status_name(ch.topic), HARDWARE_ID, InputHealth(
             topic='/' + ch.topic, messages=present[:, j], bad_values=0,
             last_value=m[ks, j], age_s=np.where(present[:, j] > 0, 0.0, np.nan),

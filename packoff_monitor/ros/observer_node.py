@@ -112,11 +112,15 @@ class ObserverNode(Node):
         self._hardware_id = p['hardware_id']
         self._rate_hz = p['sample_rate_hz']
         self._channels = channels(well.n_annulus)
+        # The MPD set point is subscribed to only on a rig that has one (mpd_setpoint).
+        self._absent = [j for j, c in enumerate(self._channels)
+                        if c.key == 'mpd_setpoint_pa' and not p['mpd_setpoint']]
         self._sim = bool(self.get_parameter('use_sim_time').value)
         period_ns = int(round(1e9 / p['sample_rate_hz']))
         self._sampler = Sampler(len(self._channels), period_ns, sim=self._sim,
                                 delay_ns=int(round(p['sim_sample_delay_s'] * 1e9)),
-                                silence_ns=int(round(p['sim_silence_s'] * 1e9)))
+                                silence_ns=int(round(p['sim_silence_s'] * 1e9)),
+                                absent=self._absent)
         self._inputs = [_Input(c.topic) for c in self._channels]
         self._n_samples = 0
         self._n_valid = 0
@@ -136,10 +140,14 @@ class ObserverNode(Node):
         self._t0 = time.monotonic()
         self._updater = Updater(self._hardware_id, node_status_prefix(self))
         for j, ch in enumerate(self._channels):
-            self._updater.add(input_status_name(ch.topic), self._input_task(j))
+            if j not in self._absent:
+                self._updater.add(input_status_name(ch.topic), self._input_task(j))
         self._updater.add(OBSERVER_STATUS, self._observer_task)
         self._subs = []
         for j, ch in enumerate(self._channels):
+            if j in self._absent:
+                self._subs.append(None)     # indexed by channel
+                continue
             msg_type = FluidPressure if ch.msgtype == FLUID_PRESSURE else Float64
             self._subs.append(self.create_subscription(
                 msg_type, ch.topic, self._make_callback(j, ch.msgtype == FLUID_PRESSURE), qos,
@@ -162,7 +170,7 @@ class ObserverNode(Node):
         self._diag_timer = self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
-            f'observing {well.name}: {len(self._channels)} inputs, '
+            f'observing {well.name}: {len(self._channels) - len(self._absent)} inputs, '
             f'{p["sample_rate_hz"]:g} Hz, {"sim" if self._sim else "live"} time, '
             f'publishing {self._pub.topic_name}')
 

@@ -96,6 +96,10 @@ OBSERVER = COMMON + (
     ParamSpec('input_best_effort', False,
               'subscribe to the rig topics best effort (matches any publisher) instead of '
               'reliable'),
+    ParamSpec('mpd_setpoint', False,
+              "subscribe to rig/mpd/pressure_setpoint, the set point of the MPD system's "
+              'automatic choke control (NaN while not in automatic): set-point moves then '
+              "start the detector's holds and the choke's motion only extends them"),
     ParamSpec('input_queue_depth', 10000,
               'history depth of each rig topic subscription, messages', 1, 1000000),
     ParamSpec('clock_best_effort', False,
@@ -157,6 +161,9 @@ DETECTOR = COMMON + (
     ParamSpec('choke_change_pct', _DET.choke_change_pct,
               'a choke opening change larger than this is a known operational change, %',
               0.0, 100.0),
+    ParamSpec('setpoint_change_pa', _DET.setpoint_change_pa,
+              'with an MPD set point: a set-point move larger than this is a known '
+              'operational change, Pa', 0.0, 1.0e8),
     ParamSpec('choke_reference_pct', _DET.choke_reference_pct,
               'choke_change_pct holds at this opening, in proportion to the opening '
               'elsewhere (a relative move); 0: in points at any opening, %', 0.0, 100.0),

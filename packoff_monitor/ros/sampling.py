@@ -90,13 +90,17 @@ import numpy as np
 from packoff_monitor.core.sampling import ChannelHold, grid_ns
 
 
+#: The newest key of a channel that is not subscribed: later than any bound.
+_NEVER_BEHIND = 1 << 62
+
+
 class Sampler:
     """Forms zero-order-hold samples of ``n_channels`` channels on a grid.
 
     Parameters
     ----------
     n_channels : int
-        Number of channels (7 + N_a for the rig).
+        Number of channels (8 + N_a for the rig).
     period_ns : int
         Grid period, ns (1e9 / sample_rate_hz, rounded).
     sim : bool
@@ -110,6 +114,9 @@ class Sampler:
     max_gap_ns : int
         Sim mode only: a gap between two calls longer than this (the process
         was starved or busy) counts as this much attended time, ns.
+    absent : collection of int
+        Channels the node does not subscribe to (a rig without them): never
+        waited for; their values are NaN.
 
     Attributes
     ----------
@@ -140,8 +147,9 @@ class Sampler:
     MAX_GAP_NS = 500_000_000
 
     def __init__(self, n_channels: int, period_ns: int, *, sim: bool, delay_ns: int = 0,
-                 silence_ns: int = 0, max_gap_ns: int = MAX_GAP_NS):
+                 silence_ns: int = 0, max_gap_ns: int = MAX_GAP_NS, absent=()):
         """Set up an empty sampler."""
+        self.absent = frozenset(int(j) for j in absent)
         if period_ns <= 0:
             raise ValueError('period_ns must be > 0')
         self.silence_ns = int(silence_ns)
@@ -164,7 +172,9 @@ class Sampler:
     def reset(self) -> None:
         """Forget every value, the clock and the grid (not the counters)."""
         self._holds = [ChannelHold() for _ in range(self.n_channels)]
-        self._last_key = [-1] * self.n_channels   # newest key received per channel
+        # Newest key received per channel (an absent channel is never behind).
+        self._last_key = [_NEVER_BEHIND if j in self.absent else -1
+                          for j in range(self.n_channels)]
         self._newest_key = -1                      # newest key received on any channel
         # Attended time of each channel's last message (of the reset for none yet).
         self._last_att = [self.attended_ns] * self.n_channels

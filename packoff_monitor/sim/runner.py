@@ -35,7 +35,7 @@ class SimResult:
         The same without noise.
     truth : Truth
         Ground truth: incidents and the pack-off pressure drop.
-    noise_std : ndarray, shape (7 + N_a,)
+    noise_std : ndarray, shape (8 + N_a,)
         Noise std per channel, SI units.
     scenario : Scenario
     """
@@ -304,7 +304,9 @@ def simulate(scenario: Scenario) -> SimResult:
     if choke.fixed is None:   # undo the nominal runs' initialisation
         choke.initial(float(pump[0] + bpp[0]))
 
-    n_ch = 7 + well.n_annulus
+    # The physics' channels: every rig channel but the MPD set point (a command, added
+    # after the noise, which so stays the same draw with or without it).
+    n_ch = len(channels(well.n_annulus)) - 1
     clean = np.empty((n_samples, n_ch))
     mags = np.zeros((len(effects), n_samples))
     sensor_nodes = grid.sensor_nodes
@@ -377,6 +379,11 @@ def simulate(scenario: Scenario) -> SimResult:
     noisy_cols[6] = sc.choke_opening_noise
     rng = np.random.default_rng(sc.seed)
     noisy, sigma = add_noise(clean, mask, sc.relative_noise_std, rng, noisy_cols)
+    setpoint = (np.asarray(sc.choke_pressure_setpoint(t_samples), dtype=float)
+                if choke.fixed is None else np.full(n_samples, np.nan))
+    col = [c.key for c in channels(well.n_annulus)].index('mpd_setpoint_pa')
+    clean, noisy = (np.insert(x, col, setpoint, axis=1) for x in (clean, noisy))
+    sigma = np.insert(sigma, col, 0.0)
 
     incidents = []
     drop = np.zeros(n_samples)
