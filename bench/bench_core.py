@@ -5,7 +5,9 @@ paper well at 10 Hz from the core's synthetic model (no simulator, no bag
 I/O) with a pack-off and a pump-rate step in it, so that the detector's
 state machine has something to do. Prints the batch ``run()`` cost (what
 the offline review uses) and, with ``--stream``, the per-sample
-``update()`` cost (what the nodes use) on the first hour.
+``update()`` cost (what the nodes use) on the first hour. ``--setpoint``:
+as on an MPD rig that gives its set point (a steady 20 bar), so that the
+hold rule runs its set-point rule too.
 """
 
 import argparse
@@ -39,10 +41,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--hours', type=float, default=1.0)
     ap.add_argument('--stream', action='store_true', help='also time update() per sample')
+    ap.add_argument('--setpoint', action='store_true', help='an MPD set point given (20 bar)')
     args = ap.parse_args()
     well = paper_well()
     model = HydraulicsModel(well, example_calibration(well))
     series = _series(model, args.hours)
+    if args.setpoint:
+        series.column('mpd_setpoint_pa')[:] = 20.0e5
     baseline = learn_baseline(AdaptiveObserver(model).run(series.between(0, 12000)),
                               100.0, 1100.0)
     n = len(series)
