@@ -415,6 +415,7 @@ def _iid_estimates(n, seed, q_m3_s=Q0, u_pct=50.0):
     v[:, col('delta_q_m3_s')] = 1e-5 * rng.standard_normal(n)
     v[:, col('q_p_m3_s')] = q_m3_s
     v[:, col('u_c_pct')] = u_pct
+    v[:, col('mpd_setpoint_pa')] = np.nan     # no MPD set point
     return EstimateSeries(np.arange(n) * DT, v, labels)
 
 

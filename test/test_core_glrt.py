@@ -178,6 +178,7 @@ def _ar1_estimates(rng, n, rho, n_a=2):
     cols += [labels.index(f'theta_a{j}') for j in range(1, n_a + 1)]
     values[:, cols] = x * 0.01
     values[:, labels.index('q_p_m3_s')] = 0.0167
+    values[:, labels.index('mpd_setpoint_pa')] = np.nan     # no MPD set point
     return EstimateSeries(np.arange(n) / 10.0, values, labels, np.ones(n, dtype=bool))
 
 

@@ -67,6 +67,7 @@ def _estimates(model, q_l_min, theta_a, seed=3):
     v[:, col('delta_q_m3_s')] = 1e-5 * rng.standard_normal(n)
     v[:, col('q_p_m3_s')] = q_l_min * L_MIN
     v[:, col('u_c_pct')] = 50.0
+    v[:, col('mpd_setpoint_pa')] = np.nan     # no MPD set point
     return EstimateSeries(np.arange(n) * 0.1, v, labels)
 
 

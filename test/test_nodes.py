@@ -517,7 +517,7 @@ def _faulty_bag(short_bag, out):
     m[k[730], 5] = np.nan                     # choke flow: NaN
     m[k[731], 1] = np.inf                     # choke pressure: +inf
     m[k[735], 3] = -1.0                       # pump flow: absurd
-    m[k[740]:, 9] = m[k[740], 9]              # annulus sensor 3 frozen from 740 s on
+    m[k[740]:, 10] = m[k[740], 10]            # annulus sensor 3 frozen from 740 s on
     series = RigSeries(s.t_s, m, s.start_ns)
     # Header stamps of the pump pressure at 745 s: four repeated, one stepping back.
     stamp = s.start_ns + np.round(s.t_s * 1e9).astype(np.int64)

@@ -86,7 +86,7 @@ def test_observer_bounded_for_bounded_inputs(seed, spread):
     model = HydraulicsModel(well, example_calibration(well))
     rng = np.random.default_rng(seed)
     n = 600
-    base = np.array([50e5, 12e5, 290e5, 0.0167, 0.0, 0.0167, 50.0,
+    base = np.array([50e5, 12e5, 290e5, 0.0167, 0.0, 0.0167, 50.0, 20e5,
                      270e5, 213e5, 137e5, 45e5])
     m = base * (1.0 + spread * rng.uniform(-1.0, 1.0, size=(n, len(base))))
     m[:, 4] = 0.0
@@ -110,7 +110,7 @@ def test_missing_choke_flow_does_not_poison_the_estimates():
     well = paper_well()
     model = HydraulicsModel(well, example_calibration(well))
     n = 400
-    base = np.array([50e5, 12e5, 290e5, 0.0167, 0.0, 0.0167, 50.0,
+    base = np.array([50e5, 12e5, 290e5, 0.0167, 0.0, 0.0167, 50.0, 20e5,
                      270e5, 213e5, 137e5, 45e5])
     m = np.tile(base, (n, 1))
     m[100:200, 5] = np.nan     # choke flow meter dead

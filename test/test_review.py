@@ -194,7 +194,7 @@ def test_frozen_sensor_bag_is_reviewed_with_merged_segments(calibration, tmp_pat
     s = read_rig_series(BAGS / 'paper_packoff', 4)
     m = s.matrix.copy()
     k = int(np.searchsorted(s.t_s, 1500.0))
-    m[k:, 9] = m[k, 9]
+    m[k:, 10] = m[k, 10]
     bag = write_rig_bag(tmp_path / 'frozen', RigSeries(s.t_s, m, s.start_ns))
     proc = run_tool('review', bag, '--well', WELL, '--calibration', calibration,
                     '--out', tmp_path / 'o', '--quiet', '--no-plot')

@@ -28,9 +28,10 @@ pytestmark = pytest.mark.subprocess
 REPO = Path(__file__).resolve().parents[1]
 WELL = REPO / 'bags' / 'paper_well.yaml'
 BASELINE = '60:420'
-PA2 = 8          # column of annulus sensor 2 (packoff_monitor.rig.channels)
-UC = 6           # choke opening
-QP = 3           # pump flow
+_KEYS = [c.key for c in channels(4)]
+PA2 = _KEYS.index('annulus_pressure_2_pa')    # annulus sensor 2
+UC = _KEYS.index('choke_opening_pct')         # choke opening
+QP = _KEYS.index('pump_flow_m3_s')            # pump flow
 ABSENT = (4, 5)  # back-pressure pump flow, choke flow
 
 
