@@ -68,6 +68,7 @@
     rereference: calibrated         # mu0 after a change: calibrated | none
     rereference_settle_s: 300.0     # s, mu0 follows until this long after a hold
     rereference_spread: 2.0         # [-], bound in calibration spreads
+    regime_bound: true              # beyond the sweep: bound by any steady friction law
     raise_explained: true           # raise only a change that fits an incident
     bias_after_s: 300.0             # s, a warning fitting no incident: new reference
     noise_scaling: friction         # noise of theta at a lower flow: friction | none

@@ -66,7 +66,8 @@ from packoff_testbed.evaluation import BASELINE_S, RunSpec
 #: wells 6 in 48 h (docs/evaluation_random.md, "Six more development wells, again").
 DEV_SEEDS = (1201, 1202, 1203, 1204, 1205, 1206, 1207, 1208, 1209, 1210, 1211, 1212,
              1213, 1214, 1215, 1216, 1217, 1218, 1219, 1220, 1221, 1222, 1223, 1224,
-             1225, 1226, 1227, 1228, 1229, 1230, 1231, 1232, 1233, 1234, 1235, 1236)
+             1225, 1226, 1227, 1228, 1229, 1230, 1231, 1232, 1233, 1234, 1235, 1236,
+             1237, 1238, 1239, 1240, 1241, 1242, 1243, 1244, 1245, 1246, 1247, 1248)
 #: Held-out test seeds: run to report only, never to choose a design or a number.
 TEST_SEEDS = (7301, 7302, 7303, 7304, 7305, 7306)
 #: Named seed sets (``bench/evaluate.py --suite random --seeds dev|test``).

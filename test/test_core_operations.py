@@ -100,6 +100,69 @@ def test_a_change_beyond_the_spread_is_raised(model):
     assert 690.0 < raised[0].t_s < 1000.0
 
 
+@pytest.fixture(scope='module')
+def laminar():
+    """The paper well with a sweep of 600-1400 L/min whose annulus is laminar (f ~ q^0.8)."""
+    well = paper_well()
+    cal = example_calibration(well)
+    exps = {t: (1.8 if t == 'd' else 2.0 if t == 'b' else 0.8) for t in cal.k1_pa}
+    k1, k2, resid = {}, {}, {}
+    for t, n in exps.items():
+        true = 3.0e6 * (LEVELS / (1000 * L_MIN)) ** n
+        a = np.column_stack([LEVELS ** 2, np.ones(len(LEVELS))])
+        (k2[t], k1[t]), *_ = np.linalg.lstsq(a, true, rcond=None)
+        resid[t] = list(true - a @ np.array([k2[t], k1[t]]))
+    return HydraulicsModel(well, replace(cal, k1_pa=k1, k2_pa_s2_m6=k2,
+                                         flow_levels_m3_s=tuple(LEVELS), residual_pa=resid))
+
+
+def test_beyond_the_sweep_the_bound_covers_any_steeper_friction_law(laminar):
+    """Beyond the sweep θ may stand above the continued law, by a regime's change at most."""
+    from packoff_monitor.core.hydraulics import ELASTICITY_MAX, TURBULENT_ELASTICITY
+    model = laminar
+    assert not model.regime_bound(1000 * L_MIN).any()
+    assert not model.regime_bound(1400 * L_MIN).any()
+    e = model._elasticity_levels[-1]
+    a, b = model.terms.index('a'), model.terms.index('b')
+    assert e[a] == pytest.approx(0.8, abs=0.02) and e[b] >= TURBULENT_ELASTICITY
+    r = 1500.0 / 1400.0
+    np.testing.assert_allclose(model.regime_bound(1500 * L_MIN),
+                               np.where(e < TURBULENT_ELASTICITY,
+                                        r ** (ELASTICITY_MAX - e) - 1.0, 0.0))
+    assert model.regime_bound(1700 * L_MIN)[a] > model.regime_bound(1500 * L_MIN)[a] > 0.0
+    assert model.regime_bound(1500 * L_MIN)[b] == 0.0          # the nozzles: no regime ahead
+    e0 = model._elasticity_levels[0]
+    np.testing.assert_allclose(model.regime_bound(500 * L_MIN), (600.0 / 500.0) ** e0 - 1.0)
+
+
+def _beyond(model, shift, regime_bound=True):
+    """Baseline at 1000 L/min; a step to 1650 L/min, beyond the sweep, at 600 s."""
+    t = np.arange(0.0, 1500.0, 0.1)
+    q = np.where(t >= 600.0, 1650.0, 1000.0)
+    expected = np.array([model.expected_theta(x * L_MIN)[2] for x in q])
+    est = _estimates(model, q, expected + np.where(t >= 600.0, shift, 0.0))
+    cfg = DetectorConfig(regime_bound=regime_bound)
+    base = learn_baseline(est, 0.0, 500.0, cfg)
+    run = Detector(model, cfg, base).run(est)
+    return [e for e in run.events if e.event == 'raised'], run
+
+
+def test_a_regime_beyond_the_sweep_is_absorbed_and_a_larger_change_raised(laminar):
+    # θ_a 0.25 above the continued law at 1650 L/min (the annulus turned turbulent beyond
+    # a laminar sweep): within the regime bound (0.32 there), beyond 2 x the spread (0.19).
+    a = laminar.terms.index('a')
+    assert 0.3 < laminar.regime_bound(1650 * L_MIN)[a] < 0.35
+    assert 2.0 * laminar.calibration_spread(1650 * L_MIN)[a] < 0.2
+    raised, run = _beyond(laminar, 0.25)
+    assert not raised and not (run.level != 'ok').any()
+    assert [e.incident for e in _beyond(laminar, 0.25, regime_bound=False)[0]] == ['pack_off']
+    assert [e.incident for e in _beyond(laminar, 0.6)[0]] == ['pack_off']
+    # A friction can only grow faster beyond the sweep: a drop of as much is not absorbed
+    # (θ_a down alone fits no incident: a warning, then an operating-point bias).
+    _, run = _beyond(laminar, -0.25)
+    assert (run.level[run.t_s > 600.0] == 'warn').any()
+
+
 def test_a_rate_dependent_flow_difference_is_calibrated():
     """A choke flow meter that reads more the faster the mud runs: in the sweep, then in μ0."""
     from packoff_monitor.bag.series import read_rig_series

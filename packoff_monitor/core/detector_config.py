@@ -132,6 +132,10 @@ class DetectorConfig:
         (the mud column of a deep well settles over minutes).
     rereference_spread : float
         The bound is this many times the calibration's spread [-].
+    regime_bound : bool
+        Beyond the sweep, the bound of each friction parameter is at least
+        how far any steady friction law could take it there
+        (:meth:`HydraulicsModel.regime_bound`); False: the spread alone.
     significance_sigma : float
         A component of the mean shift counts as changed when it exceeds this
         many fault-free standard deviations (plausibility of an incident).
@@ -206,6 +210,7 @@ class DetectorConfig:
     flow_correction: bool = True
     rereference: str = 'calibrated'
     rereference_settle_s: float = 300.0
+    regime_bound: bool = True
     rereference_spread: float = 2.0
     significance_sigma: float = 3.0
     magnitude_time_constant_s: float = 10.0

@@ -46,6 +46,9 @@ _N_SCALAR = len(SCALAR_CHANNELS)
 #: Largest elasticity d ln f / d ln q a steady friction law is taken to have (a nozzle's
 #: is 2, a turbulent pipe's 1.75-2; a level chord beyond this is noise).
 ELASTICITY_MAX = 2.5
+#: A friction law at least this steep is turbulent (a pipe's 1.75-2, a nozzle's 2): no
+#: regime with a steeper law lies beyond it (:meth:`HydraulicsModel.regime_bound`).
+TURBULENT_ELASTICITY = 1.75
 
 #: The parts of the path whose V/β the calibration scales (:func:`fit_storage_factors`).
 STORAGE_PARTS = ('drillstring', 'annulus')
@@ -684,6 +687,39 @@ class HydraulicsModel:
         tol = self.FLOW_RANGE_TOLERANCE
         with np.errstate(invalid='ignore'):
             return (q < lo * (1.0 - tol)) | (q > hi * (1.0 + tol))
+
+    def regime_bound(self, flow_m3_s) -> np.ndarray:
+        """How far above the continued law θ may be beyond the sweep, shape (n_terms,).
+
+        Beyond the sweep's end levels the calibrated law continues at its end
+        elasticity e (:meth:`_steady_elasticity_at_levels`). A friction's
+        elasticity grows with the flow (a yield stress, then laminar, then
+        turbulent flow), so there the friction lies *above* that law: beyond
+        the top (r = q / q_top > 1) by at most r^(E_max - e) - 1, E_max =
+        :data:`ELASTICITY_MAX`, the steepest law (a laminar annulus turning
+        turbulent); a term already at :data:`TURBULENT_ELASTICITY` or more (a
+        turbulent pipe, the bit's nozzles) has no regime ahead and gets 0.
+        Below the bottom level (r = q / q_low < 1) a flow may turn laminar or
+        yield-stress dominated, its friction falling more slowly: at most
+        r^-e - 1. Departure (not in the paper): on a development well whose sweep
+        ended at 1155 L/min, laminar in the annulus, the annulus friction at
+        1320 L/min stood 15-23 % above the continued law (turbulent beyond the
+        sweep), where the leave-one-out spread allowed about 2 %. 0 inside the
+        sweep and without two levels.
+        """
+        lv = self._levels
+        n_t = len(self.terms)
+        if len(lv) < 2:
+            return np.zeros(n_t)
+        q = float(flow_m3_s)
+        if lv[0] <= q <= lv[-1] or not q > 0.0:
+            return np.zeros(n_t)
+        if q > lv[-1]:
+            e = self._elasticity_levels[-1]
+            r = q / lv[-1]
+            return np.where(e < TURBULENT_ELASTICITY, r ** (ELASTICITY_MAX - e) - 1.0, 0.0)
+        e = self._elasticity_levels[0]
+        return (q / lv[0]) ** (-e) - 1.0
 
     def calibration_spread(self, flow_m3_s) -> np.ndarray:
         """How far the calibrated flow dependence may be off at steady flow q.

@@ -220,6 +220,7 @@ class Settling:
         self.model = model
         self.settle_s = float(config.rereference_settle_s)
         self.kappa = float(config.rereference_spread)
+        self.regime = bool(config.regime_bound)
         self.n_d = int(n_d)
         self.a_follow = 1.0 - math.exp(
             -1.0 / (config.sample_rate_hz * self.FOLLOW_TIME_CONSTANT_S))
@@ -286,7 +287,7 @@ class Settling:
     def keep(self, state: SettleState, ref_state: ReferenceState) -> None:
         """Settling has ended: its last adjustment becomes μ0's offset."""
         if state.mean is not None:
-            o = np.clip(state.mean, -state.bound, state.bound)
+            o = np.clip(state.mean, state.bound[0], state.bound[1])
             ref_state.offset_d = o[:self.n_d].copy()
             ref_state.offset_i = o[self.n_d:].copy()
         state.active, state.mean, state.bound = False, None, None
@@ -299,10 +300,19 @@ class Settling:
     BOUND_RESOLUTION_PA = 0.5e5
 
     def bound(self, q_m3_s: float, r: int, p_c_pa: float = math.nan) -> np.ndarray:
-        """Return b at flow level q and choke pressure p_c, shape (r,).
+        """Return b at flow level q and choke pressure p_c, shape (r,): the larger side.
 
         What the calibration could be wrong by there (the class's Notes);
         a NaN p_c, or a baseline without its choke pressure, adds nothing.
+        """
+        lo, hi = self.bounds(q_m3_s, r, p_c_pa)
+        return np.maximum(-lo, hi)
+
+    def bounds(self, q_m3_s: float, r: int, p_c_pa: float = math.nan) -> np.ndarray:
+        """Return (lo, hi) at flow level q and choke pressure p_c, shape (2, r).
+
+        -b and b (:meth:`bound`'s symmetric part), hi raised beyond the sweep
+        to the regime bound (:meth:`HydraulicsModel.regime_bound`).
         """
         step = self.BOUND_RESOLUTION_M3_S
         dp = abs(float(p_c_pa) - self.p_ref)
@@ -325,10 +335,18 @@ class Settling:
         density = dp_key * self.BOUND_RESOLUTION_PA * self.inv_beta
         b[:self.n_d - 1] += density
         b[self.n_d:] += density
+        out = np.stack([-b, b])
+        if self.regime:
+            # Beyond the sweep θ may stand above the continued law by a flow regime's change.
+            g = model.regime_bound(q_m3_s) * moved
+            reg = np.zeros(r)
+            reg[:self.n_d - 1] = g[:3]
+            reg[self.n_d:] = g[3:n_t][:r - self.n_d]
+            out[1] = np.maximum(b, reg)
         if len(self._cache) > 4096:
             self._cache.clear()
-        self._cache[key] = b
-        return b
+        self._cache[key] = out
+        return out
 
     def adjust(self, settling, full, shifts_d, shifts_i, ref_state: ReferenceState, levels,
                p_c_pa, state: SettleState):
@@ -355,11 +373,12 @@ class Settling:
         if use.any():
             idx = np.flatnonzero(use)
             e = shifts[idx] + offset
-            b = np.array([self.bound(q, r, p) for q, p in
+            b = np.array([self.bounds(q, r, p) for q, p in
                           zip(np.asarray(levels)[idx].tolist(),
                               np.asarray(p_c_pa, dtype=float)[idx].tolist())])
-            adj[idx] = np.clip(e, -b, b) - offset
-            beyond[idx] = np.abs(e) > b
+            lo, hi = b[:, 0], b[:, 1]
+            adj[idx] = np.clip(e, lo, hi) - offset
+            beyond[idx] = (e < lo) | (e > hi)
             m0 = state.mean if state.mean is not None else e[0]
             m = first_order(np.full_like(e, 1.0 - self.a_follow), self.a_follow * e,
                             np.asarray(m0, dtype=float))

@@ -181,6 +181,9 @@ DETECTOR = COMMON + (
               0.0, 86400.0),
     ParamSpec('rereference_spread', _DET.rereference_spread,
               'the bound of rereference=calibrated in calibration spreads [-]', 0.0, 100.0),
+    ParamSpec('regime_bound', _DET.regime_bound,
+              'beyond the sweep the bound of each friction parameter is at least how far any '
+              'steady friction law could take it there'),
     ParamSpec('bias_after_s', _DET.bias_after_s,
               'a warning that fits no incident for this long is an operating-point bias: '
               'mu0 takes the shift until the next operational change (0: never), s',
