@@ -102,7 +102,7 @@ def test_a_change_beyond_the_spread_is_raised(model):
 
 @pytest.fixture(scope='module')
 def laminar():
-    """Return the paper well with a 600-1400 L/min sweep, its annulus laminar (f ~ q^0.8)."""
+    """Return the paper well with a 600-1400 L/min sweep whose annulus friction goes as q^0.8."""
     well = paper_well()
     cal = example_calibration(well)
     exps = {t: (1.8 if t == 'd' else 2.0 if t == 'b' else 0.8) for t in cal.k1_pa}
