@@ -703,7 +703,7 @@ class HydraulicsModel:
         yield-stress dominated, its friction falling more slowly: at most
         r^-e - 1. Departure (not in the paper): on a development well whose sweep
         ended at 1155 L/min, laminar in the annulus, the annulus friction at
-        1320 L/min stood 15-23 % above the continued law (turbulent beyond the
+        1320 L/min stood 14-23 % above the continued law (turbulent beyond the
         sweep), where the leave-one-out spread allowed about 2 %. 0 inside the
         sweep and without two levels.
         """
