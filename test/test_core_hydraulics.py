@@ -6,7 +6,7 @@ import numpy as np
 from packoff_monitor.core.hydraulics import (Calibration, fit_calibration, FRICTION_TERMS,
                                              HydraulicsModel)
 from packoff_monitor.core.synthetic import (example_calibration, paper_well,
-                                            synthetic_series)
+                                            power_law_calibration, synthetic_series)
 from packoff_monitor.errors import CalibrationError
 from packoff_monitor.rig import channels, RigSeries
 import pytest
@@ -215,14 +215,7 @@ def test_friction_elasticity_is_the_slope_the_sweep_measured():
     cal = example_calibration(well)
     levels = np.arange(400.0, 1300.0, 100.0) * L_MIN
     exps = {t: (1.2 if t == 'd' else 2.0 if t == 'b' else 0.5) for t in cal.k1_pa}
-    k1, k2, resid = {}, {}, {}
-    for t, n in exps.items():
-        true = 3.0e6 * (levels / (1000 * L_MIN)) ** n
-        a = np.column_stack([levels ** 2, np.ones(len(levels))])
-        (k2[t], k1[t]), *_ = np.linalg.lstsq(a, true, rcond=None)
-        resid[t] = list(true - a @ np.array([k2[t], k1[t]]))
-    fitted = replace(cal, k1_pa=k1, k2_pa_s2_m6=k2, flow_levels_m3_s=tuple(levels),
-                     residual_pa=resid)
+    fitted = power_law_calibration(cal, levels, exps)
     model = HydraulicsModel(well, fitted)
     a = model.terms.index('a')
     q = 1150 * L_MIN                  # near the sweep's top, where a well is often drilled

@@ -7,7 +7,8 @@ from packoff_monitor.core.baseline import learn_baseline
 from packoff_monitor.core.detector import Detector, DetectorConfig
 from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import Estimate, estimate_labels, EstimateSeries
-from packoff_monitor.core.synthetic import example_calibration, paper_well
+from packoff_monitor.core.synthetic import (example_calibration, paper_well,
+                                            power_law_calibration)
 from packoff_monitor.rig import RigSeries
 import pytest
 
@@ -106,14 +107,7 @@ def laminar():
     well = paper_well()
     cal = example_calibration(well)
     exps = {t: (1.8 if t == 'd' else 2.0 if t == 'b' else 0.8) for t in cal.k1_pa}
-    k1, k2, resid = {}, {}, {}
-    for t, n in exps.items():
-        true = 3.0e6 * (LEVELS / (1000 * L_MIN)) ** n
-        a = np.column_stack([LEVELS ** 2, np.ones(len(LEVELS))])
-        (k2[t], k1[t]), *_ = np.linalg.lstsq(a, true, rcond=None)
-        resid[t] = list(true - a @ np.array([k2[t], k1[t]]))
-    return HydraulicsModel(well, replace(cal, k1_pa=k1, k2_pa_s2_m6=k2,
-                                         flow_levels_m3_s=tuple(LEVELS), residual_pa=resid))
+    return HydraulicsModel(well, power_law_calibration(cal, LEVELS, exps))
 
 
 def test_beyond_the_sweep_the_bound_covers_any_steeper_friction_law(laminar):

@@ -5,6 +5,8 @@ are the steady relations of eq. (1e-1h) with friction ``θ_j f_j(q)``, plus
 Gaussian noise, so that the observer's fixed point is known exactly.
 """
 
+from dataclasses import replace
+
 import numpy as np
 
 from packoff_monitor.core.hydraulics import Calibration, FRICTION_TERMS, HydraulicsModel
@@ -45,6 +47,28 @@ def example_calibration(well: Well) -> Calibration:
     terms = FRICTION_TERMS(well.n_annulus)
     return Calibration(k1_pa={t: k1[t] for t in terms}, k2_pa_s2_m6={t: k2[t] for t in terms},
                        compressible_hydrostatics=False)
+
+
+def power_law_calibration(calibration: Calibration, levels_m3_s, exponents: dict,
+                          friction_pa: float = 3.0e6, flow_ref_m3_s: float = 1.0e-3 * 1000.0 / 60.0
+                          ) -> Calibration:
+    """Return ``calibration`` fitted to frictions c q^n at a sweep's levels (their residuals kept).
+
+    Each term j's true friction is ``friction_pa`` (q / ``flow_ref_m3_s``)^n_j,
+    n_j = ``exponents[j]``; eq. (2) is fitted to it at ``levels_m3_s`` by least
+    squares and the level residuals are kept, so that the calibrated steady law
+    is the true one at the levels (a yield-stress annulus, a laminar or a
+    turbulent one, whatever eq. (2)'s own slope).
+    """
+    levels = np.asarray(levels_m3_s, dtype=float)
+    a = np.column_stack([levels ** 2, np.ones(len(levels))])
+    k1, k2, resid = {}, {}, {}
+    for t, n in exponents.items():
+        true = friction_pa * (levels / flow_ref_m3_s) ** n
+        (k2[t], k1[t]), *_ = np.linalg.lstsq(a, true, rcond=None)
+        resid[t] = list(true - a @ np.array([k2[t], k1[t]]))
+    return replace(calibration, k1_pa=k1, k2_pa_s2_m6=k2, flow_levels_m3_s=tuple(levels),
+                   residual_pa=resid)
 
 
 def synthetic_series(model: HydraulicsModel, t_s, flow_m3_s, theta, *, noise_rel=1.0e-3,
