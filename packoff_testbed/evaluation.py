@@ -32,7 +32,7 @@ from packoff_monitor.core.hydraulics import fit_calibration, HydraulicsModel
 from packoff_monitor.core.observer import AdaptiveObserver, EstimateSeries, ObserverConfig
 from packoff_monitor.core.pipeline import screen_and_estimate
 from packoff_monitor.core.synthetic import example_calibration, synthetic_series
-from packoff_monitor.rig import channels, RigSeries
+from packoff_monitor.rig import RigSeries
 from packoff_monitor.text import m3_s
 from packoff_monitor.well import Well, well_from_dict
 from packoff_testbed.sim_cache import simulate_cached
@@ -707,9 +707,8 @@ def evaluate_run(spec: RunSpec, well: Well, model: HydraulicsModel,
     t1 = time.process_time()
     given = sim.series
     if not setpoint:
-        m = given.matrix.copy()
-        m[:, [c.key for c in channels(given.n_annulus)].index('mpd_setpoint_pa')] = np.nan
-        given = RigSeries(given.t_s, m, given.start_ns)
+        given = RigSeries(given.t_s, given.matrix.copy(), given.start_ns)
+        given.column('mpd_setpoint_pa')[:] = np.nan
     # The product's path (review and the nodes): screened inputs, then the observer.
     est, _, _ = screen_and_estimate(given, model, observer_config)
     b = learn_baseline(est, BASELINE_S[0], BASELINE_S[1], detector_config, model=model)

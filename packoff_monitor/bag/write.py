@@ -160,6 +160,16 @@ def _records(cid: int, times: list, datas: np.ndarray) -> np.ndarray:
                            np.asarray(datas, np.uint8)], axis=1)
 
 
+def written_columns(series: RigSeries) -> list:
+    """Return the columns of ``series`` that :func:`write_rig_bag` writes as topics.
+
+    Every channel but one a rig may not have (:data:`packoff_monitor.rig.OPTIONAL_KEYS`)
+    whose column is NaN throughout: the rig has no such channel.
+    """
+    return [j for j, c in enumerate(channels(series.n_annulus))
+            if c.key not in OPTIONAL_KEYS or not np.isnan(series.matrix[:, j]).all()]
+
+
 def write_rig_bag(path, series: RigSeries, *, frame_id: str = '', extra=None,
                   compress: bool = True, header_stamps_ns=None) -> Path:
     """Write the rig channels of ``series`` as a bag, log time = header stamp = sample time.
@@ -169,9 +179,8 @@ def write_rig_bag(path, series: RigSeries, *, frame_id: str = '', extra=None,
     path : path-like
         The bag directory to create.
     series : RigSeries
-        Samples; NaN values are written as they are (a sensor that lies), except
-        that a channel a rig may not have (:data:`packoff_monitor.rig.OPTIONAL_KEYS`)
-        whose column is NaN throughout is not written (the rig has no such channel).
+        Samples; NaN values are written as they are (a sensor that lies), on the
+        topics of :func:`written_columns`.
     frame_id : str
         Header frame id for the pressure messages.
     extra : callable or None
@@ -185,8 +194,7 @@ def write_rig_bag(path, series: RigSeries, *, frame_id: str = '', extra=None,
         stamps. Log times stay the sample times.
     """
     chans = channels(series.n_annulus)
-    keep = [j for j, c in enumerate(chans)
-            if c.key not in OPTIONAL_KEYS or not np.isnan(series.matrix[:, j]).all()]
+    keep = written_columns(series)
     stamp_ns = series.start_ns + np.round(np.asarray(series.t_s) * 1e9).astype(np.int64)
     headers = header_stamps_ns or {}
     encoded = [encode_values(chans[j].msgtype, headers.get(j, stamp_ns), series.matrix[:, j],

@@ -79,12 +79,13 @@ def _remove_old(out: Path, sidecar: Path) -> None:
 
 def summary(result, out: Path, sidecar: Path, elapsed_s: float) -> str:
     """Describe in a few lines for a person what the bag holds."""
+    from packoff_monitor.bag.write import written_columns
     sc = result.scenario
     s = result.series
     pump = result.clean.column('pump_flow_m3_s')
     lines = [f'{out}: {len(s)} samples at {sc.sample_rate_hz:g} Hz, '
              f'{sc.duration_s / 60.0:.1f} min of well {sc.well.name!r} '
-             f'({int(np.isfinite(s.matrix).any(axis=0).sum())} rig topics + '
+             f'({len(written_columns(s))} rig topics + '
              f'{len(TRUTH_TOPICS)} truth topics), '
              f'simulated in {elapsed_s:.1f} s',
              f'  pump flow {l_min(pump.min()):.0f}-{l_min(pump.max()):.0f} L/min, '

@@ -425,10 +425,12 @@ class HydraulicsModel:
             [rho_g * depths[0], 0.0, -rho_g * depths[0]], -rho_g * (depths[:-1] - depths[1:])])
         self.n_annulus = well.n_annulus
         self._y_matrix, self._y_offset_pa = self._regressand_map()
-        # measured_friction_pa leaves out the MPD set point (in no regressand, maybe NaN).
-        self._y_keep = np.array([j for j in range(_N_SCALAR + well.n_annulus)
-                                 if j != _COL['mpd_setpoint_pa']])
-        self._y_matrix_kept = np.ascontiguousarray(self._y_matrix[:, self._y_keep])
+        #: Columns of a row (:func:`packoff_monitor.rig.channels` order) that the model's
+        #: linear equations use: all but the MPD set point, a command in no equation and
+        #: NaN without one (a zero column in a product would change how it is summed).
+        self.linear_columns = np.array([j for j in range(_N_SCALAR + well.n_annulus)
+                                        if j != _COL['mpd_setpoint_pa']])
+        self._y_matrix_kept = np.ascontiguousarray(self._y_matrix[:, self.linear_columns])
         levels = np.asarray(calibration.flow_levels_m3_s, dtype=float)
         self._levels = levels
         self._resid = np.array([calibration.residual_pa.get(t, np.zeros(len(levels)))
@@ -603,7 +605,7 @@ class HydraulicsModel:
         ndarray, shape (n_terms,) or (n, n_terms)
             y_j, Pa.
         """
-        m = np.asarray(matrix, dtype=float)[..., self._y_keep]
+        m = np.asarray(matrix, dtype=float)[..., self.linear_columns]
         return m @ self._y_matrix_kept.T + self._y_offset_pa
 
     def choke_flow_m3_s(self, opening_pct, choke_pressure_pa):
@@ -865,8 +867,7 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
     """
     levels = find_steady_levels(series, steady_min_s=steady_min_s, settle_s=settle_s,
                                 rel_tol=rel_tol, settle_fraction=settle_fraction)
-    m = np.array(series.matrix, dtype=float)
-    m[:, _COL['mpd_setpoint_pa']] = 0.0     # in no equation of the fit; NaN without one
+    m = np.asarray(series.matrix, dtype=float)
     model_terms = FRICTION_TERMS(well.n_annulus)
     dummy = Calibration(k1_pa=dict.fromkeys(model_terms, 0.0),
                         k2_pa_s2_m6=dict.fromkeys(model_terms, 0.0),
@@ -875,8 +876,9 @@ def fit_calibration(series: RigSeries, well: Well, *, steady_min_s: float = 60.0
     rows_q, rows_y, rows = [], [], []
     for a, b in levels:
         block = m[a:b]
-        if not np.all(np.isfinite(block)):
-            block = block[np.all(np.isfinite(block), axis=1)]
+        finite = np.isfinite(block[:, model.linear_columns])   # the set point may be NaN
+        if not finite.all():
+            block = block[finite.all(axis=1)]
             if len(block) == 0:
                 continue
         rows_q.append(float(block[:, _COL['pump_flow_m3_s']].mean()))

@@ -331,10 +331,8 @@ class AdaptiveObserver:
             up[3 + i, 1:1 + i] = 1.0
             up[3 + i, 1 + i] = 0.5
         self._upstream = up
-        # The linear part leaves out the MPD set point (no equation uses it): a zero
-        # column would change how the products are summed, so the floats.
-        self._lin_cols = np.array([j for j in range(self._width)
-                                   if j != self._col['mpd_setpoint_pa']])
+        # The linear part leaves out what no equation uses (the MPD set point).
+        self._lin_cols = model.linear_columns
         self._lin, self._lin_offset = self._linear_rows()
         self._layouts = {}
         self.reset()
