@@ -352,6 +352,45 @@ def test_detector_chunks_equal_one_pass(model, bag, nan_est, streamed_nans, cuts
     _same_state(det, ref)
 
 
+def _same_output(a, b):
+    """Assert two DetectorOutputs alike (floats to RTOL)."""
+    for name in ('t_s', 'level', 'incident', 'segment', 'segment_top_m', 'segment_bottom_m',
+                 'onset_s', 'event', 'message', 'learning', 'holding', 'sensors_out'):
+        assert getattr(a, name) == getattr(b, name), (name, a.t_s)
+    assert a.g_d == pytest.approx(b.g_d, rel=RTOL) and a.g_i == pytest.approx(b.g_i, rel=RTOL)
+    assert (a.magnitude_pa is None) == (b.magnitude_pa is None)
+
+
+def test_blocks_after_updates_keep_every_change(model, bag, nan_est, streamed_nans):
+    """run() blocks between update() calls: heartbeats at each block's ends, every change.
+
+    What the detector node's blocks rest on (DetectorSession.on_estimates): after
+    update() calls, and from a block that starts with bad estimates, run(heartbeat_samples
+    = m - 1)'s outputs are update()'s at the block's first and last estimate and at each
+    change of (level, incident, segment) from the estimate before.
+    """
+    _, _, base = bag
+    est = nan_est
+    ref, _ = streamed_nans
+    rng = np.random.default_rng(7)
+    det = Detector(model, DetectorConfig(), base)
+    a, n = 0, len(est)
+    while a < n:
+        for k in range(a, min(n, a + int(rng.integers(0, 3)))):
+            _same_output(det.update(est.estimate(k)), ref[k])
+            a = k + 1
+        z = min(n, a + int(rng.integers(1, 40)))
+        if z <= a:
+            break
+        run = det.run(est.between(a, z), heartbeat_samples=max(z - a - 1, 1))
+        key = [(o.level, o.incident, o.segment) for o in ref]
+        want = [k for k in range(a, z) if k in (a, z - 1) or key[k] != key[k - 1]]
+        assert [o.t_s for o in run.outputs] == [ref[k].t_s for k in want]
+        for o, k in zip(run.outputs, want):
+            _same_output(o, ref[k])
+        a = z
+
+
 @pytest.mark.slow   # fast lane: the default tuning's run() = update() tests above and below
 @pytest.mark.parametrize('config', [
     DetectorConfig(detect_on_location=False),

@@ -846,6 +846,7 @@ class Detector:
         self._follow_alarm(verdict, f, 0, t)
         out = self._output(t, verdict, f, 0)
         self._last = out
+        self._published_key = (out.level, out.incident, out.segment)   # run() goes on from it
         if out.event == 'raised':
             self._note_learning_alarm(t)
         return out
@@ -935,21 +936,22 @@ class Detector:
                     self._note_learning_alarm(ev.t_s)
                     break
         pos = np.cumsum(ok) if b is not None else np.where(ok, 1, 0)
-        outputs = self._heartbeats(t, kidx, ok, beats, beat_good, published) \
+        outputs = self._heartbeats(t, kidx, ok, beats, beat_good, published, last) \
             if heartbeat_samples > 0 else []
         return DetectorRun(t.copy(), gd[pos], gi[pos], b.h_d if b else math.nan,
                            b.h_i if b else math.nan, lev[pos].astype(str),
                            inc[pos].astype(str), seg[pos], mag[pos], hold[pos], events,
                            outputs)
 
-    def _heartbeats(self, t, kidx, ok, beats, beat_good, published) -> list:
+    def _heartbeats(self, t, kidx, ok, beats, beat_good, published, last=None) -> list:
         """Order the published outputs by sample; a bad heartbeat sample repeats the last good.
 
         ``published`` maps good-sample indices to the outputs :meth:`_step_chunk`
         built there: every change of (level, incident, segment), every good
         heartbeat sample, and the last good sample before each bad heartbeat
         sample, which (as in :meth:`update`) repeats that output with its own
-        time and no event.
+        time and no event; before any good sample of the series, ``last`` (the
+        output before the series) is repeated.
         """
         learning = self._learning is not None
         rows = {int(kidx[g]): o for g, o in published.items()}
@@ -958,6 +960,8 @@ class Detector:
                 continue
             if g >= 0:
                 rows[k] = replace(published[g], t_s=float(t[k]), event=None, learning=learning)
+            elif last is not None:
+                rows[k] = replace(last, t_s=float(t[k]), event=None, learning=learning)
             elif self.baseline is None:
                 rows[k] = idle_output('No incident', float(t[k]), learning)
             else:
