@@ -10,8 +10,8 @@ import numpy as np
 from packoff_monitor.core.baseline import Baseline, learn_baseline
 from packoff_monitor.core.detector import Detector, DetectorConfig
 from packoff_monitor.core.hydraulics import HydraulicsModel
-from packoff_monitor.core.observer import AdaptiveObserver, ObserverConfig
-from packoff_monitor.core.session import DetectorSession, SessionSettings
+from packoff_monitor.core.observer import AdaptiveObserver, EstimateSeries, ObserverConfig
+from packoff_monitor.core.session import changes_alarm, DetectorSession, SessionSettings
 from packoff_monitor.core.synthetic import example_calibration, paper_well, synthetic_series
 import pytest
 
@@ -250,3 +250,92 @@ def test_learning_on_start_over_an_incident_is_refused(model, packoff, tmp_path)
     outs = _feed(ok, packoff)
     assert ok.detector.baseline is not None and ok.baseline_error == ''
     assert [(o.event, o.incident) for o in outs if o.event] == [('raised', 'pack_off')]
+
+
+def _stream(packoff):
+    """Two observer runs of the pack-off series, some estimates spoilt: (estimates, starts).
+
+    A few estimates are invalid or NaN after the warm-up, some at the ends of blocks.
+    """
+    rng = np.random.default_rng(SEED)
+    values = np.concatenate([packoff.values, packoff.values])
+    valid = np.concatenate([packoff.valid, packoff.valid])
+    n = len(packoff)
+    bad = rng.choice(np.arange(600, 2 * n), size=40, replace=False)
+    valid[bad[:20]] = False
+    values[bad[20:], 0] = np.nan
+    est = EstimateSeries(np.concatenate([packoff.t_s, packoff.t_s]), values, packoff.labels,
+                         valid)
+    return est, np.where(np.arange(2 * n) < n, START, START + 1000.0)
+
+
+def _session(model, tmp_path, name):
+    """Start a session learning on start (20-140 s), its own baseline file and event log."""
+    return DetectorSession(model, DetectorConfig(), SessionSettings(
+        learn_on_start=True, learn_interval_s=(20.0, 140.0), learn_duration_s=60.0,
+        baseline_file=tmp_path / f'{name}.yaml', event_log_file=tmp_path / f'{name}.jsonl'))
+
+
+#: What the operator does between two estimates (index of the next estimate): acknowledge
+#: the pack-off of the first run, learn a baseline in the second (90-150 s, then used).
+_REQUESTS = {2000: 'acknowledge', 3900: 'request_learning'}
+
+
+def _published(session, out, seen):
+    """Record what a node publishes with an output: the output and the alarm's state."""
+    seen.append((repr(out), session.acknowledged, session.last_event))
+
+
+def test_blocks_of_estimates_give_the_loop_of_one_at_a_time(model, packoff, tmp_path):
+    """on_estimates over blocks of random sizes: on_estimate's outputs, events and log lines.
+
+    Across learning on start (its catch-up), an alarm raised and acknowledged, a new
+    observer run (reset), learning on request (started and refused), invalid and NaN
+    estimates; the state a node publishes with each change is the loop's too.
+    """
+    est, starts = _stream(packoff)
+    n = len(est)
+    loop = _session(model, tmp_path, 'loop')
+    rows, seen = [], []
+    for k in range(n):
+        if k in _REQUESTS:
+            getattr(loop, _REQUESTS[k])()
+        before = loop.output
+        outs = loop.on_estimate(est.estimate(k), float(starts[k]))
+        for e in outs:
+            if changes_alarm(e.output, before):
+                _published(loop, e.output, seen)
+            before = e.output
+        o = outs[-1].output
+        rows.append((o.level, o.incident, o.segment or 0, o.magnitude_pa))
+    events = (tmp_path / 'loop.jsonl').read_text().splitlines()
+    assert [json.loads(x)['event'] for x in events] == [
+        'raised', 'acknowledged', 'learn_baseline', 'raised']
+    assert 'learned from t = 90 s' in loop.baseline_source
+    rng = np.random.default_rng(SEED + 1)
+    for trial in range(2):
+        sizes = rng.integers(1, 13 if trial == 0 else 60, size=n)
+        cuts = set(np.cumsum(sizes).tolist()) | set(_REQUESTS) | {n // 2}
+        cuts = sorted(c for c in cuts if c < n) + [n]
+        name = f'blocks{trial}'
+        s = _session(model, tmp_path, name)
+        got_rows, got_seen = [], []
+        a = 0
+        for z in cuts:
+            if a in _REQUESTS:
+                getattr(s, _REQUESTS[a])()
+            out = s.on_estimates(est.between(a, z), float(starts[a]),
+                                 emit=lambda e: _published(s, e.output, got_seen))
+            assert len(out.t_s) == z - a
+            got_rows += zip(out.level.tolist(), out.incident.tolist(), out.segment.tolist(),
+                            out.magnitude_pa.tolist())
+            a = z
+        assert got_seen == seen
+        assert len(got_rows) == len(rows)
+        for k, (x, y) in enumerate(zip(got_rows, rows)):
+            assert x[:3] == y[:3] and (x[3] == y[3] or (np.isnan(x[3]) and y[3] is None)), k
+        assert (tmp_path / f'{name}.jsonl').read_text().splitlines() == events
+        assert (tmp_path / f'{name}.yaml').read_text() == (tmp_path / 'loop.yaml').read_text()
+        assert repr(s.output) == repr(loop.output) and s.last_t_s == loop.last_t_s
+        assert (s.acknowledged, s.last_event, s.baseline_error) == (
+            loop.acknowledged, loop.last_event, loop.baseline_error)

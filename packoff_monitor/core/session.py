@@ -17,8 +17,13 @@ and what a detector process on a rig needs around it, without ROS:
 * the operator's acknowledgement of the alarm in force.
 
 The node (:mod:`packoff_monitor.ros.detector_node`) converts messages, calls
-:meth:`DetectorSession.on_estimate`, :meth:`~DetectorSession.acknowledge`
-and :meth:`~DetectorSession.request_learning`, and publishes.
+:meth:`DetectorSession.on_estimates` (the estimates of one tick as one block;
+:meth:`~DetectorSession.on_estimate` is its one-estimate form),
+:meth:`~DetectorSession.acknowledge` and :meth:`~DetectorSession.request_learning`,
+and publishes.
+
+About 540 lines: the one-estimate and the block path of the session stay in
+one module, so that they are read (and kept) as one code.
 """
 
 from dataclasses import dataclass
@@ -77,6 +82,40 @@ class Emitted:
 
     output: DetectorOutput
     live: bool = True
+
+
+@dataclass(frozen=True)
+class BlockOutputs:
+    """What :meth:`DetectorSession.on_estimates` gives for a block of n estimates.
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (n,)
+        s.
+    level, incident : ndarray of str, shape (n,)
+        Of the live output at each estimate.
+    segment : ndarray of int, shape (n,)
+        1-based, 0 where none.
+    magnitude_pa : ndarray, shape (n,)
+        F̂_po, NaN where not reported (``packoff/magnitude``), Pa.
+    emitted : list of Emitted
+        The outputs ``packoff/alarm`` changes with, in order: every one with
+        an event, or whose (level, incident, segment) or ``learning`` differs
+        from the output before it (:func:`changes_alarm`).
+    """
+
+    t_s: np.ndarray
+    level: np.ndarray
+    incident: np.ndarray
+    segment: np.ndarray
+    magnitude_pa: np.ndarray
+    emitted: list
+
+
+def changes_alarm(out: DetectorOutput, before: DetectorOutput) -> bool:
+    """Tell whether ``out`` changes the alarm published after ``before`` (an event, a new key)."""
+    return (out.event is not None or alarm_key(out) != alarm_key(before)
+            or out.learning != before.learning)
 
 
 def _quiet(level: str, text: str) -> None:
@@ -224,6 +263,102 @@ class DetectorSession:
         for e in emitted:
             self._note(e.output)
         return emitted
+
+    def on_estimates(self, estimates: EstimateSeries, start_time_s: float,
+                     emit=None) -> BlockOutputs:
+        """Process a block of estimates of the observer run that started at ``start_time_s``.
+
+        The outputs, events and event-log records are a loop of
+        :meth:`on_estimate`'s over the block. The spans where the session
+        only detects go through :meth:`Detector.run` (the array path; its
+        heartbeat outputs give the alarm's changes); the estimates where the
+        session itself acts - a new run, learning on start, the start or end
+        of learning, a restored alarm's re-check, times out of order - go one
+        at a time through :meth:`on_estimate`.
+
+        Parameters
+        ----------
+        estimates : EstimateSeries
+            The block, in time order.
+        start_time_s : float
+            Start of the observer run, s since the epoch.
+        emit : callable or None
+            ``emit(Emitted)`` for each output of :attr:`BlockOutputs.emitted`,
+            called once the session noted it: :attr:`output`,
+            :attr:`acknowledged` and :attr:`last_event` are then what the loop
+            of :meth:`on_estimate` leaves at that estimate (after all the
+            outputs of that estimate).
+
+        Returns
+        -------
+        BlockOutputs
+        """
+        n = len(estimates)
+        t = np.asarray(estimates.t_s, dtype=float)
+        rows = (np.empty(n, dtype=object), np.empty(n, dtype=object), np.zeros(n, dtype=int),
+                np.full(n, np.nan))
+        emitted = []
+        emit = emit or (lambda e: None)
+        labels = self.detector.columns.labels
+        arrays = (np.shape(estimates.values) == (n, len(labels))
+                  and np.shape(estimates.valid) == (n,)
+                  and (n < 2 or bool(np.all(np.diff(t) > 0))))
+        k = 0
+        while k < n:
+            end = self._detecting_until(t, k, start_time_s) if arrays else k
+            if end > k:
+                self._detect(estimates.between(k, end), k, rows, emitted, emit)
+                k = end
+                continue
+            before = self.output
+            outs = self.on_estimate(estimates.estimate(k), start_time_s)
+            for e in outs:
+                if changes_alarm(e.output, before):
+                    emitted.append(e)
+                    emit(e)
+                before = e.output
+            rows[0][k], rows[1][k], rows[2][k] = before.level, before.incident, before.segment or 0
+            rows[3][k] = math.nan if before.magnitude_pa is None else before.magnitude_pa
+            k += 1
+        level, incident, segment, mag = rows
+        return BlockOutputs(t.copy(), level.astype(str), incident.astype(str), segment, mag,
+                            emitted)
+
+    def _detecting_until(self, t, k: int, start_time_s: float) -> int:
+        """End of the span from estimate ``k`` on where the session only detects (k: none)."""
+        det = self.detector
+        if (start_time_s != self.start_time_s or self._auto or self._learn_pending
+                or det.baseline is None or det.restoring):
+            return k
+        if self.learn_until_s is None:
+            return len(t)
+        # on_estimate ends learning at the first estimate after learn_until_s.
+        return k + int(np.searchsorted(t[k:], self.learn_until_s, side='right'))
+
+    def _detect(self, span: EstimateSeries, k0: int, rows, emitted: list, emit) -> None:
+        """Run ``span`` (estimates ``k0``...) through the detector's array path."""
+        m = len(span)
+        run = self.detector.run(span, heartbeat_samples=max(m - 1, 1))
+        rows[0][k0:k0 + m] = run.level
+        rows[1][k0:k0 + m] = run.incident
+        rows[2][k0:k0 + m] = run.segment
+        rows[3][k0:k0 + m] = run.magnitude_pa
+        # The heartbeats at the first and the last estimate, every change, every event.
+        at = {}
+        for out in list(run.outputs) + list(run.events):
+            at[int(np.searchsorted(span.t_s, out.t_s))] = out
+        before = self.output
+        for j in sorted(at):
+            out = at[j]
+            if changes_alarm(out, before):
+                self._note(out)
+                e = Emitted(out)
+                emitted.append(e)
+                emit(e)
+            elif j == m - 1:
+                self._note(out)       # the last: the session's output, as after the loop
+            before = out
+        self.last_t_s = float(span.t_s[-1])
 
     def _note(self, out: DetectorOutput) -> None:
         if alarm_key(out) != alarm_key(self.output):
