@@ -16,7 +16,7 @@ from packoff_monitor.core.sampling import ChannelHold, zero_order_hold
 from packoff_monitor.ros.detector_node import parse_estimates
 from packoff_monitor.ros.observer_node import estimates_message
 from packoff_monitor.ros.params import DETECTOR, OBSERVER
-from packoff_monitor.ros.sampling import Sampler, StampCheck
+from packoff_monitor.ros.sampling import Sampler, StampCheck, Tick
 import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import FluidPressure
@@ -60,15 +60,26 @@ def test_channel_hold_is_a_zero_order_hold():
     assert len(h) == 1
 
 
-def test_live_sampler_matches_offline_zero_order_hold():
+@pytest.mark.parametrize('tick_s', [0.0, 0.5])
+def test_live_sampler_matches_offline_zero_order_hold(tick_s):
+    """Formed as each sample comes due, or once per tick (``tick_s``): the same samples."""
     rng = np.random.default_rng(SEED)
     log = random_log(rng)
     s = Sampler(4, PERIOD_NS, sim=False)
+    tick = Tick(tick_s, PERIOD_NS)
     got = []
+    next_tick = log[0][0]
     for t, c, v in log:
-        got += s.ready(t - 1)   # the timer fires just before each message...
+        if tick.per_sample:
+            got += s.ready(t - 1)   # the timer fires just before each message...
+            s.push(c, t, v)
+            got += s.ready(t)       # ...and the message callback forms what is due
+            continue
+        while next_tick < t:        # or the timer, every tick_s only
+            got += s.ready(next_tick)
+            next_tick += tick.tick_ns
         s.push(c, t, v)
-        got += s.ready(t)       # ...and the message callback forms what is due
+    got += s.ready(log[-1][0])
     grid, expected = offline_samples(log, 4, log[0][0], log[-1][0])
     assert [g for g, _ in got] == grid.tolist()
     np.testing.assert_array_equal(np.array([v for _, v in got]), expected)
@@ -148,7 +159,7 @@ def player_writes(log, tail_s=12.0, write_dt_ns=1_000_000):
 
 
 def overloaded_node(written, n, rng, *, starve_p=0.02, starve_s=(11.0, 40.0),
-                    stall_s=2.0, idle_s=40.0):
+                    stall_s=2.0, idle_s=40.0, tick_s=0.0):
     """Deliver ``written`` to a Sampler as an overloaded single-threaded executor would.
 
     Each topic is a reliable in-order queue; a message can be taken once written
@@ -158,8 +169,10 @@ def overloaded_node(written, n, rng, *, starve_p=0.02, starve_s=(11.0, 40.0),
     :meth:`Sampler.touch` when it was late by more than 1 s) and then takes one
     message of every ready topic, data topics first, then ``/clock``; before any
     callback the process may get no CPU for ``starve_s`` seconds. After the last
-    message the timer alone runs for ``idle_s``. Return the samples formed and
-    the sampler.
+    message the timer alone runs for ``idle_s``. With ``tick_s`` the samples are
+    formed as the observer node forms them then: at a ``/clock`` or a timer
+    round (which then :meth:`Sampler.touch` es) that :class:`Tick` finds due.
+    Return the samples formed and the sampler.
     """
     s = Sampler(n, PERIOD_NS, sim=True, delay_ns=DELAY_NS, silence_ns=SILENCE_NS)
     queues = {kind: [] for kind in list(range(n)) + ['clock']}
@@ -175,6 +188,11 @@ def overloaded_node(written, n, rng, *, starve_p=0.02, starve_s=(11.0, 40.0),
     wall = 0
     last_tick = None
     pending = sum(len(q) for q in queues.values())
+    per_tick = Tick(tick_s, PERIOD_NS)
+
+    def form():
+        got.extend(s.ready(wall_ns=wall))
+        per_tick.formed(s.clock_ns, wall)
 
     def starve():
         nonlocal wall
@@ -183,15 +201,17 @@ def overloaded_node(written, n, rng, *, starve_p=0.02, starve_s=(11.0, 40.0),
 
     def tick():
         nonlocal last_tick
-        if last_tick is not None and wall - last_tick > 1_000_000_000:
+        if (last_tick is not None and wall - last_tick > 1_000_000_000
+                or not per_tick.per_sample):   # then the timer is what attends
             s.touch(wall)
         last_tick = wall
-        got.extend(s.ready(wall_ns=wall))
+        if per_tick.due(wall_ns=wall):
+            form()
 
     end = None
     while True:
         if pending == 0 and end is None:
-            end = wall + int(idle_s * 1e9)
+            end = wall + int((idle_s + tick_s) * 1e9)   # formed up to a tick later
         if end is not None and wall > end:
             break
         if last_tick is None or wall - last_tick >= 200_000_000:
@@ -208,9 +228,12 @@ def overloaded_node(written, n, rng, *, starve_p=0.02, starve_s=(11.0, 40.0),
             pending -= 1
             if kind == 'clock':
                 s.clock(src, payload)
+                if per_tick.due(clock_ns=payload):
+                    form()
             else:
                 s.push(kind, src, payload, wall_ns=wall)
-            got.extend(s.ready(wall_ns=wall))
+                if per_tick.per_sample:
+                    form()
             wall += 200_000   # 0.2 ms a callback
     return got, s
 
@@ -224,17 +247,19 @@ def rig_log(rng, n_channels=3, n_times=600, start_ns=1_700_000_000_000_000_000):
     return log
 
 
+@pytest.mark.parametrize('tick_s', [0.0, 0.5])
 @pytest.mark.parametrize('seed', range(6))
-def test_overloaded_node_forms_exactly_the_offline_samples(seed):
+def test_overloaded_node_forms_exactly_the_offline_samples(seed, tick_s):
     """Starved mid-round, clock far ahead, stalled topics: every sample is the review's.
 
     Samples are held over (formed without proof) only at the end of the bag,
-    where nothing newer is written: the last log times and the clock's tail.
+    where nothing newer is written: the last log times and the clock's tail. The
+    same when they are formed once per tick (``tick_s``) only.
     """
     rng = np.random.default_rng(SEED + 100 + seed)
     log = rig_log(rng) if seed % 2 == 0 else random_log(rng, n_channels=3, n_msgs=1500)
     n = 3
-    got, s = overloaded_node(player_writes(log), n, rng)
+    got, s = overloaded_node(player_writes(log), n, rng, tick_s=tick_s)
     grid, expected = offline_samples(log, n, log[0][0], log[-1][0])
     assert [g for g, _ in got][:len(grid)] == grid.tolist()
     np.testing.assert_array_equal(np.array([v for _, v in got])[:len(grid)], expected)

@@ -8,7 +8,11 @@ the offline review forms from a bag, also under ``use_sim_time`` with a
 replayed ``/clock``), screens it (:mod:`packoff_monitor.core.screen`:
 implausible values, spikes and frozen pressures are masked, an annulus sensor
 masked for ``out_after_s`` is taken out of use and its two segments merged),
-runs :class:`AdaptiveObserver` and publishes ``packoff/estimates``. Input
+runs :class:`AdaptiveObserver` and publishes ``packoff/estimates``. The
+samples due are formed, screened and observed once every ``tick_s`` (0.5 s)
+as one block, the array path of the review (``tick_s`` 0: each as it comes
+due; :class:`packoff_monitor.ros.sampling.Tick`): the same samples and
+estimates, up to a tick later, at a fraction of the cost per sample. Input
 health goes to ``/diagnostics``: one status per input topic, naming it and
 saying what is wrong with it (no message, stale, implausible, spikes, frozen,
 out of use), and one for the observer.
@@ -43,7 +47,7 @@ from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, node_
                                         run_node, status_from_record, STREAM_QOS)
 from packoff_monitor.ros.params import (ConfigError, declare_checked, OBSERVER, observer_config,
                                         screen_config)
-from packoff_monitor.ros.sampling import Sampler, StampCheck
+from packoff_monitor.ros.sampling import Sampler, StampCheck, Tick
 from packoff_monitor.well import load_well
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -121,6 +125,7 @@ class ObserverNode(Node):
                                 delay_ns=int(round(p['sim_sample_delay_s'] * 1e9)),
                                 silence_ns=int(round(p['sim_silence_s'] * 1e9)),
                                 absent=self._absent)
+        self._tick = Tick(p['tick_s'], period_ns)
         self._inputs = [_Input(c.topic) for c in self._channels]
         self._n_samples = 0
         self._n_valid = 0
@@ -162,17 +167,20 @@ class ObserverNode(Node):
             self._clock_sub = self.create_subscription(
                 ClockMsg, '/clock', self._on_clock, clock_qos,
                 event_callbacks=quiet_subscription())
-            # Samples held back by a silent input are formed on this timer (wall time).
+            # Samples held back by a silent input are formed on this timer (wall time);
+            # so are the last ones of a tick once /clock stopped.
             self._timer = self.create_timer(0.2, self._on_wall_timer,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
         else:
-            self._timer = self.create_timer(period_ns * 1e-9, self._on_timer)
+            self._timer = self.create_timer((self._tick.tick_ns or period_ns) * 1e-9,
+                                            self._on_timer)
         self._diag_timer = self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'observing {well.name}: {len(self._channels) - len(self._absent)} inputs, '
             f'{p["sample_rate_hz"]:g} Hz, {"sim" if self._sim else "live"} time, '
-            f'publishing {self._pub.topic_name}')
+            f'publishing {self._pub.topic_name} '
+            + ('per sample' if self._tick.per_sample else f'every {p["tick_s"]:g} s'))
 
     # ------------------------------------------------------------------ inputs
     def _make_callback(self, j: int, is_pressure: bool):
@@ -192,6 +200,7 @@ class ObserverNode(Node):
         sim = self._sim
         clock = self.get_clock()
         stamps = inp.stamps if is_pressure else None
+        advance = not sim and self._tick.per_sample   # else the timer (or /clock) forms them
         msg_type = FluidPressure if is_pressure else Float64
         subs = self._subs
         topic = self._channels[j].topic
@@ -232,7 +241,7 @@ class ObserverNode(Node):
                     one(taken[0], taken[1], now_ns)
                 except Exception as exc:  # noqa: B902
                     self._note_error(f'{topic}: {exc}')
-            if not sim:
+            if advance:
                 try:
                     self._advance(now_ns)
                 except Exception as exc:  # noqa: B902
@@ -240,25 +249,32 @@ class ObserverNode(Node):
         return callback
 
     def _on_clock(self, msg, info):
-        """Sim time: a /clock message advances the sampling."""
+        """Sim time: a /clock message advances the sampling (at a tick, with ``tick_s``)."""
         try:
             t_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+            last = self._sampler.clock_ns
+            if not self._tick.per_sample and last is not None and t_ns < last:
+                self._advance(None)    # the samples due of the run that ends, before the reset
             if self._sampler.clock(info['source_timestamp'], t_ns,
-                                   seq=info.get('publication_sequence_number')):
+                                   seq=info.get('publication_sequence_number'),
+                                   wall_ns=time.monotonic_ns()):
                 self.get_logger().warning('/clock went backwards: starting a new run')
                 self._observer.reset()
                 self._screen.reset()
                 for inp in self._inputs:
                     inp.stamps.reset()
-            self._advance(None)
+            if self._tick.due(clock_ns=t_ns):
+                self._advance(None)
         except Exception as exc:  # noqa: B902
             self._note_error(f'/clock: {exc}')
 
     def _on_wall_timer(self):
-        """Sim time: form samples that waited for an input that fell silent."""
+        """Sim time: form samples that waited for an input that fell silent (or the tick's)."""
         try:
-            self._sampler.touch(time.monotonic_ns())   # silence counts attended time only
-            self._advance(None)
+            wall_ns = time.monotonic_ns()
+            self._sampler.touch(wall_ns)   # silence counts attended time only
+            if self._tick.due(wall_ns=wall_ns):
+                self._advance(None)
         except Exception as exc:  # noqa: B902
             self._note_error(f'sampling: {exc}')
 
@@ -288,13 +304,16 @@ class ObserverNode(Node):
     def _advance(self, now_ns) -> None:
         """Form the due samples, screen them, run the observer, publish the estimates.
 
-        The samples due at one call (one, live; several when a replay or a
-        busy executor delivered them together) go through the screen's and
-        the observer's array path as one block: the same floats as one at a
-        time (the state carries over), at a fraction of the cost per sample.
+        The samples due at one call (those of one tick, ``tick_s``; one with
+        ``tick_s`` 0, more when a replay or a busy executor delivered them
+        together) go through the screen's and the observer's array path as
+        one block: the same floats as one at a time (the state carries over),
+        at a fraction of the cost per sample.
         """
         sampler = self._sampler
-        due = sampler.ready(now_ns, time.monotonic_ns())
+        wall_ns = time.monotonic_ns()
+        due = sampler.ready(now_ns, wall_ns)
+        self._tick.formed(sampler.clock_ns if self._sim else now_ns, wall_ns)
         if not due:
             return
         start_ns = sampler.start_ns

@@ -85,6 +85,7 @@ node, and every sample formed without proof is counted.
 """
 
 from collections import deque
+import math
 
 import numpy as np
 from packoff_monitor.core.sampling import ChannelHold, grid_ns
@@ -384,6 +385,55 @@ class Sampler:
             bounds.append(bound)
             k += 1
         return times, bounds
+
+
+class Tick:
+    """When the observer forms the samples due: as each comes due, or a block per tick.
+
+    ``tick_s`` up to one sample period (0 included): at every call, as each
+    sample comes due. Longer: the samples due are formed once per tick, as one
+    block through the screen's and the observer's array path (docs/interface.md,
+    "Sampling"): once the node clock (``/clock`` in sim mode) has moved on by
+    ``tick_s`` since the last block, or gone back, or (sim mode) the wall clock
+    has moved on by ``tick_s`` (``/clock`` stopped: the last samples of a
+    replay, or samples held over). When a sample is formed never changes its
+    values: a value belongs to a sample by its key, whatever the call that
+    forms it (:meth:`Sampler.ready`).
+    """
+
+    __slots__ = ('tick_ns', '_clock_ns', '_wall_ns')
+
+    def __init__(self, tick_s: float, period_ns: int):
+        """Form a block every ``tick_s`` s; per sample if that is at most ``period_ns``."""
+        if not (math.isfinite(tick_s) and tick_s >= 0.0):
+            raise ValueError(f'tick_s must be >= 0, got {tick_s!r}')
+        ticks = int(round(tick_s * 1e9))
+        self.tick_ns = ticks if ticks > period_ns else None
+        self._clock_ns = None
+        self._wall_ns = None
+
+    @property
+    def per_sample(self) -> bool:
+        """Tell whether samples are formed as each comes due (no tick)."""
+        return self.tick_ns is None
+
+    def due(self, clock_ns: int = None, wall_ns: int = None) -> bool:
+        """Tell whether a block is due at node clock ``clock_ns`` or wall clock ``wall_ns``."""
+        tick = self.tick_ns
+        if tick is None:
+            return True
+        last = self._clock_ns
+        if clock_ns is not None and (last is None or clock_ns < last
+                                     or clock_ns - last >= tick):
+            return True
+        return wall_ns is not None and (self._wall_ns is None or wall_ns - self._wall_ns >= tick)
+
+    def formed(self, clock_ns: int = None, wall_ns: int = None) -> None:
+        """Note that the samples due were formed at ``clock_ns`` / ``wall_ns``."""
+        if clock_ns is not None:
+            self._clock_ns = int(clock_ns)
+        if wall_ns is not None:
+            self._wall_ns = int(wall_ns)
 
 
 class StampCheck:
