@@ -215,6 +215,9 @@ def test_replay_gives_the_offline_diagnosis(rig_factory, short_tail, calibration
     rig.play(short_tail)
     rig.wait_time(end_s)
     w = rig.watcher
+    # Both nodes at the default tick_s: the samples and estimates of 0.5 s as one block.
+    assert 'publishing /packoff/estimates every 0.5 s' in rig.logs(), rig.logs()
+    assert 'estimates every 0.5 s' in rig.logs(), rig.logs()
     assert_same_diagnosis(w.events(), offline, end_s)
     assert [e[2:4] for e in w.events() if e[0] == 'raised'] == [('pack_off', 2)]
     # The durable alarm log holds every event as it happened.
@@ -282,7 +285,10 @@ choke: {{pressure_setpoint_pa: [[0, 15.0e+5], [150, 15.0e+5], [151, 17.0e+5]]}}
 
 
 def test_the_mpd_set_point_is_an_input_with_mpd_setpoint(rig_factory, calibration, tmp_path):
-    """With ``mpd_setpoint`` the observer takes the MPD set point as the review does."""
+    """With ``mpd_setpoint`` the observer takes the MPD set point as the review does.
+
+    ``tick_s`` 0: each sample formed as it comes due (the default forms a block per tick).
+    """
     scenario = tmp_path / 'mpd.scenario.yaml'
     scenario.write_text(MPD_SCENARIO, encoding='utf-8')
     proc = run_tool('simulate', scenario, '--out', tmp_path / 'mpd')
@@ -293,7 +299,7 @@ def test_the_mpd_set_point_is_an_input_with_mpd_setpoint(rig_factory, calibratio
         series, HydraulicsModel(well, Calibration.load(calibration)))
     sp = offline.column('mpd_setpoint_pa')
     assert sp[0] == 15.0e5 and sp[-1] == 17.0e5
-    rig = rig_factory(mpd_setpoint=True)
+    rig = rig_factory(mpd_setpoint=True, tick_s=0.0)
     rig.watcher.watch_estimates()
     rig.start('observer')
     rig.wait_ready(names=('observer',))
@@ -371,10 +377,13 @@ def test_learn_baseline_service_acknowledge_and_restart(rig_factory, short_bag, 
 
 
 def test_acknowledge_active_alarm(rig_factory, short_bag, short_offline, tmp_path):
-    """Acknowledge while the pack-off is confirmed: the alarm says so."""
+    """Acknowledge while the pack-off is confirmed: the alarm says so.
+
+    ``tick_s`` 0: each estimate detected as it comes (the default: a block per tick).
+    """
     path = tmp_path / 'offline_baseline.yaml'
     short_offline[0].baseline.save(path)
-    rig = rig_factory(baseline_file=str(path))
+    rig = rig_factory(baseline_file=str(path), tick_s=0.0)
     rig.start('observer')
     rig.start('detector')
     rig.wait_ready()
@@ -394,6 +403,7 @@ def test_acknowledge_active_alarm(rig_factory, short_bag, short_offline, tmp_pat
     (['-p', 'calibration_file:=/nonexistent/cal.yaml'], '/nonexistent/cal.yaml'),
     ([], "'well_file' is required"),
     (['-p', 'sample_rate_hz:=10'], "'sample_rate_hz' must be a floating-point number"),
+    (['-p', 'tick_s:=-0.5'], "'tick_s' = -0.5 is out of range"),
 ])
 def test_bad_parameters_are_refused_in_one_line(name, args, expect, calibration, tmp_path):
     domain_id = domain()

@@ -1,8 +1,8 @@
 """The ``detector`` node: estimates in; alarm, location and magnitude out.
 
 Subscribes to ``packoff/estimates`` (see :mod:`packoff_monitor.ros.observer_node`
-for its layout), runs :class:`packoff_monitor.core.detector.Detector` on each
-estimate and publishes
+for its layout), runs :class:`packoff_monitor.core.detector.Detector` on the
+estimates and publishes
 
 * ``packoff/alarm`` (diagnostic_msgs/DiagnosticArray, reliable + transient
   local, depth 1): one status ``packoff_monitor/incident``, on every change
@@ -17,7 +17,12 @@ What the detector does beyond converting messages - the baseline (loading,
 learning, persisting), the durable event log, restoring the alarm it shows
 open, the new-run reset, acknowledgement - is
 :class:`packoff_monitor.core.session.DetectorSession`'s; this node converts
-messages, calls the session and publishes.
+messages, calls the session and publishes. The subscription only parses and
+queues; every ``tick_s`` (0.5 s, wall time) the estimates queued go through
+:meth:`~packoff_monitor.core.session.DetectorSession.on_estimates` as one
+block (what a loop of ``on_estimate`` gives, at a fraction of the cost), and
+before the heartbeat, ``/diagnostics`` and the services read the state;
+``tick_s`` 0: each estimate as it comes.
 
 Baseline (μ0, S, thresholds). At start ``baseline_file`` is loaded if it
 exists. Otherwise, with ``learn_baseline_on_start``, the estimates from the
@@ -45,7 +50,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from packoff_monitor.alarm import alarm_key, incident_status, location_status
 from packoff_monitor.core.hydraulics import Calibration, HydraulicsModel
-from packoff_monitor.core.observer import Estimate, estimate_labels
+from packoff_monitor.core.observer import Estimate, estimate_labels, EstimateSeries
+from packoff_monitor.core.sampling import period_ns
 from packoff_monitor.core.session import DetectorSession, SessionSettings
 from packoff_monitor.health import (baseline_status, DETECTOR_BASELINE_STATUS,
                                     DETECTOR_ESTIMATES_STATUS, DETECTOR_FLOW_STATUS,
@@ -57,6 +63,7 @@ from packoff_monitor.ros.common import (diagnostic_array, DIAGNOSTICS_QOS, LATCH
                                         STREAM_QOS)
 from packoff_monitor.ros.observer_node import EXTRA_LABELS
 from packoff_monitor.ros.params import ConfigError, declare_checked, DETECTOR, detector_config
+from packoff_monitor.ros.sampling import Tick
 from packoff_monitor.well import load_well
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -129,6 +136,9 @@ class DetectorNode(Node):
         self._key = None
         self._loc_key = None
         self._learning_shown = False
+        # The estimates of one tick, processed as one block (tick_s; None: each as it comes).
+        tick = Tick(p['tick_s'], period_ns(p['sample_rate_hz']))
+        self._queue = None if tick.per_sample else []
         # Interfaces.
         self._alarm_pub = self.create_publisher(DiagnosticArray, 'packoff/alarm', LATCHED_QOS)
         self._loc_pub = self.create_publisher(DiagnosticArray, 'packoff/location', LATCHED_QOS)
@@ -143,9 +153,14 @@ class DetectorNode(Node):
         self._ack_srv = self.create_service(Trigger, 'packoff/acknowledge', self._on_acknowledge)
         self._timer = self.create_timer(p['diagnostics_period_s'], self._on_timer,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if self._queue is not None:
+            self._tick_timer = self.create_timer(p['tick_s'], self._drain,
+                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._publish_state(force=True)
-        self.get_logger().info(f'detecting on {well.name}; baseline: '
-                               f'{self._session.baseline_text()}')
+        self.get_logger().info(f'detecting on {well.name}, estimates '
+                               + ('as they come' if self._queue is None
+                                  else f'every {p["tick_s"]:g} s')
+                               + f'; baseline: {self._session.baseline_text()}')
 
     def _log(self, level: str, text: str) -> None:
         # One call site per severity: rclpy refuses a severity change at one call site.
@@ -159,6 +174,7 @@ class DetectorNode(Node):
 
     # ------------------------------------------------------------------ estimates
     def _on_estimates(self, msg) -> None:
+        """Parse an estimate; process it now, or queue it for the tick (``tick_s``)."""
         try:
             est, start_time_s = parse_estimates(msg, self._labels)
         except Exception as exc:  # noqa: B902 - a node never dies of bad data
@@ -167,14 +183,10 @@ class DetectorNode(Node):
         self._last_rx = time.monotonic()
         self._count += 1
         self._count_window += 1
-        if not est.valid:
-            self._invalid += 1
-        mask = est.values[-1]
-        self._sensors_out = int(mask) if mask == mask else 0
-        q = float(est.values[self._q_col])
-        if q == q:
-            self._flow_m3_s = q
-            self._outside_n += bool(self._session.model.outside_flow_range(q))
+        if self._queue is not None:
+            self._queue.append((est, start_time_s))
+            return
+        self._note_inputs(est.values[None], np.array([est.valid]))
         try:
             emitted = self._session.on_estimate(est, start_time_s)
         except Exception as exc:  # noqa: B902
@@ -183,14 +195,59 @@ class DetectorNode(Node):
         for e in emitted:
             self._emit(e.output, publish_magnitude=e.live)
 
+    def _drain(self) -> None:
+        """Process the queued estimates, one block per observer run (the tick's timer)."""
+        queue = self._queue
+        if not queue:
+            return
+        self._queue = []
+        labels = self._labels
+        k = 0
+        while k < len(queue):
+            start_time_s = queue[k][1]
+            z = k + 1
+            while z < len(queue) and queue[z][1] == start_time_s:
+                z += 1
+            block = queue[k:z]
+            k = z
+            series = EstimateSeries(np.array([e.t_s for e, _ in block]),
+                                    np.array([e.values for e, _ in block]), labels,
+                                    np.array([e.valid for e, _ in block], dtype=bool))
+            self._note_inputs(series.values, series.valid)
+            try:
+                out = self._session.on_estimates(series, start_time_s, emit=self._emit_alarm)
+            except Exception as exc:  # noqa: B902
+                self._note_error(f'detector: {exc}')
+                continue
+            for m in out.magnitude_pa[np.isfinite(out.magnitude_pa)].tolist():
+                self._mag_pub.publish(Float64(data=m))
+
+    def _note_inputs(self, values, valid) -> None:
+        """Count what the estimates say of the inputs (sensors out, pump flow) for /diagnostics."""
+        self._invalid += int(np.count_nonzero(~valid))
+        mask = values[-1, -1]
+        self._sensors_out = int(mask) if mask == mask else 0
+        q = values[:, self._q_col]
+        q = q[q == q]
+        if len(q):
+            self._flow_m3_s = float(q[-1])
+            self._outside_n += int(np.count_nonzero(self._session.model.outside_flow_range(q)))
+
     # ------------------------------------------------------------------ outputs
     def _emit(self, out, publish_magnitude: bool = True) -> None:
-        changed = (out.event is not None or alarm_key(out) != self._key
-                   or out.learning != self._learning_shown)
-        self._publish_state(force=changed)
+        self._emit_alarm_of(out)
         if (publish_magnitude and out.magnitude_pa is not None
                 and math.isfinite(out.magnitude_pa)):
             self._mag_pub.publish(Float64(data=float(out.magnitude_pa)))
+
+    def _emit_alarm(self, emitted) -> None:
+        """Publish the alarm and location an output of a block changes (its magnitude apart)."""
+        self._emit_alarm_of(emitted.output)
+
+    def _emit_alarm_of(self, out) -> None:
+        changed = (out.event is not None or alarm_key(out) != self._key
+                   or out.learning != self._learning_shown)
+        self._publish_state(force=changed)
 
     def _publish_state(self, force: bool) -> None:
         """Publish alarm and location if ``force`` or their content changed."""
@@ -220,6 +277,7 @@ class DetectorNode(Node):
 
     # ------------------------------------------------------------------ services
     def _on_learn_baseline(self, request, response):
+        self._drain()    # learning starts from the latest estimate received
         try:
             # baseline_learn_duration_s may have been set at run time: read it now.
             self._session.settings = replace(
@@ -233,6 +291,7 @@ class DetectorNode(Node):
         return response
 
     def _on_acknowledge(self, request, response):
+        self._drain()    # the alarm in force now
         reply = self._session.acknowledge()
         response.success, response.message = reply.success, reply.message
         if reply.success:
@@ -247,6 +306,7 @@ class DetectorNode(Node):
 
     def _on_timer(self) -> None:
         try:
+            self._drain()   # the heartbeat and /diagnostics say the current state
             self._publish_alarm()
             self._publish_location()
             self._publish_diagnostics()
