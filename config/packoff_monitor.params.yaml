@@ -69,6 +69,7 @@
     flow_correction: true
     rereference: calibrated         # mu0 after a change: calibrated | none
     rereference_settle_s: 300.0     # s, mu0 follows until this long after a hold
+    rereference_time_constants: 5.0 # [-], or this many time constants of the well pressure
     rereference_spread: 2.0         # [-], bound in calibration spreads
     regime_bound: true              # beyond the sweep: bound by any steady friction law
     raise_explained: true           # raise only a change that fits an incident

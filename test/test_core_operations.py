@@ -112,7 +112,7 @@ def laminar():
 
 def test_beyond_the_sweep_the_bound_covers_any_steeper_friction_law(laminar):
     """Beyond the sweep θ may stand above the continued law, by a regime's change at most."""
-    from packoff_monitor.core.hydraulics import ELASTICITY_MAX, TURBULENT_ELASTICITY
+    from packoff_monitor.core.hydraulics import TRANSITION_ELASTICITY, TURBULENT_ELASTICITY
     model = laminar
     assert not model.regime_bound(1000 * L_MIN).any()
     assert not model.regime_bound(1400 * L_MIN).any()
@@ -122,7 +122,7 @@ def test_beyond_the_sweep_the_bound_covers_any_steeper_friction_law(laminar):
     r = 1500.0 / 1400.0
     np.testing.assert_allclose(model.regime_bound(1500 * L_MIN),
                                np.where(e < TURBULENT_ELASTICITY,
-                                        r ** (ELASTICITY_MAX - e) - 1.0, 0.0))
+                                        r ** (TRANSITION_ELASTICITY - e) - 1.0, 0.0))
     assert model.regime_bound(1700 * L_MIN)[a] > model.regime_bound(1500 * L_MIN)[a] > 0.0
     assert model.regime_bound(1500 * L_MIN)[b] == 0.0          # the nozzles: no regime ahead
     e0 = model._elasticity_levels[0]
@@ -143,9 +143,9 @@ def _beyond(model, shift, regime_bound=True):
 
 def test_a_regime_beyond_the_sweep_is_absorbed_and_a_larger_change_raised(laminar):
     # θ_a 0.25 above the continued law at 1650 L/min (the annulus turned turbulent beyond
-    # a laminar sweep): within the regime bound (0.32 there), beyond 2 x the spread (0.19).
+    # a laminar sweep): within the regime bound (0.44 there), beyond 2 x the spread (0.19).
     a = laminar.terms.index('a')
-    assert 0.3 < laminar.regime_bound(1650 * L_MIN)[a] < 0.35
+    assert 0.4 < laminar.regime_bound(1650 * L_MIN)[a] < 0.45
     assert 2.0 * laminar.calibration_spread(1650 * L_MIN)[a] < 0.2
     raised, run = _beyond(laminar, 0.25)
     assert not raised and not (run.level != 'ok').any()
@@ -278,6 +278,47 @@ def test_the_density_allowance_leaves_the_flow_difference_alone(model):
     assert b[3] == 0.0
     # Lower pressure counts as much as higher.
     np.testing.assert_allclose(settle.bound(1000.0 * L_MIN, r, 0.0), b * 0.5, rtol=1e-9)
+
+
+def test_settling_lasts_five_time_constants_of_the_well_pressure(model):
+    """Behind a stiff choke the well fills for minutes: μ0 follows until it has settled."""
+    from packoff_monitor.core.holds import HoldRule
+    from packoff_monitor.core.reference import Settling
+    est = _estimates(model, np.full(6000, 1000.0), 1.0)
+    cfg = DetectorConfig()
+    base = learn_baseline(est, 0.0, 500.0, cfg)
+    settle = Settling(model, cfg, base)
+    c = model.drillstring_compliance_m3_pa + model.annulus_compliance_m3_pa
+    q = 1000.0 * L_MIN
+    p0 = model.well.choke_downstream_pressure_pa
+    low, high = p0 + 10.0e5, p0 + 250.0e5
+    tau = 2.0 * c * 250.0e5 / q
+    assert 5.0 * tau > cfg.rereference_settle_s        # this well's V/β at 250 bar
+    np.testing.assert_allclose(settle.duration_s([low, high, high], [q, q, 0.0]),
+                               [cfg.rereference_settle_s, 5.0 * tau, cfg.rereference_settle_s])
+    off = Settling(model, DetectorConfig(rereference_time_constants=0.0), base)
+    assert off.duration_s(high, q) == cfg.rereference_settle_s
+    # A hold ending at 0 s; samples 1 s after the plain settling would have ended.
+    t = np.array([0.0, cfg.rereference_settle_s + 1.0])
+    rule = HoldRule(cfg)
+    holds = rule.apply(t, np.full(2, q), np.full(2, 50.0), rule.new_state())
+    holds.hold_end[:] = [True, False]
+    holds.holding[:] = False
+    for p_c, want in ((low, False), (high, True)):
+        st = settle.new_state()
+        got = settle.settling(t, holds, st, np.full(2, p_c), np.full(2, q))
+        assert got.tolist() == [True, want]
+    # Split or not, the same samples settle (the duration is each sample's own).
+    st = settle.new_state()
+    parts = [settle.settling(t[k:k + 1], _take(holds, k), st, [high], [q]) for k in range(2)]
+    assert np.concatenate(parts).tolist() == [True, True]
+
+
+def _take(holds, k):
+    """Sample ``k`` of a hold record."""
+    from dataclasses import fields, replace
+    return replace(holds, **{f.name: getattr(holds, f.name)[k:k + 1] for f in fields(holds)
+                             if isinstance(getattr(holds, f.name), np.ndarray)})
 
 
 def _incident_during_a_change(model):

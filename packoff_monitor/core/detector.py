@@ -445,7 +445,8 @@ class Detector:
         gl_d, gl_i = self._glrt_d, self._glrt_i
         m = gl_d.window
         settle, st = self._settling, self._settle_state
-        settling = settle.settling(t_s, holds, st) if settle.enabled else None
+        settling = settle.settling(t_s, holds, st, values[:, cols.p_c], q_p + q_bpp) \
+            if settle.enabled else None
         rs = self._ref_state
         parts = []
         for a, z in self._pieces(settling, n):

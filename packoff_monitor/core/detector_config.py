@@ -130,6 +130,10 @@ class DetectorConfig:
     rereference_settle_s : float
         μ0 follows from the start of a hold until this long after its end, s
         (the mud column of a deep well settles over minutes).
+    rereference_time_constants : float
+        ... or, if longer, this many time constants of the well's pressure at the
+        choke pressure and flow (:meth:`~packoff_monitor.core.reference.Settling.duration_s`);
+        0: ``rereference_settle_s`` alone [-].
     rereference_spread : float
         The bound is this many times the calibration's spread [-].
     regime_bound : bool
@@ -210,6 +214,7 @@ class DetectorConfig:
     flow_correction: bool = True
     rereference: str = 'calibrated'
     rereference_settle_s: float = 300.0
+    rereference_time_constants: float = 5.0
     regime_bound: bool = True
     rereference_spread: float = 2.0
     significance_sigma: float = 3.0

@@ -49,6 +49,11 @@ ELASTICITY_MAX = 2.5
 #: A friction law at least this steep is turbulent (a pipe's 1.75-2, a nozzle's 2): no
 #: regime with a steeper law lies beyond it (:meth:`HydraulicsModel.regime_bound`).
 TURBULENT_ELASTICITY = 1.75
+#: Steepest chord d ln f / d ln q of a steady friction across a laminar-turbulent
+#: transition: from f = 16/Re at Re 2100 to Blasius' 0.079 Re^-0.25 at Re 3000 the
+#: friction grows 2.87 times over a flow ratio of 1.43, a chord of 2.95
+#: (:meth:`HydraulicsModel.regime_bound`).
+TRANSITION_ELASTICITY = 3.0
 
 #: The parts of the path whose V/β the calibration scales (:func:`fit_storage_factors`).
 STORAGE_PARTS = ('drillstring', 'annulus')
@@ -697,9 +702,9 @@ class HydraulicsModel:
         elasticity e (:meth:`_steady_elasticity_at_levels`). A friction's
         elasticity grows with the flow (a yield stress, then laminar, then
         turbulent flow), so there the friction lies *above* that law: beyond
-        the top (r = q / q_top > 1) by at most r^(E_max - e) - 1, E_max =
-        :data:`ELASTICITY_MAX`, the steepest law (a laminar annulus turning
-        turbulent); a term already at :data:`TURBULENT_ELASTICITY` or more (a
+        the top (r = q / q_top > 1) by at most r^(E_t - e) - 1, E_t =
+        :data:`TRANSITION_ELASTICITY`, the steepest chord of a laminar annulus
+        turning turbulent; a term already at :data:`TURBULENT_ELASTICITY` or more (a
         turbulent pipe, the bit's nozzles) has no regime ahead and gets 0.
         Below the bottom level (r = q / q_low < 1) a flow may turn laminar or
         yield-stress dominated, its friction falling more slowly: at most
@@ -719,7 +724,7 @@ class HydraulicsModel:
         if q > lv[-1]:
             e = self._elasticity_levels[-1]
             r = q / lv[-1]
-            return np.where(e < TURBULENT_ELASTICITY, r ** (ELASTICITY_MAX - e) - 1.0, 0.0)
+            return np.where(e < TURBULENT_ELASTICITY, r ** (TRANSITION_ELASTICITY - e) - 1.0, 0.0)
         e = self._elasticity_levels[0]
         return (q / lv[0]) ** (-e) - 1.0
 

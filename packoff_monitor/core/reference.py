@@ -147,6 +147,9 @@ class SettleState:
         The last sample was settling.
     last_end_s : float
         Time of the last hold's end, s.
+    until_s : float
+        Settle at least until this time, s (after an alarm raised while settling
+        cleared, :meth:`Settling.clear_alarm`).
     mean : ndarray or None
         The shift from the calibrated μ0, low-passed over the settling so far.
     bound : ndarray or None
@@ -158,6 +161,7 @@ class SettleState:
 
     active: bool = False
     last_end_s: float = -math.inf
+    until_s: float = -math.inf
     mean: object = None
     bound: object = None
     alarm: bool = False
@@ -232,6 +236,9 @@ class Settling:
         p_ref = baseline.choke_pressure_ref_pa
         self.p_ref = math.nan if p_ref is None else float(p_ref)
         self.inv_beta = 1.0 / float(model.well.bulk_modulus_pa)
+        self.k_tau = float(config.rereference_time_constants)
+        self.c_total = model.drillstring_compliance_m3_pa + model.annulus_compliance_m3_pa
+        self.p_c0 = float(model.well.choke_downstream_pressure_pa)
         self._cache = {}
         self._marginal = {}
 
@@ -246,7 +253,7 @@ class Settling:
         that the offset kept is the level after the incident.
         """
         state.alarm = False
-        state.last_end_s = max(state.last_end_s, float(t_s) + self.after_alarm_s - self.settle_s)
+        state.until_s = max(state.until_s, float(t_s) + self.after_alarm_s)
         state.mean = None
 
     @property
@@ -258,8 +265,40 @@ class Settling:
         """State before the first sample."""
         return SettleState()
 
-    def settling(self, t_s, holds, state: SettleState) -> np.ndarray:
+    def duration_s(self, p_c_pa, flow_m3_s) -> np.ndarray:
+        """How long μ0 follows after a hold's end at choke pressure p̂_c and flow q, s.
+
+        ``rereference_settle_s``, or ``rereference_time_constants`` time
+        constants τ = C R of the well's pressure if longer: C = k_d V_d/β +
+        k_a V_a/β the storage the pressures fill (all move with p_c at a fixed
+        flow), R = dp_c/dq_c = 2 (p_c - p_c,0)/q the choke's incremental
+        resistance (q_c = g_c sqrt(p_c - p_c,0)), q the flow through the choke
+        (pump and back-pressure pump). Until the well has settled the local
+        annulus flows are short of the pump flow, and beyond the sweep, where
+        a friction may be far steeper than the calibrated law, θ̂ moves with
+        them. Departure (not in the paper): on a development well (8.5" hole,
+        heavy mud, a fixed choke at 20 %, p_c 275 bar at 1335 L/min) τ was
+        about 100 s; 300 s after a flow step the choke flow was still 5 L/min
+        short of the pump's, and the annulus terms, 25-30 % above the
+        continued law, drifted on by about 1 % after the settling ended
+        (pack-offs raised). Element-wise in the samples.
+        """
+        q = np.asarray(flow_m3_s, dtype=float)
+        dp = np.maximum(np.asarray(p_c_pa, dtype=float) - self.p_c0, 0.0)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            tau = np.where(q > self.MIN_FLOW_M3_S, 2.0 * self.c_total * dp / q, 0.0)
+        return np.maximum(self.settle_s, self.k_tau * np.nan_to_num(tau))
+
+    #: Below this flow through the choke no time constant is taken, m³/s (50 L/min).
+    MIN_FLOW_M3_S = 50.0e-3 / 60.0
+
+    def settling(self, t_s, holds, state: SettleState, p_c_pa=math.nan,
+                 flow_m3_s=math.nan) -> np.ndarray:
         """Which of n samples settle; advances ``state.last_end_s``.
+
+        A sample settles while held, and after the last hold's end for
+        :meth:`duration_s` at its own p̂_c and flow (``rereference_settle_s``
+        where they are NaN).
 
         While ``state.alarm`` (an alarm raised during a settling stands; the
         detector sets and clears it, :meth:`Detector._follow_alarm`) every
@@ -273,7 +312,8 @@ class Settling:
         ends = np.where(holds.hold_end, t, -math.inf)
         last = np.maximum.accumulate(np.concatenate(([state.last_end_s], ends)))[1:]
         state.last_end_s = float(last[-1])
-        out = holds.holding | (t < last + self.settle_s)
+        out = (holds.holding | (t < last + self.duration_s(p_c_pa, flow_m3_s))
+               | (t < state.until_s))
         if state.alarm:
             out[:] = True
         return out

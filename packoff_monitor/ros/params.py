@@ -183,6 +183,10 @@ DETECTOR = COMMON + (
     ParamSpec('rereference_settle_s', _DET.rereference_settle_s,
               'mu0 follows from the start of a hold until this long after its end, s',
               0.0, 86400.0),
+    ParamSpec('rereference_time_constants', _DET.rereference_time_constants,
+              'or, if longer, this many time constants of the well pressure (storage times '
+              'the choke resistance) at the choke pressure and flow (0: never) [-]',
+              0.0, 100.0),
     ParamSpec('rereference_spread', _DET.rereference_spread,
               'the bound of rereference=calibrated in calibration spreads [-]', 0.0, 100.0),
     ParamSpec('regime_bound', _DET.regime_bound,
