@@ -396,9 +396,11 @@ class Tick:
     "Sampling"): once the node clock (``/clock`` in sim mode) has moved on by
     ``tick_s`` since the last block, or gone back, or (sim mode) the wall clock
     has moved on by ``tick_s`` (``/clock`` stopped: the last samples of a
-    replay, or samples held over). When a sample is formed never changes its
+    replay, or samples held over). When a sample is formed does not change its
     values: a value belongs to a sample by its key, whatever the call that
-    forms it (:meth:`Sampler.ready`).
+    forms it (:meth:`Sampler.ready`); only a sample that waits for a silent
+    input (sim mode, rule 2) is formed at the tick after its wait, no sooner,
+    so it is proved the review's at least as often as per sample.
     """
 
     __slots__ = ('tick_ns', '_clock_ns', '_wall_ns')
