@@ -50,6 +50,36 @@ __all__ = ['Baseline', 'DEFAULT_DIRECTIONS', 'Detector', 'DetectorConfig', 'Dete
 
 #: Samples per internal chunk of :meth:`Detector.run` (bounds its memory).
 _CHUNK = 1 << 15
+
+
+def _state_copy(x):
+    """Return a copy of carried state that shares nothing mutable with ``x``.
+
+    What :func:`copy.deepcopy` gives for the feature state (arrays, the
+    states' dataclasses and the GLRT windows, scalars and tuples of them), at
+    a fraction of its cost: the nodes' path copies it once per block
+    (:meth:`Detector.run`), and deepcopy's memo and dispatch were about a third
+    of a one-second block's cost.
+    """
+    if isinstance(x, np.ndarray):
+        return x.copy()
+    if isinstance(x, (float, int, bool, str, type(None))):
+        return x
+    if isinstance(x, tuple):
+        return tuple(_state_copy(v) for v in x)
+    if isinstance(x, list):
+        return [_state_copy(v) for v in x]
+    if isinstance(x, dict):
+        return {k: _state_copy(v) for k, v in x.items()}
+    new = copy.copy(x)
+    slots = [n for c in type(x).__mro__ for n in getattr(c, '__slots__', ())]
+    names = list(getattr(x, '__dict__', {})) + slots
+    for name in names:
+        if hasattr(x, name):
+            object.__setattr__(new, name, _state_copy(getattr(x, name)))
+    return new
+
+
 #: Samples whose on-top test is done at once against one anchor (Detector._on_top).
 _TOP_BLOCK = 128
 
@@ -1093,8 +1123,8 @@ class Detector:
 
     def _feature_state(self) -> tuple:
         """Copy what :meth:`features` advances (holds, μ0, settling, windows, magnitude)."""
-        return copy.deepcopy((self._holds, self._ref_state, self._settle_state, self._glrt_d,
-                              self._glrt_i, self._mag_state))
+        return _state_copy((self._holds, self._ref_state, self._settle_state, self._glrt_d,
+                            self._glrt_i, self._mag_state))
 
     def _set_feature_state(self, saved: tuple) -> None:
         """Put back a copy from :meth:`_feature_state`."""

@@ -284,10 +284,13 @@ class Settling:
         (pack-offs raised). Element-wise in the samples.
         """
         q = np.asarray(flow_m3_s, dtype=float)
+        if self.k_tau <= 0.0:
+            return np.full(q.shape, self.settle_s)
         dp = np.maximum(np.asarray(p_c_pa, dtype=float) - self.p_c0, 0.0)
-        with np.errstate(invalid='ignore', divide='ignore'):
-            tau = np.where(q > self.MIN_FLOW_M3_S, 2.0 * self.c_total * dp / q, 0.0)
-        return np.maximum(self.settle_s, self.k_tau * np.nan_to_num(tau))
+        # No τ at a flow below MIN_FLOW_M3_S; a NaN p̂_c or flow gives NaN, which fmax drops.
+        tau = np.where(q > self.MIN_FLOW_M3_S,
+                       (2.0 * self.c_total) * dp / np.maximum(q, self.MIN_FLOW_M3_S), 0.0)
+        return np.fmax(self.settle_s, self.k_tau * tau)
 
     #: Below this flow through the choke no time constant is taken, m³/s (50 L/min).
     MIN_FLOW_M3_S = 50.0e-3 / 60.0
