@@ -215,9 +215,9 @@ def test_replay_gives_the_offline_diagnosis(rig_factory, short_tail, calibration
     rig.play(short_tail)
     rig.wait_time(end_s)
     w = rig.watcher
-    # Both nodes at the default tick_s: the samples and estimates of 0.5 s as one block.
-    for name, says in (('observer', 'publishing /packoff/estimates every 0.5 s'),
-                       ('detector', 'estimates every 0.5 s')):
+    # Both nodes at the default tick_s: the samples and estimates of 1 s as one block.
+    for name, says in (('observer', 'publishing /packoff/estimates every 1 s'),
+                       ('detector', 'estimates every 1 s')):
         assert says in rig.procs[name].log_path.read_text(), rig.logs()
     assert_same_diagnosis(w.events(), offline, end_s)
     assert [e[2:4] for e in w.events() if e[0] == 'raised'] == [('pack_off', 2)]
