@@ -21,6 +21,11 @@ the calibration could be wrong for that flow move
 and no further; what remains at the end is kept as an offset. A change larger
 than the calibration's uncertainty - an incident during or right after the
 operation - stays visible by the part that exceeds it.
+
+About 540 lines: μ0's three parts (the flow-corrected reference, the
+settling with its bounds and marginal test, the flow-scaled noise) share
+their carried states and are read together; each departure's measurement is
+written where it is made.
 """
 
 from dataclasses import dataclass

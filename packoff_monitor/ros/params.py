@@ -5,6 +5,9 @@ the offline review are tuned alike), a description that gives its unit, and
 for numbers the allowed range, which ``ros2 param describe`` shows. Values
 from ``--ros-args --params-file`` are checked before they are declared, so
 that an out-of-range or mistyped value is refused with one line naming it.
+
+About 510 lines: the table is long because every parameter of both nodes is
+in it, once, with its unit and range.
 """
 
 from dataclasses import dataclass, fields
