@@ -406,12 +406,10 @@ class DetectorSession:
             self._log('error', f'baseline not learned: {exc}')
             return [Emitted(self.detector.update(est))]
         self._use_baseline(baseline, f'learned over {a:g}-{b:g} s after the first estimate')
-        # Catch up: the state the offline review has at this time.
-        emitted = []
-        for old in kept:
-            out = self.detector.update(old)
-            if out.event is not None:
-                emitted.append(Emitted(out, live=False))
+        # Catch up: the state the offline review has at this time, as the review gets it
+        # (Detector.run, the batch form of a loop of update: 2400 s of estimates in well
+        # under a second, where a loop took some 10 s in one callback of the node).
+        emitted = [Emitted(out, live=False) for out in self.detector.run(series).events]
         return emitted + [Emitted(self.detector.update(est))]
 
     def _use_baseline(self, baseline: Baseline, source: str) -> None:
