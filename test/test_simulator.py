@@ -261,6 +261,20 @@ def test_gas_influx_expands_toward_surface():
     assert res.truth.incidents[0].peak_magnitude == pytest.approx(0.01, rel=0.3)
 
 
+@pytest.mark.parametrize('law', ['opening_pi', 'model_based'])
+def test_gas_influx_after_a_rate_change_under_back_pressure_control_comes_in(law):
+    # The well's pressure at the influx's start is the one at the flow then: a choke
+    # controller holding 20 bar through a step 1000 -> 700 L/min closes the choke, and
+    # the influx, 5 bar underbalanced there, comes in at the rate asked.
+    res = _run(duration_s=400.0, sample_rate_hz=1.0, numerics={'max_cell_m': 60.0},
+               choke={'pressure_setpoint_pa': 20.0e5, 'law': law, 'max_rate_pct_s': 2.0},
+               pump_flow_l_min={'steps': [[0, 1000], [30, 700]], 'ramp_s': 30.0},
+               incidents=[{'type': 'gas_influx', 'start_s': 300.0, 'ramp_s': 5.0,
+                           'influx_kg_s': 0.01}])
+    assert res.clean.matrix[-1, PC] == pytest.approx(20.0e5, abs=0.2 * BAR)
+    assert res.truth.incidents[0].peak_magnitude == pytest.approx(0.01, rel=0.3)
+
+
 def test_choke_pressure_controller_holds_setpoint():
     res = _run(duration_s=300.0, sample_rate_hz=2.0,
                choke={'pressure_setpoint_pa': 20.0e5},

@@ -255,9 +255,12 @@ def simulate(scenario: Scenario) -> SimResult:
         if inc.type != 'bit_nozzle_plugging':
             if choke.fixed is not None:
                 u_nom = float(choke.fixed[j0])
-            elif choke.node is None:
-                u_nom = choke.initial(float(pump[j0] + bpp[j0]))
             else:
+                # The opening that holds the set point at the incident's start, at the flow
+                # and set point there (the surface back-pressure case took the opening of
+                # t = 0, at the first pump rate: on a rate since changed the well's
+                # pressure was not the one the incident was sized at, and a gas influx
+                # 5 bar underbalanced there stood overbalanced and never came in).
                 u_nom = choke.initial(float(pump[j0] + bpp[j0]), j0)
             nominal = model.steady(base(j0, u_nom), state)
         if inc.type == 'pack_off':
