@@ -269,15 +269,16 @@ def test_the_density_allowance_leaves_the_flow_difference_alone(model):
     base = learn_baseline(est, 0.0, 500.0, cfg)
     settle = Settling(model, cfg, base)
     r = 4 + model.n_annulus
-    at_ref = settle.bound(1000.0 * L_MIN, r, 50.0e5)
+    lo, at_ref = settle.bounds(1000.0 * L_MIN, r, 50.0e5)
+    np.testing.assert_array_equal(lo, -at_ref)         # symmetric inside the sweep
     np.testing.assert_allclose(at_ref, 0.0, atol=1e-12)
-    b = settle.bound(1000.0 * L_MIN, r, 150.0e5)
+    b = settle.bounds(1000.0 * L_MIN, r, 150.0e5)[1]
     want = 100.0e5 / 2.2e9
     np.testing.assert_allclose(b[[0, 1, 2]], want, rtol=1e-9)
     np.testing.assert_allclose(b[4:], want, rtol=1e-9)
     assert b[3] == 0.0
     # Lower pressure counts as much as higher.
-    np.testing.assert_allclose(settle.bound(1000.0 * L_MIN, r, 0.0), b * 0.5, rtol=1e-9)
+    np.testing.assert_allclose(settle.bounds(1000.0 * L_MIN, r, 0.0)[1], b * 0.5, rtol=1e-9)
 
 
 def test_settling_lasts_five_time_constants_of_the_well_pressure(model):

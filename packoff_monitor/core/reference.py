@@ -347,20 +347,13 @@ class Settling:
     #: density at β = 1.5 GPa, a twentieth of θ̂_d's fault-free window sd).
     BOUND_RESOLUTION_PA = 0.5e5
 
-    def bound(self, q_m3_s: float, r: int, p_c_pa: float = math.nan) -> np.ndarray:
-        """Return b at flow level q and choke pressure p_c, shape (r,): the larger side.
-
-        What the calibration could be wrong by there (the class's Notes);
-        a NaN p_c, or a baseline without its choke pressure, adds nothing.
-        """
-        lo, hi = self.bounds(q_m3_s, r, p_c_pa)
-        return np.maximum(-lo, hi)
-
     def bounds(self, q_m3_s: float, r: int, p_c_pa: float = math.nan) -> np.ndarray:
         """Return (lo, hi) at flow level q and choke pressure p_c, shape (2, r).
 
-        -b and b (:meth:`bound`'s symmetric part), hi raised beyond the sweep
-        to the regime bound (:meth:`HydraulicsModel.regime_bound`).
+        -b and b, what the calibration could be wrong by there (the class's
+        Notes; a NaN p_c, or a baseline without its choke pressure, adds no
+        density share), hi raised beyond the sweep to the regime bound
+        (:meth:`HydraulicsModel.regime_bound`).
         """
         step = self.BOUND_RESOLUTION_M3_S
         dp = abs(float(p_c_pa) - self.p_ref)

@@ -18,7 +18,7 @@ learning, persisting), the durable event log, restoring the alarm it shows
 open, the new-run reset, acknowledgement - is
 :class:`packoff_monitor.core.session.DetectorSession`'s; this node converts
 messages, calls the session and publishes. The subscription only parses and
-queues; every ``tick_s`` (0.5 s, wall time) the estimates queued go through
+queues; every ``tick_s`` (1 s by default, wall time) the estimates queued go through
 :meth:`~packoff_monitor.core.session.DetectorSession.on_estimates` as one
 block (what a loop of ``on_estimate`` gives, at a fraction of the cost), and
 before the heartbeat, ``/diagnostics`` and the services read the state;
@@ -215,7 +215,8 @@ class DetectorNode(Node):
                                     np.array([e.valid for e, _ in block], dtype=bool))
             self._note_inputs(series.values, series.valid)
             try:
-                out = self._session.on_estimates(series, start_time_s, emit=self._emit_alarm)
+                out = self._session.on_estimates(
+                    series, start_time_s, emit=lambda e: self._emit(e.output, False))
             except Exception as exc:  # noqa: B902
                 self._note_error(f'detector: {exc}')
                 continue
@@ -235,19 +236,13 @@ class DetectorNode(Node):
 
     # ------------------------------------------------------------------ outputs
     def _emit(self, out, publish_magnitude: bool = True) -> None:
-        self._emit_alarm_of(out)
-        if (publish_magnitude and out.magnitude_pa is not None
-                and math.isfinite(out.magnitude_pa)):
-            self._mag_pub.publish(Float64(data=float(out.magnitude_pa)))
-
-    def _emit_alarm(self, emitted) -> None:
-        """Publish the alarm and location an output of a block changes (its magnitude apart)."""
-        self._emit_alarm_of(emitted.output)
-
-    def _emit_alarm_of(self, out) -> None:
+        """Publish the alarm and location ``out`` changes, and its magnitude if asked."""
         changed = (out.event is not None or alarm_key(out) != self._key
                    or out.learning != self._learning_shown)
         self._publish_state(force=changed)
+        if (publish_magnitude and out.magnitude_pa is not None
+                and math.isfinite(out.magnitude_pa)):
+            self._mag_pub.publish(Float64(data=float(out.magnitude_pa)))
 
     def _publish_state(self, force: bool) -> None:
         """Publish alarm and location if ``force`` or their content changed."""
