@@ -20,7 +20,7 @@
     nominal_flow_m3_s: 0.016666666666666666   # m3/s (1000 L/min)
     hardware_id: rig                # hardware_id of the /diagnostics statuses
     diagnostics_period_s: 1.0       # s (wall), /diagnostics and the alarm heartbeat
-    tick_s: 1.0                     # s, the samples / estimates due processed as one block
+    tick_s: 0.0                     # s, the samples / estimates due processed as one block (1.0: ~4x cheaper)
                                     # per tick (0: each as it comes; a verdict up to a tick later)
 
     # --- observer: adaptive observer tuning (eq. 3) --------------------------------------

@@ -70,7 +70,7 @@ COMMON = (
     ParamSpec('hardware_id', HARDWARE_ID, 'hardware_id of the /diagnostics statuses'),
     ParamSpec('diagnostics_period_s', 1.0,
               'period of /diagnostics and of the alarm heartbeat, s (wall time)', 0.05, 60.0),
-    ParamSpec('tick_s', 1.0,
+    ParamSpec('tick_s', 0.0,
               'the samples (observer) and estimates (detector) due are processed as one block '
               'every tick, a verdict published up to a tick later; up to one sample period: '
               'each as it comes, s', 0.0, 10.0),
