@@ -20,7 +20,7 @@
     nominal_flow_m3_s: 0.016666666666666666   # m3/s (1000 L/min)
     hardware_id: rig                # hardware_id of the /diagnostics statuses
     diagnostics_period_s: 1.0       # s (wall), /diagnostics and the alarm heartbeat
-    tick_s: 0.0                     # s, the samples / estimates due processed as one block (1.0: ~4x cheaper)
+    tick_s: 1.0                     # s, the samples / estimates due processed as one block
                                     # per tick (0: each as it comes; a verdict up to a tick later)
 
     # --- observer: adaptive observer tuning (eq. 3) --------------------------------------
@@ -82,6 +82,6 @@
     baseline_file: /var/lib/packoff_monitor/baseline.yaml   # loaded if present, else written
     event_log_file: /var/lib/packoff_monitor/events.jsonl   # durable alarm log ('' = none)
     learn_baseline_on_start: true   # without a baseline file: learn over baseline_learn_s
-    baseline_learn_s: [300.0, 2400.0]   # s after the first estimate (review's default)
+    baseline_learn_s: [300.0, 2400.0]   # s of the observer's run (review's default)
     baseline_learn_duration_s: 2100.0   # s, learning time of packoff/learn_baseline
     estimate_timeout_s: 2.0         # s (wall), estimates older than this are stale

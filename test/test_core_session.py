@@ -99,6 +99,34 @@ def test_learns_on_start_saves_and_diagnoses_as_the_review(model, packoff, tmp_p
     assert got == want and want[0][:1] == ('raised',) and want[0][2:] == ('pack_off', 2)
 
 
+def test_learning_on_start_counts_from_the_run_when_the_first_estimates_are_missed(
+        model, packoff):
+    """A detector that missed the run's first 5 s learns over the review's interval.
+
+    One that joins the run after the interval's start counts from its first estimate.
+    """
+    cfg = DetectorConfig()
+    offline = learn_baseline(packoff, 20.0, 140.0, model=model)
+    run = Detector(model, cfg, offline).run(packoff)
+    want = [(e.event, e.incident, e.segment) for e in run.events]
+    s = DetectorSession(model, cfg, SessionSettings(learn_on_start=True,
+                                                    learn_interval_s=(20.0, 140.0)))
+    outs = _feed(s, packoff, begin_s=5.0)
+    assert s.learn_origin_s() == 0.0
+    assert s.baseline_source.startswith('learned over 20-140 s of the run')
+    assert s.detector.baseline.h_d == pytest.approx(offline.h_d, rel=1e-9)
+    assert s.detector.baseline.start_s == pytest.approx(offline.start_s)
+    got = [(o.event, o.incident, o.segment) for o in outs if o.event]
+    assert got == want
+    assert abs(outs[[o.event for o in outs].index('raised')].t_s - run.events[0].t_s) < 1e-9
+    late = DetectorSession(model, cfg, SessionSettings(learn_on_start=True,
+                                                       learn_interval_s=(20.0, 100.0)))
+    _feed(late, packoff, begin_s=30.0)
+    assert late.learn_origin_s() == pytest.approx(30.0)
+    assert late.detector.baseline.h_d == pytest.approx(
+        learn_baseline(packoff, 50.0, 130.0, model=model).h_d, rel=1e-9)
+
+
 def test_restarted_session_says_the_open_alarm_at_once_and_re_raises(
         model, packoff, baseline, tmp_path):
     """An alarm raised and not cleared in the log: WARN before any estimate, then re-raised."""

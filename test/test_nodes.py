@@ -215,9 +215,9 @@ def test_replay_gives_the_offline_diagnosis(rig_factory, short_tail, calibration
     rig.play(short_tail)
     rig.wait_time(end_s)
     w = rig.watcher
-    # Both nodes at the default tick_s 0: each sample and estimate as it comes.
-    for name, says in (('observer', 'publishing /packoff/estimates per sample'),
-                       ('detector', 'estimates as they come')):
+    # Both nodes at the default tick_s: the samples and estimates of 1 s as one block.
+    for name, says in (('observer', 'publishing /packoff/estimates every 1 s'),
+                       ('detector', 'estimates every 1 s')):
         assert says in rig.procs[name].log_path.read_text(), rig.logs()
     assert_same_diagnosis(w.events(), offline, end_s)
     assert [e[2:4] for e in w.events() if e[0] == 'raised'] == [('pack_off', 2)]
@@ -288,7 +288,7 @@ choke: {{pressure_setpoint_pa: [[0, 15.0e+5], [150, 15.0e+5], [151, 17.0e+5]]}}
 def test_the_mpd_set_point_is_an_input_with_mpd_setpoint(rig_factory, calibration, tmp_path):
     """With ``mpd_setpoint`` the observer takes the MPD set point as the review does.
 
-    ``tick_s`` 0 (the default): each sample formed as it comes due.
+    ``tick_s`` 0: each sample formed as it comes due (the default forms a block per tick).
     """
     scenario = tmp_path / 'mpd.scenario.yaml'
     scenario.write_text(MPD_SCENARIO, encoding='utf-8')
@@ -361,8 +361,11 @@ def test_learn_baseline_service_acknowledge_and_restart(rig_factory, short_bag, 
     saved = baseline.read_text()
     resp = rig.watcher.call(Trigger, 'packoff/learn_baseline')
     assert resp is not None and resp.success and 'detection goes on' in resp.message, resp
-    rig.play(_part(short_bag, 700.0, 1010.0, tmp_path / 'part'))
-    rig.wait_time(305.0)
+    # The part runs 360 s (its run time 0-360 s): learning, which starts with the first
+    # estimate the detector receives (a few may be lost while its subscription matches the
+    # new observer's publisher), has ended before the part's end.
+    rig.play(_part(short_bag, 700.0, 1060.0, tmp_path / 'part'))
+    rig.wait_time(359.0)
     raised = [e for e in rig.watcher.events() if e[0] == 'raised']
     assert [e[2] for e in raised] == ['pack_off'], rig.watcher.events()
     assert _final_call(rig.watcher.events()) == ('pack_off', 2), rig.watcher.events()
@@ -380,7 +383,7 @@ def test_learn_baseline_service_acknowledge_and_restart(rig_factory, short_bag, 
 def test_acknowledge_active_alarm(rig_factory, short_bag, short_offline, tmp_path):
     """Acknowledge while the pack-off is confirmed: the alarm says so.
 
-    ``tick_s`` 0 (the default): each estimate detected as it comes.
+    ``tick_s`` 0: each estimate detected as it comes (the default: a block per tick).
     """
     path = tmp_path / 'offline_baseline.yaml'
     short_offline[0].baseline.save(path)

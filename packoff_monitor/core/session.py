@@ -4,8 +4,9 @@
 and what a detector process on a rig needs around it, without ROS:
 
 * the baseline: loaded from ``baseline_file``; or learned on start over an
-  interval after the first estimate (then the kept estimates are run through
-  the detector, so that its state is the offline review's); or learned on
+  interval of the observer's run (:meth:`DetectorSession.learn_origin_s`; then
+  the kept estimates are run through the detector, so that its state is the
+  offline review's); or learned on
   request (:meth:`DetectorSession.request_learning`, the
   ``packoff/learn_baseline`` service) for ``learn_duration_s``, detection going
   on with the baseline in use, an alarm meanwhile voiding the new one; every
@@ -50,9 +51,11 @@ class SessionSettings:
     Attributes
     ----------
     learn_on_start : bool
-        Without a baseline file, learn over ``learn_interval_s`` after the first estimate.
+        Without a baseline file, learn over ``learn_interval_s`` (from
+        :meth:`DetectorSession.learn_origin_s`).
     learn_interval_s : tuple of float
-        (start, end) after the first estimate, s.
+        (start, end), s of the observer's run (from the first estimate if it came later than
+        start).
     learn_duration_s : float
         Learning on request lasts this long, s.
     baseline_file : Path or None
@@ -250,6 +253,9 @@ class DetectorSession:
                       're-checking the alarm of the event log')
         if self.first_t_s is None:
             self.first_t_s = estimate.t_s
+            if estimate.t_s > 0.0:
+                self._log('info', f"first estimate at t = {estimate.t_s:.1f} s of the observer's "
+                          'run (the earlier ones were not received)')
         self.last_t_s = estimate.t_s
         if self._learn_pending:
             self._learn_pending = False
@@ -384,10 +390,24 @@ class DetectorSession:
             self._log('error', f'{self._event_log}: cannot append event ({exc.strerror})')
 
     # ------------------------------------------------------------------ baseline
+    def learn_origin_s(self) -> float:
+        """Return the time learning on start counts ``learn_interval_s`` from, s of the run.
+
+        The run's start (t = 0 of the observer's run, as the review counts from
+        a bag's first sample) when the first estimate received came before the
+        interval's start: a detector that missed the run's first estimates
+        (its subscription matched a moment after the observer began, a few
+        seconds of a replay at 20x) still learns over the review's interval. A
+        detector that joins a run later counts from its first estimate.
+        """
+        a = self.settings.learn_interval_s[0]
+        return 0.0 if 0.0 <= self.first_t_s <= a else self.first_t_s
+
     def _auto_step(self, est: Estimate) -> list:
         """Learning on start: keep estimates; at the end learn, catch up, continue."""
         a, b = self.settings.learn_interval_s
-        end = self.first_t_s + b
+        origin = self.learn_origin_s()
+        end = origin + b
         if est.t_s <= end:
             self._kept.append(est)
             return [Emitted(idle_output(f'Learning the fault-free baseline until '
@@ -398,14 +418,14 @@ class DetectorSession:
                                 np.array([e.values for e in kept]), self.detector.columns.labels,
                                 np.array([e.valid for e in kept], dtype=bool))
         try:
-            self._check(series, self.first_t_s + a, end)
-            baseline = learn_baseline(series, self.first_t_s + a, end, self.config,
-                                      model=self.model)
+            self._check(series, origin + a, end)
+            baseline = learn_baseline(series, origin + a, end, self.config, model=self.model)
         except PackoffError as exc:
             self.baseline_error = str(exc)
             self._log('error', f'baseline not learned: {exc}')
             return [Emitted(self.detector.update(est))]
-        self._use_baseline(baseline, f'learned over {a:g}-{b:g} s after the first estimate')
+        since = 'of the run' if origin == 0.0 else 'after the first estimate'
+        self._use_baseline(baseline, f'learned over {a:g}-{b:g} s {since}')
         # Catch up: the state the offline review has at this time, as the review gets it
         # (Detector.run, the batch form of a loop of update: 2400 s of estimates in well
         # under a second, where a loop took some 10 s in one callback of the node).
@@ -483,7 +503,10 @@ class DetectorSession:
             return self.baseline_source
         if self._auto:
             a, b = self.settings.learn_interval_s
-            return f'learning over {a:g}-{b:g} s after the first estimate'
+            if self.first_t_s is None:
+                return f'learning over {a:g}-{b:g} s of the run'
+            origin = self.learn_origin_s()
+            return f'learning over {origin + a:g}-{origin + b:g} s of the run'
         if det.learning or self._learn_pending:
             return 'learning (packoff/learn_baseline)'
         return 'none: call packoff/learn_baseline'

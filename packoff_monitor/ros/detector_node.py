@@ -17,20 +17,21 @@ What the detector does beyond converting messages - the baseline (loading,
 learning, persisting), the durable event log, restoring the alarm it shows
 open, the new-run reset, acknowledgement - is
 :class:`packoff_monitor.core.session.DetectorSession`'s; this node converts
-messages, calls the session and publishes. With ``tick_s`` > 0 the
-subscription only parses and queues; every ``tick_s`` (wall time) the
-estimates queued go through
+messages, calls the session and publishes. The subscription only parses and
+queues; every ``tick_s`` (1 s by default, wall time) the estimates queued go through
 :meth:`~packoff_monitor.core.session.DetectorSession.on_estimates` as one
 block (what a loop of ``on_estimate`` gives, at a fraction of the cost), and
 before the heartbeat, ``/diagnostics`` and the services read the state;
-``tick_s`` 0 (the default): each estimate as it comes.
+``tick_s`` 0: each estimate as it comes.
 
 Baseline (μ0, S, thresholds). At start ``baseline_file`` is loaded if it
 exists. Otherwise, with ``learn_baseline_on_start``, the estimates from the
-first one on are kept, and once their time passes
-``first + baseline_learn_s[1]`` the baseline is learned over
-``[first + baseline_learn_s[0], first + baseline_learn_s[1]]`` exactly as
-``review --baseline`` learns it, written to ``baseline_file`` (if set), and
+first one on are kept, and once their time passes ``origin +
+baseline_learn_s[1]`` the baseline is learned over ``[origin +
+baseline_learn_s[0], origin + baseline_learn_s[1]]`` exactly as ``review
+--baseline`` learns it (origin: t = 0 of the observer's run if the first
+estimate received came before the interval's start, else that estimate's time;
+``DetectorSession.learn_origin_s``), written to ``baseline_file`` (if set), and
 the kept estimates are run through the detector so that its state is the
 offline review's. ``packoff/learn_baseline`` (std_srvs/Trigger) starts
 learning from the latest estimate on, for ``baseline_learn_duration_s``

@@ -9,7 +9,7 @@ replayed ``/clock``), screens it (:mod:`packoff_monitor.core.screen`:
 implausible values, spikes and frozen pressures are masked, an annulus sensor
 masked for ``out_after_s`` is taken out of use and its two segments merged),
 runs :class:`AdaptiveObserver` and publishes ``packoff/estimates``. The
-samples due are formed, screened and observed once every ``tick_s`` (0 by default)
+samples due are formed, screened and observed once every ``tick_s`` (1 s by default)
 as one block, the array path of the review (``tick_s`` 0: each as it comes
 due; :class:`packoff_monitor.ros.sampling.Tick`): the same samples and
 estimates, up to a tick later, at a fraction of the cost per sample. Input

@@ -70,7 +70,7 @@ COMMON = (
     ParamSpec('hardware_id', HARDWARE_ID, 'hardware_id of the /diagnostics statuses'),
     ParamSpec('diagnostics_period_s', 1.0,
               'period of /diagnostics and of the alarm heartbeat, s (wall time)', 0.05, 60.0),
-    ParamSpec('tick_s', 0.0,
+    ParamSpec('tick_s', 1.0,
               'the samples (observer) and estimates (detector) due are processed as one block '
               'every tick, a verdict published up to a tick later; up to one sample period: '
               'each as it comes, s', 0.0, 10.0),
@@ -222,11 +222,11 @@ DETECTOR = COMMON + (
               'raised and cleared alarms are appended here as JSON lines as they happen '
               '(flushed to disk each time); empty = no log'),
     ParamSpec('learn_baseline_on_start', True,
-              'without a baseline file, learn the baseline over baseline_learn_s from the '
-              'first estimate (as review --baseline does)'),
+              'without a baseline file, learn the baseline over baseline_learn_s of the '
+              "observer's run (as review --baseline does)"),
     ParamSpec('baseline_learn_s', [300.0, 2400.0],
-              '[start, end] of the fault-free interval learned on start, s after the first '
-              'estimate'),
+              "[start, end] of the fault-free interval learned on start, s of the observer's "
+              'run (from the first estimate if it came later than start)'),
     ParamSpec('baseline_learn_duration_s', 2100.0,
               'how long packoff/learn_baseline learns from the call on, s of estimate time',
               1.0, 864000.0, runtime=True),
