@@ -696,3 +696,40 @@ def test_a_change_far_above_threshold_is_confirmed_sooner(model, quiet):
              .run(est).events if e.event == 'raised']
     assert len(slow) == len(slow0) == 1
     assert 0.0 <= slow0[0].t_s - slow[0].t_s < 3.0
+
+
+def test_a_small_flow_loss_the_glrt_underweighs_is_raised_by_the_flow_balance(model, quiet):
+    """A loss of 30 window-mean σ of Δq̂ alone: g_D stays under h_D, the flow balance raises.
+
+    S, the sample covariance, weighs Δq̂ far below its window-mean variance
+    (Detector._flow_balance); the flow-balance test reads Δq̂'s shift in its
+    own σ and raises it as lost circulation at k = ``flow_balance_sigma``.
+    """
+    _, b = quiet
+    sd_q = b.window_sd_d[3]
+    t = np.arange(0.0, 1500.0, DT)
+    loss = np.where(t >= 1100.0, -30.0 * sd_q, 0.0)
+    s = synthetic_series(model, t, Q0, np.ones(7), delta_q_m3_s=loss, seed=SEED)
+    est = AdaptiveObserver(model, SYNTHETIC).run(s)
+    off = Detector(model, DetectorConfig(flow_balance_sigma=0.0), b).run(est)
+    assert [e for e in off.events if e.t_s > 1000.0] == []
+    run = Detector(model, DetectorConfig(), b).run(est)
+    raised = [e for e in run.events if e.event == 'raised']
+    assert [e.incident for e in raised] == ['lost_circulation']
+    assert 1100.0 < raised[0].t_s < 1160.0
+    # Without the loss, the test raises nothing on the same noise.
+    assert Detector(model, DetectorConfig(), b).run(quiet[0]).events == []
+
+
+def test_the_flow_balance_reads_a_shift_from_the_nearer_reference(model, quiet):
+    """μ0's kept offset or the calibration's μ0: a return towards the latter is no gain."""
+    _, b = quiet
+    det = Detector(model, DetectorConfig(), b)
+    k, sd = DetectorConfig().flow_balance_sigma, b.window_sd_d[3]
+    assert det._flow_balance(np.array([k * sd, -k * sd]), None) == pytest.approx([b.h_d] * 2)
+    det._ref_state.offset_d[3] = -10.0 * sd      # a settling kept part of a loss
+    # Back to the calibration's μ0: +10 σ from μ0 in use, 0 from the nearer reference.
+    assert det._flow_balance(np.array([10.0 * sd]), None)[0] == 0.0
+    assert det._flow_balance(np.array([(10.0 + k) * sd]), None)[0] == pytest.approx(b.h_d)
+    assert det._flow_balance(np.array([-k * sd]), None)[0] == pytest.approx(b.h_d)
+    assert Detector(model, DetectorConfig(flow_balance_sigma=0.0), b)._balance_k == 0.0

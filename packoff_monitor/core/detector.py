@@ -19,7 +19,7 @@ incidents, estimate columns), :mod:`~packoff_monitor.core.baseline`,
 adds what a long-running detector process needs (event log, learning, reset).
 The records it returns are :mod:`~packoff_monitor.core.outputs`'.
 
-About 1120 lines: the streaming and the batch path and the features function
+About 1200 lines: the streaming and the batch path and the features function
 they share stay in one module, so that they are read (and kept) as one code.
 """
 
@@ -283,8 +283,13 @@ class Detector:
         #: (level, incident, segment) of the last output :meth:`run` kept for publishing.
         self._published_key = ('ok', 'none', None)
         self._i_hold_until = -math.inf
+        self._balance_k = 0.0
         if b is None:
             return
+        if cfg.flow_balance_sigma > 0.0 and b.window_sd_d is not None:
+            # Δq̂'s window-mean σ (_flow_balance); a baseline without it: the test is off.
+            self._balance_k = float(cfg.flow_balance_sigma)
+            self._balance_sd = float(np.asarray(b.window_sd_d, dtype=float)[3])
         self._location = location_statistics(b, 0, self._weights)
         self._isolator = Isolator(cfg, b)
         # Θ_I per component in fault-free standard deviations of a window mean (anchors).
@@ -445,6 +450,44 @@ class Detector:
         cuts = sorted({0, n} | set(Settling.cuts(settling, self._settle_state)))
         return list(zip(cuts[:-1], cuts[1:]))
 
+    def _flow_balance(self, shift_q, scale) -> np.ndarray:
+        """Return the flow-balance test's share of g_D for Δq̂'s window-mean shifts.
+
+        z = the shift in units of Δq̂'s fault-free window-mean σ (the
+        baseline's ``window_sd_d``, times the flow-scaled noise), read as
+        h_D (z / k)², k = ``flow_balance_sigma``: at k σ the test reaches h_D
+        on its own. The detector applies it outside settling only.
+
+        Departure (not in the paper). In the GLRT's S, the sample covariance,
+        Δq̂ weighs about 1/60 of its weight by its window-mean variance (Δq̂
+        is the slowest of Θ_D: its 10 s means are nearly as spread as its
+        samples). On a development well (r1234) two lost circulations of
+        33-50 L/min at about 1000 L/min under back-pressure control stood at
+        50 σ of Δq̂'s window mean, yet g_D stayed under 0.4 h_D: never
+        raised. The window covariance for all of Θ_D in S instead raised
+        8 false alarms on 24 development wells; Δq̂ alone is tested here by
+        its own σ.
+
+        k = 20, chosen on the 48 development wells: at k = 6 gas influxes
+        were raised far sooner (median 277 -> 138 s), but a lost
+        circulation's end left Δq̂ 4 L/min (15 σ, 6 % of the 66 L/min loss)
+        above μ0 for more than 400 s, decaying slowly, and that alarm never
+        cleared (r1216). At k = 20 every alarm clears as without the test,
+        the fault-free false alarms are the same, and the two losses above
+        are raised (116 and 341 s); gas influxes are raised no sooner.
+
+        The shift is taken from the nearer of two references: μ0 in use
+        (with the offset the last settling kept) and μ0 without that offset
+        (the calibration's prediction). An incident that began during a
+        change is partly in the offset kept; when it ends, Δq̂ returns
+        towards the calibration's μ0, which is no gain.
+        """
+        o = float(self._ref_state.offset_d[3])
+        e = shift_q + o                          # from the calibration's μ0
+        d = e - np.clip(e, min(o, 0.0), max(o, 0.0))
+        z = d / self._balance_sd if scale is None else d / (scale * self._balance_sd)
+        return self.baseline.h_d * (z / self._balance_k) ** 2
+
     def features(self, t_s, values) -> Features:
         """Per-sample features of n good samples; advances the carried state.
 
@@ -512,6 +555,11 @@ class Detector:
                                                gl_d.s_inv, m)
                     g_i[j] = np.where(counts_i[j] >= m, settle.marginal_g(
                         _scaled(delta_i[j], sc_i, j), beyond[j, 4:], gl_i.s_inv, m), 0.0)
+            if self._balance_k > 0.0:
+                quiet = full if settling is None else full & ~settling[a:z]
+                if quiet.any():
+                    g_d = np.maximum(g_d, np.where(quiet, self._flow_balance(
+                        delta_d[:, 3], None if sc_d is None else sc_d[:, 3]), 0.0))
             mu_a = mu_d[..., 2]
             parts.append((g_d, g_i, full, delta_d, delta_i,
                           np.full(z - a, mu_a) if np.ndim(mu_a) == 0 else mu_a, sc_d, sc_i,

@@ -143,6 +143,10 @@ class DetectorConfig:
     significance_sigma : float
         A component of the mean shift counts as changed when it exceeds this
         many fault-free standard deviations (plausibility of an incident).
+    flow_balance_sigma : float
+        The flow-balance test: outside settling, a shift of Δq̂'s window mean
+        of z of its own fault-free window-mean σ counts towards g_D as
+        h_D (z/k)², k this level (:meth:`Detector.features`); 0: off [-].
     magnitude_time_constant_s : float
         Low-pass of F̂_po (eq. 15), s.
     anchor_after_s : float
@@ -218,6 +222,7 @@ class DetectorConfig:
     regime_bound: bool = True
     rereference_spread: float = 2.0
     significance_sigma: float = 3.0
+    flow_balance_sigma: float = 20.0
     magnitude_time_constant_s: float = 10.0
     anchor_after_s: float = 30.0
     on_top_fraction: float = 0.05

@@ -20,7 +20,7 @@ well). :func:`fit_calibration` fits k_j1, k_j2 by least squares on the
 steady levels of a fault-free flow sweep (the paper's Sec. 4 regression) and
 the choke characteristic g_c(u_c) of eq. (1b).
 
-Size: about 1030 lines, because the model (about 330), the calibration record
+Size: about 1080 lines, because the model (about 330), the calibration record
 with the well it was made for (about 270) and the fit of the sweep with its
 storage factors (about 320) share the friction-term table and are read
 together; splitting them would put one equation in two places.

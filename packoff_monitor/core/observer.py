@@ -11,7 +11,7 @@ recursions run sample after sample (:func:`first_order` for θ̂,
 :meth:`AdaptiveObserver._scan` for x̂ and Δq̂). No operation mixes samples in
 a way that depends on n, so streaming, chunked and one pass agree bit for bit.
 
-Size: about 600 lines, because the paper's departures (garbled matrices,
+Size: about 700 lines, because the paper's departures (garbled matrices,
 gains, Δq̂) are written at the lines that make them, and the estimate records
 that the detector and the nodes code against live here with the step.
 """

@@ -23,7 +23,7 @@ The node (:mod:`packoff_monitor.ros.detector_node`) converts messages, calls
 :meth:`~DetectorSession.acknowledge` and :meth:`~DetectorSession.request_learning`,
 and publishes.
 
-About 540 lines: the one-estimate and the block path of the session stay in
+About 560 lines: the one-estimate and the block path of the session stay in
 one module, so that they are read (and kept) as one code.
 """
 
