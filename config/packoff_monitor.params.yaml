@@ -77,6 +77,7 @@
     noise_scaling: friction         # noise of theta at a lower flow: friction | none
     threshold: null_law             # h: null_law (g's law under H0) | weibull (paper)
     significance_sigma: 3.0         # [-]
+    flow_balance_sigma: 20.0        # [-], a flow-difference shift this many std is h_D (0: off)
     magnitude_time_constant_s: 10.0 # s, low-pass of the pack-off magnitude
     # --- detector: baseline (mu0, S, thresholds) ----------------------------------------
     baseline_file: /var/lib/packoff_monitor/baseline.yaml   # loaded if present, else written

@@ -213,6 +213,10 @@ DETECTOR = COMMON + (
     ParamSpec('significance_sigma', _DET.significance_sigma,
               'a mean shift counts as changed beyond this many fault-free std [-]',
               0.0, 1000.0),
+    ParamSpec('flow_balance_sigma', _DET.flow_balance_sigma,
+              "the flow-balance test: a shift of the flow difference's window mean of this "
+              'many of its fault-free window-mean std counts as h_D on its own; 0: off [-]',
+              0.0, 1000.0),
     ParamSpec('magnitude_time_constant_s', _DET.magnitude_time_constant_s,
               'low-pass time constant of the pack-off magnitude (eq. 15), s', 0.0, 3600.0),
     ParamSpec('baseline_file', '',
