@@ -59,11 +59,12 @@ def _state_copy(x):
     states' dataclasses and the GLRT windows, scalars and tuples of them), at
     a fraction of its cost: the nodes' path copies it once per block
     (:meth:`Detector.run`), and deepcopy's memo and dispatch were about a third
-    of a one-second block's cost.
+    of a one-second block's cost. The attribute names of each class are found
+    once (:data:`_FIELDS`); the copy's object is made without ``__init__``.
     """
     if isinstance(x, np.ndarray):
         return x.copy()
-    if isinstance(x, (float, int, bool, str, type(None))):
+    if isinstance(x, _IMMUTABLE):
         return x
     if isinstance(x, tuple):
         return tuple(_state_copy(v) for v in x)
@@ -71,13 +72,32 @@ def _state_copy(x):
         return [_state_copy(v) for v in x]
     if isinstance(x, dict):
         return {k: _state_copy(v) for k, v in x.items()}
-    new = copy.copy(x)
-    slots = [n for c in type(x).__mro__ for n in getattr(c, '__slots__', ())]
-    names = list(getattr(x, '__dict__', {})) + slots
-    for name in names:
-        if hasattr(x, name):
-            object.__setattr__(new, name, _state_copy(getattr(x, name)))
+    cls = type(x)
+    fields = _FIELDS.get(cls)
+    if fields is None:
+        fields = _FIELDS[cls] = (
+            tuple(dict.fromkeys(n for c in cls.__mro__ for n in getattr(c, '__slots__', ()))),
+            hasattr(x, '__dict__'))
+    slots, has_dict = fields
+    if not slots and not has_dict:
+        return copy.copy(x)
+    new = object.__new__(cls)
+    for name in slots:
+        try:
+            value = getattr(x, name)
+        except AttributeError:          # a slot never set
+            continue
+        object.__setattr__(new, name, _state_copy(value))
+    if has_dict:
+        for name, value in x.__dict__.items():
+            object.__setattr__(new, name, _state_copy(value))
     return new
+
+
+#: Values :func:`_state_copy` shares (immutable).
+_IMMUTABLE = (float, int, bool, str, bytes, type(None), np.generic)
+#: Per class: its slot names (the whole MRO's) and whether it has a ``__dict__``.
+_FIELDS = {}
 
 
 #: Samples whose on-top test is done at once against one anchor (Detector._on_top).
