@@ -65,6 +65,7 @@
     choke_change_pct: 2.0           # %, a known choke move (at choke_reference_pct)
     choke_reference_pct: 50.0       # %, a move counts relative to the opening (0: in points)
     setpoint_change_pa: 50000.0     # Pa (0.5 bar), a known MPD set-point move
+    pressure_tail_pa: 100000.0      # Pa (1 bar in 10 s): a hold lasts while the well pressurises
     settle_s: 90.0                  # s, confirmation held after a known change
     flow_correction: true
     rereference: calibrated         # mu0 after a change: calibrated | none

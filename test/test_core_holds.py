@@ -182,3 +182,53 @@ def test_the_set_point_rule_in_pieces_equals_one_pass():
         np.testing.assert_array_equal(np.concatenate([getattr(p, name) for p in parts]),
                                       getattr(whole, name), err_msg=name)
     assert whole.holding.any() and whole.hold_end.any()
+
+
+def _restart(p_rise_bar=150.0, tau_s=60.0):
+    """Return a pump restart at 100 s (0 -> 1000 L/min in 10 s) behind a fixed choke.
+
+    p̂_c rises towards ``p_rise_bar`` with time constant ``tau_s`` after the pump.
+    """
+    t = np.arange(0.0, 900.0, 0.1)
+    q = Q * np.clip((t - 100.0) / 10.0, 0.0, 1.0)
+    p = 1.0e5 + p_rise_bar * 1.0e5 * (1.0 - np.exp(-np.maximum(t - 110.0, 0.0) / tau_s))
+    return t, q, np.full(len(t), 20.0), p
+
+
+def test_a_hold_goes_on_while_the_well_still_pressurises():
+    t, q, u, p = _restart()
+    rule = HoldRule(CFG)
+    plain = rule.apply(t, q, u, rule.new_state()).holding
+    tail = rule.apply(t, q, u, rule.new_state(), p_c_pa=p).holding
+    # Without p̂_c the hold ends settle_s after the pump stopped moving (its 10 s means).
+    assert not plain[t > 110.0 + CFG.settle_s + 15.0].any()
+    # With it, until the rise slows under 1 bar in 10 s (150/60 e^(-t/60) = 0.1 bar/s:
+    # 193 s after the pump), then change_lookback_s more; never before that.
+    ends = 110.0 + 60.0 * np.log(150.0 / 60.0 / 0.1)
+    assert tail[(t > 101.0) & (t < ends - 5.0)].all()
+    assert not tail[t > ends + 2.0 * CFG.change_lookback_s].any()
+    # Off: the inputs' rule alone.
+    off = HoldRule(replace(CFG, pressure_tail_pa=0.0))
+    np.testing.assert_array_equal(off.apply(t, q, u, off.new_state(), p_c_pa=p).holding, plain)
+
+
+def test_the_choke_pressure_alone_starts_no_hold():
+    # A pressure rise at steady inputs (an incident's) is not an operation.
+    t = np.arange(0.0, 600.0, 0.1)
+    p = 50.0e5 + 20.0e5 * np.clip((t - 300.0) / 20.0, 0.0, 1.0)
+    rule = HoldRule(CFG)
+    h = rule.apply(t, np.full(len(t), Q), np.full(len(t), 30.0), rule.new_state(), p_c_pa=p)
+    assert not h.holding.any()
+
+
+@pytest.mark.parametrize('chunk', [1, 7, 1000])
+def test_the_pressure_tail_in_pieces_equals_one_pass(chunk):
+    t, q, u, p = _restart()
+    p = p.copy()
+    p[4000:4050] = np.nan                     # p̂_c missing for 5 s: the last one counts
+    rule = HoldRule(CFG)
+    whole = rule.apply(t, q, u, rule.new_state(), p_c_pa=p).holding
+    state = rule.new_state()
+    parts = [rule.apply(t[a:a + chunk], q[a:a + chunk], u[a:a + chunk], state,
+                        p_c_pa=p[a:a + chunk]).holding for a in range(0, len(t), chunk)]
+    np.testing.assert_array_equal(np.concatenate(parts), whole)

@@ -534,7 +534,7 @@ class Detector:
         q_bpp = values[:, cols.q_bpp]
         q_bpp = np.where(np.isfinite(q_bpp), q_bpp, 0.0)
         holds = self._hold_rule.apply(t_s, q_p, u_c, self._holds, q_bpp,
-                                      values[:, cols.setpoint])
+                                      values[:, cols.setpoint], values[:, cols.p_c])
         gl_d, gl_i = self._glrt_d, self._glrt_i
         m = gl_d.window
         settle, st = self._settling, self._settle_state

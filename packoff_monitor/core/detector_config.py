@@ -110,6 +110,12 @@ class DetectorConfig:
         more than this starts a hold (and the choke's motion only extends
         one, :mod:`packoff_monitor.core.holds`), Pa (0.5 bar; 1 bar raised
         more false alarms on the development wells).
+    pressure_tail_pa : float
+        A hold the inputs started goes on while the choke pressure p̂_c still
+        moves by more than this within ``change_lookback_s`` after the inputs
+        stopped (:meth:`~packoff_monitor.core.holds.HoldRule._with_tail`): the
+        well is still pressurising (a restart behind a fixed choke), Pa (1 bar);
+        0: off.
     choke_reference_pct : float
         A choke move counts by its relative change of opening, the relative
         change of a linear trim's flow area (what moves the pressures):
@@ -214,6 +220,7 @@ class DetectorConfig:
     choke_change_pct: float = 2.0
     choke_reference_pct: float = 50.0
     setpoint_change_pa: float = 0.5e5
+    pressure_tail_pa: float = 1.0e5
     settle_s: float = 90.0
     flow_correction: bool = True
     rereference: str = 'calibrated'

@@ -56,6 +56,13 @@ the set point alone, with the choke ignored, raised more false alarms than
 today's rule (a controller still walking the choke after the set point
 stopped).
 
+**The pressure tail.** A hold the inputs (or the set point) started goes on
+while the choke pressure p̂_c still moves by more than ``pressure_tail_pa``
+within ``change_lookback_s``, and ``change_lookback_s`` after
+(:meth:`HoldRule._with_tail`): behind a fixed choke a well pressurises for
+minutes after a restart, long after the pump stopped moving. p̂_c's motion
+alone starts no hold.
+
 :class:`HoldRule` is the one implementation: :meth:`HoldRule.apply` takes n
 samples and the carried :class:`HoldState` (like ``scipy.signal.lfilter``
 with ``zi``), so that the detector's streaming path is its n = 1 case, the
@@ -126,6 +133,13 @@ class HoldState:
         rule), Pa.
     holding : bool
         Whether the last sample was held.
+    tail : RuleState or None
+        The rule over the choke pressure p̂_c (its tail after a change), from
+        the first sample with a finite p̂_c (None before, or without the rule).
+    tail_extend : bool
+        The pressure rule's hold extends the inputs' (its latch).
+    pressure_pa : float
+        The last finite p̂_c (what a NaN one counts as), Pa.
     """
 
     inputs: RuleState
@@ -133,6 +147,9 @@ class HoldState:
     extend: bool = False
     setpoint_pa: float = math.nan
     holding: bool = False
+    tail: RuleState = None
+    tail_extend: bool = False
+    pressure_pa: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,6 +198,10 @@ class HoldRule:
                                   config.flow_change_fraction], dtype=float)
         self.settle_s = float(config.settle_s)
         self.choke_reference_pct = float(config.choke_reference_pct)
+        # The pressure tail: the choke's column is p̂_c; the flow columns never move.
+        self.tail_pa = float(config.pressure_tail_pa)
+        self.tail_limits = np.array([math.inf, self.tail_pa, math.inf])
+        self.tail_hold_s = float(config.change_lookback_s)
 
     def _new_rule_state(self) -> RuleState:
         return RuleState(np.zeros((self.mean_samples, 3)), np.zeros(3), 0,
@@ -238,13 +259,17 @@ class HoldRule:
         state.reference = ref
         return far
 
-    def _rule(self, t, x, state: RuleState, limits) -> tuple:
+    def _rule(self, t, x, state: RuleState, limits, hold_s: float = None,
+              distance: bool = True) -> tuple:
         """Return (changing, holding) of one rule over inputs ``x`` (shape (n, 3)).
 
-        The fast and the distance rule of the module docstring on the 1 s
-        means of x's columns, with ``limits`` (and the relative flow limits);
-        advances ``state`` as n calls with one sample each would.
+        The fast and (with ``distance``) the distance rule of the module
+        docstring on the 1 s means of x's columns, with ``limits`` (and the
+        relative flow limits); a hold lasts ``hold_s`` (``settle_s`` if None)
+        after the last sample that moved. Advances ``state`` as n calls with
+        one sample each would.
         """
+        hold_s = self.settle_s if hold_s is None else hold_s
         n = len(x)
         k, lb = self.mean_samples, self.lookback_samples
         # 1 s running means: the same additions, in the same order, for any n (the
@@ -285,7 +310,8 @@ class HoldRule:
         until = np.maximum(state.hold_until_s,
                            np.where(last_fast >= 0, t[np.maximum(last_fast, 0)] + self.settle_s,
                                     -math.inf))
-        far[ready:] = self._far(avg[ready:], state, lim[ready:], t[ready:], until[ready:])
+        if distance:
+            far[ready:] = self._far(avg[ready:], state, lim[ready:], t[ready:], until[ready:])
         state.raw = ext[-k:]
         state.raw_sum = sums[-1]
         state.n_raw = min(state.n_raw + n, k)
@@ -294,7 +320,7 @@ class HoldRule:
         changing = fast | far
         if changing.any():
             last = np.maximum.accumulate(np.where(changing, np.arange(n), -1))
-            until = np.where(last >= 0, t[np.maximum(last, 0)] + self.settle_s,
+            until = np.where(last >= 0, t[np.maximum(last, 0)] + hold_s,
                              state.hold_until_s)
             holding = t < until
             state.hold_until_s = float(until[-1])
@@ -303,7 +329,7 @@ class HoldRule:
         return changing, holding
 
     def apply(self, t_s, q_p_m3_s, u_c_pct, state: HoldState, q_bpp_m3_s=0.0,
-              setpoint_pa=None) -> Holds:
+              setpoint_pa=None, p_c_pa=None) -> Holds:
         """Return the holds of n samples; advance ``state`` as n calls with one sample each would.
 
         Parameters
@@ -316,6 +342,8 @@ class HoldRule:
             Back-pressure pump flow (m³/s, finite; 0 on a rig without one).
         setpoint_pa : ndarray, shape (n,), or None
             The MPD set point, Pa (NaN where there is none; None: none at all).
+        p_c_pa : ndarray, shape (n,), or None
+            The choke pressure p̂_c, Pa, for the pressure tail (None: no tail rule).
         """
         t = np.asarray(t_s, dtype=float)
         n = len(t)
@@ -331,10 +359,59 @@ class HoldRule:
         changing, holding = self._rule(t, x, state.inputs, self.limits)
         if n and (state.mpd is not None or setpoint_pa is not None):
             changing, holding = self._with_setpoint(t, x, setpoint_pa, state, changing, holding)
+        if n and self.tail_pa > 0.0 and (state.tail is not None or p_c_pa is not None):
+            holding = self._with_tail(t, p_c_pa, state, holding)
         prev = np.concatenate(((state.holding,), holding[:-1]))
         if n:
             state.holding = bool(holding[-1])
         return Holds(changing, holding, prev & ~holding, prev)
+
+    def _with_tail(self, t, p_c_pa, state: HoldState, holding) -> np.ndarray:
+        """Extend the holds of the other rules while p̂_c still moves (the pressure tail).
+
+        The fast rule of this module on p̂_c alone: p̂_c's 1 s mean moved by
+        more than ``pressure_tail_pa`` within ``change_lookback_s``, holding
+        for ``change_lookback_s`` after (while it moves, not ``settle_s`` on:
+        the slow tail is what it covers, and no distance rule, so the creep
+        that follows holds nothing). Its hold only extends one the inputs (or
+        the set point) started - a latch set where they hold, reset where
+        neither holds, as the choke's under MPD control - so p̂_c's own
+        motion (an incident's) starts none.
+        Departure (not in the paper): behind a fixed choke at 20 % a
+        development well (r1239, 1020 L/min after a connection) took minutes
+        to pressurise, p̂_c rising 0.4 bar/s when the hold ended 90 s after
+        the pump had stopped moving; θ̂ stood beyond what μ0 may follow and a
+        pack-off was raised; g_D fell under h_D once the rise had slowed to
+        0.24 bar/s. The default, 1 bar in 10 s (0.1 bar/s), is some 100 times
+        the noise of p̂_c's 1 s mean there; on that restart it holds some
+        150 s longer.
+        """
+        n = len(t)
+        pc = (np.full(n, math.nan) if p_c_pa is None
+              else np.broadcast_to(np.asarray(p_c_pa, dtype=float), (n,)))
+        have = np.isfinite(pc)
+        f = 0
+        if state.tail is None:
+            if not have.any():
+                return holding
+            f = int(have.argmax())
+            state.tail = self._new_rule_state()
+        steps = np.arange(n - f)
+        last = np.maximum.accumulate(np.where(have[f:], steps, -1))
+        xp = np.zeros((n - f, 3))
+        xp[:, 1] = np.where(last >= 0, pc[f:][np.maximum(last, 0)], state.pressure_pa)
+        state.pressure_pa = float(xp[-1, 1])
+        _, p_holding = self._rule(t[f:], xp, state.tail, self.tail_limits,
+                                  hold_s=self.tail_hold_s, distance=False)
+        o_holding = holding[f:]
+        last_set = np.maximum.accumulate(np.where(o_holding, steps, -1))
+        last_reset = np.maximum.accumulate(np.where(~o_holding & ~p_holding, steps, -1))
+        extend = np.where((last_set < 0) & (last_reset < 0), state.tail_extend,
+                          last_set > last_reset)
+        state.tail_extend = bool(extend[-1])
+        holding = holding.copy()
+        holding[f:] = o_holding | (extend & p_holding)
+        return holding
 
     def _with_setpoint(self, t, x, setpoint_pa, state: HoldState, changing, holding) -> tuple:
         """Combine the choke rule's verdict with the set-point rule's (module docstring)."""

@@ -171,6 +171,10 @@ DETECTOR = COMMON + (
     ParamSpec('setpoint_change_pa', _DET.setpoint_change_pa,
               'with an MPD set point: a set-point move larger than this is a known '
               'operational change, Pa', 0.0, 1.0e8),
+    ParamSpec('pressure_tail_pa', _DET.pressure_tail_pa,
+              'a hold the inputs started goes on while the choke pressure still moves by more '
+              'than this within change_lookback_s (the well pressurising); 0: off, Pa',
+              0.0, 1.0e8),
     ParamSpec('choke_reference_pct', _DET.choke_reference_pct,
               'choke_change_pct holds at this opening, in proportion to the opening '
               'elsewhere (a relative move); 0: in points at any opening, %', 0.0, 100.0),
