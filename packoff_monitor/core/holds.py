@@ -386,64 +386,76 @@ class HoldRule:
         the noise of p̂_c's 1 s mean there; on that restart it holds some
         150 s longer.
         """
-        n = len(t)
-        pc = (np.full(n, math.nan) if p_c_pa is None
-              else np.broadcast_to(np.asarray(p_c_pa, dtype=float), (n,)))
-        have = np.isfinite(pc)
-        f = 0
-        if state.tail is None:
-            if not have.any():
-                return holding
-            f = int(have.argmax())
-            state.tail = self._new_rule_state()
-        steps = np.arange(n - f)
-        last = np.maximum.accumulate(np.where(have[f:], steps, -1))
-        xp = np.zeros((n - f, 3))
-        xp[:, 1] = np.where(last >= 0, pc[f:][np.maximum(last, 0)], state.pressure_pa)
-        state.pressure_pa = float(xp[-1, 1])
+        fill = self._filled(p_c_pa, len(t), state.tail, state.pressure_pa)
+        if fill is None:
+            return holding
+        f, pc, state.tail, _ = fill
+        xp = np.zeros((len(pc), 3))
+        xp[:, 1] = pc
+        state.pressure_pa = float(pc[-1])
         _, p_holding = self._rule(t[f:], xp, state.tail, self.tail_limits,
                                   hold_s=self.tail_hold_s, distance=False)
         o_holding = holding[f:]
-        last_set = np.maximum.accumulate(np.where(o_holding, steps, -1))
-        last_reset = np.maximum.accumulate(np.where(~o_holding & ~p_holding, steps, -1))
-        extend = np.where((last_set < 0) & (last_reset < 0), state.tail_extend,
-                          last_set > last_reset)
+        extend = _latch(o_holding, p_holding, state.tail_extend)
         state.tail_extend = bool(extend[-1])
         holding = holding.copy()
         holding[f:] = o_holding | (extend & p_holding)
         return holding
 
+    def _filled(self, values, n: int, rule: RuleState, carried: float):
+        """Return an optional input of a rule from its first finite value on, NaN filled.
+
+        ``values``: shape (n,), or None (none at all). A rule starts (a fresh
+        ``rule`` state) at the first finite value; from there a NaN counts as
+        the last finite one (``carried`` before this call's first), so the
+        rule's means stay continuous. Returns None while no value has been
+        finite yet, else ``(f, filled values from f on, the rule state,
+        which of them were finite)``.
+        """
+        v = (np.full(n, math.nan) if values is None
+             else np.broadcast_to(np.asarray(values, dtype=float), (n,)))
+        have = np.isfinite(v)
+        f = 0
+        if rule is None:
+            if not have.any():
+                return None
+            f = int(have.argmax())
+            rule = self._new_rule_state()
+        steps = np.arange(n - f)
+        last = np.maximum.accumulate(np.where(have[f:], steps, -1))
+        return f, np.where(last >= 0, v[f:][np.maximum(last, 0)], carried), rule, have[f:]
+
     def _with_setpoint(self, t, x, setpoint_pa, state: HoldState, changing, holding) -> tuple:
         """Combine the choke rule's verdict with the set-point rule's (module docstring)."""
-        n = len(t)
-        sp = (np.full(n, math.nan) if setpoint_pa is None
-              else np.broadcast_to(np.asarray(setpoint_pa, dtype=float), (n,)))
-        have = np.isfinite(sp)
-        f = 0
-        if state.mpd is None:
-            if not have.any():
-                return changing, holding
-            f = int(have.argmax())           # the first set point: the rule starts there
-            state.mpd = self._new_rule_state()
-        steps = np.arange(n - f)
-        # A missing set point counts as the last one (the rule's means stay continuous).
-        last = np.maximum.accumulate(np.where(have[f:], steps, -1))
+        fill = self._filled(setpoint_pa, len(t), state.mpd, state.setpoint_pa)
+        if fill is None:
+            return changing, holding
+        f, sp, state.mpd, have = fill
         xm = x[f:].copy()
-        xm[:, 1] = np.where(last >= 0, sp[f:][np.maximum(last, 0)], state.setpoint_pa)
-        state.setpoint_pa = float(xm[-1, 1])
+        xm[:, 1] = sp
+        state.setpoint_pa = float(sp[-1])
         m_changing, m_holding = self._rule(t[f:], xm, state.mpd, self.mpd_limits)
         # The latch: set where the set-point rule holds, reset where neither rule holds.
         c_holding = holding[f:]
-        last_set = np.maximum.accumulate(np.where(m_holding, steps, -1))
-        last_reset = np.maximum.accumulate(np.where(~m_holding & ~c_holding, steps, -1))
-        extend = np.where((last_set < 0) & (last_reset < 0), state.extend, last_set > last_reset)
+        extend = _latch(m_holding, c_holding, state.extend)
         state.extend = bool(extend[-1])
         held = m_holding | (extend & c_holding)
         moved = m_changing | (changing[f:] & held)
         holding, changing = holding.copy(), changing.copy()
-        holding[f:] = np.where(have[f:], held, c_holding)
-        changing[f:] = np.where(have[f:], moved, changing[f:])
+        holding[f:] = np.where(have, held, c_holding)
+        changing[f:] = np.where(have, moved, changing[f:])
         return changing, holding
+
+
+def _latch(setting, other, carried: bool) -> np.ndarray:
+    """Return a latch per sample: set where ``setting`` holds, reset where neither holds.
+
+    Before the first set or reset of this call it is ``carried``.
+    """
+    steps = np.arange(len(setting))
+    last_set = np.maximum.accumulate(np.where(setting, steps, -1))
+    last_reset = np.maximum.accumulate(np.where(~setting & ~other, steps, -1))
+    return np.where((last_set < 0) & (last_reset < 0), carried, last_set > last_reset)
 
 
 def known_change_hold(t_s, q_p_m3_s, u_c_pct, config, q_bpp_m3_s=None,
