@@ -733,3 +733,22 @@ def test_the_flow_balance_reads_a_shift_from_the_nearer_reference(model, quiet):
     assert det._flow_balance(np.array([(10.0 + k) * sd]), None)[0] == pytest.approx(b.h_d)
     assert det._flow_balance(np.array([-k * sd]), None)[0] == pytest.approx(b.h_d)
     assert Detector(model, DetectorConfig(flow_balance_sigma=0.0), b)._balance_k == 0.0
+
+
+def test_a_packoff_after_a_kept_flow_offset_is_still_a_packoff(model, quiet):
+    """μ0 kept part of a loss as its Δq̂ offset; the loss is over: a pack-off is a pack-off.
+
+    Read against μ0 in use, Δq̂ stands +40 window-mean σ, which alone raises a
+    gas influx (and a gain with θ̂_a rising fits one); from the nearer
+    reference, the calibration's μ0, it has not moved: only the pack-off is
+    raised, in its segment.
+    """
+    _, b = quiet
+    t = np.arange(0.0, 1330.0, DT)
+    th, _ = _packoff_theta(model, t, 2, 1000.0, 1.0e5, hold_s=60.0)
+    est = AdaptiveObserver(model, SYNTHETIC).run(synthetic_series(model, t, Q0, th, seed=SEED))
+    det = Detector(model, DetectorConfig(), b)
+    det._ref_state.offset_d[3] = -40.0 * b.window_sd_d[3]   # as a settling would keep it
+    raised = [e for e in det.run(est).events if e.event == 'raised']
+    assert [(e.incident, e.segment) for e in raised] == [('pack_off', 2)]
+    assert 1000.0 < raised[0].t_s < 1060.0

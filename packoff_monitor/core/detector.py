@@ -502,11 +502,25 @@ class Detector:
         change is partly in the offset kept; when it ends, Δq̂ returns
         towards the calibration's μ0, which is no gain.
         """
-        o = float(self._ref_state.offset_d[3])
-        e = shift_q + o                          # from the calibration's μ0
-        d = e - np.clip(e, min(o, 0.0), max(o, 0.0))
+        d = self._nearer_q(shift_q)
         z = d / self._balance_sd if scale is None else d / (scale * self._balance_sd)
         return self.baseline.h_d * (z / self._balance_k) ** 2
+
+    def _nearer_q(self, shift_q) -> np.ndarray:
+        """Return Δq̂'s shift from the nearer of μ0 in use and the calibration's μ0.
+
+        The offset the last settling kept, o, lies between them: a shift that
+        takes Δq̂ back inside [min(o, 0), max(o, 0)] is none, one beyond
+        counts from the edge it passed. Used outside settling by the
+        flow-balance test (:meth:`_flow_balance`) and by the isolation: on a
+        development well (r1213) a lost circulation begun during a change left
+        o at -4.3 L/min; once it ended Δq̂ stood +5 L/min from μ0 in use, and
+        a pack-off that came next (θ̂_a up, with that Δq̂ up) was isolated as a
+        gas influx. Measured from the nearer reference its Δq̂ is 0.7 L/min.
+        """
+        o = float(self._ref_state.offset_d[3])
+        e = shift_q + o                          # from the calibration's μ0
+        return e - np.clip(e, min(o, 0.0), max(o, 0.0))
 
     def features(self, t_s, values) -> Features:
         """Per-sample features of n good samples; advances the carried state.
@@ -575,19 +589,22 @@ class Detector:
                                                gl_d.s_inv, m)
                     g_i[j] = np.where(counts_i[j] >= m, settle.marginal_g(
                         _scaled(delta_i[j], sc_i, j), beyond[j, 4:], gl_i.s_inv, m), 0.0)
-            if self._balance_k > 0.0:
-                quiet = full if settling is None else full & ~settling[a:z]
-                if quiet.any():
+            # Δq̂ from the nearer reference outside settling (_nearer_q).
+            quiet = full if settling is None else full & ~settling[a:z]
+            near_q = delta_d[:, 3]
+            if quiet.any():
+                near_q = np.where(quiet, self._nearer_q(near_q), near_q)
+                if self._balance_k > 0.0:
                     g_d = np.maximum(g_d, np.where(quiet, self._flow_balance(
                         delta_d[:, 3], None if sc_d is None else sc_d[:, 3]), 0.0))
             mu_a = mu_d[..., 2]
             parts.append((g_d, g_i, full, delta_d, delta_i,
                           np.full(z - a, mu_a) if np.ndim(mu_a) == 0 else mu_a, sc_d, sc_i,
-                          np.asarray(levels, dtype=float)))
+                          np.asarray(levels, dtype=float), near_q))
         if len(parts) == 1:
-            g_d, g_i, full, delta_d, delta_i, mu_a, sc_d, sc_i, flow_level = parts[0]
+            g_d, g_i, full, delta_d, delta_i, mu_a, sc_d, sc_i, flow_level, near_q = parts[0]
         else:
-            g_d, g_i, full, delta_d, delta_i, mu_a, sc_d, sc_i, flow_level = (
+            g_d, g_i, full, delta_d, delta_i, mu_a, sc_d, sc_i, flow_level, near_q = (
                 None if x[0] is None else np.concatenate(x) for x in zip(*parts))
         # Magnitude (eq. 15).
         f_a = self._k2_a * q_p * q_p + self._k1_a
@@ -613,7 +630,9 @@ class Detector:
         loc = np.zeros(n, dtype=np.intp)
         cand = above & ~holds.holding
         if cand.any():
-            isolation = self._isolator.isolate_many(delta_d[cand])
+            shifts = delta_d[cand].copy()
+            shifts[:, 3] = near_q[cand]
+            isolation = self._isolator.isolate_many(shifts)
             iso[cand], plaus[cand] = isolation.index, isolation.plausible
             loc[cand] = localize_many(delta_i[cand], self._location.s_inv,
                                       self._topology.deepest)
