@@ -726,12 +726,15 @@ def test_the_flow_balance_reads_a_shift_from_the_nearer_reference(model, quiet):
     _, b = quiet
     det = Detector(model, DetectorConfig(), b)
     k, sd = DetectorConfig().flow_balance_sigma, b.window_sd_d[3]
-    assert det._flow_balance(np.array([k * sd, -k * sd]), None) == pytest.approx([b.h_d] * 2)
+
+    def share(shift):
+        return det._flow_balance(det._nearer_q(np.asarray(shift)), None)
+    assert share([k * sd, -k * sd]) == pytest.approx([b.h_d] * 2)
     det._ref_state.offset_d[3] = -10.0 * sd      # a settling kept part of a loss
     # Back to the calibration's μ0: +10 σ from μ0 in use, 0 from the nearer reference.
-    assert det._flow_balance(np.array([10.0 * sd]), None)[0] == 0.0
-    assert det._flow_balance(np.array([(10.0 + k) * sd]), None)[0] == pytest.approx(b.h_d)
-    assert det._flow_balance(np.array([-k * sd]), None)[0] == pytest.approx(b.h_d)
+    assert share([10.0 * sd])[0] == 0.0
+    assert share([(10.0 + k) * sd])[0] == pytest.approx(b.h_d)
+    assert share([-k * sd])[0] == pytest.approx(b.h_d)
     assert Detector(model, DetectorConfig(flow_balance_sigma=0.0), b)._balance_k == 0.0
 
 

@@ -470,9 +470,10 @@ class Detector:
         cuts = sorted({0, n} | set(Settling.cuts(settling, self._settle_state)))
         return list(zip(cuts[:-1], cuts[1:]))
 
-    def _flow_balance(self, shift_q, scale) -> np.ndarray:
+    def _flow_balance(self, near_q, scale) -> np.ndarray:
         """Return the flow-balance test's share of g_D for Δq̂'s window-mean shifts.
 
+        ``near_q``: the shifts from the nearer reference (:meth:`_nearer_q`).
         z = the shift in units of Δq̂'s fault-free window-mean σ (the
         baseline's ``window_sd_d``, times the flow-scaled noise), read as
         h_D (z / k)², k = ``flow_balance_sigma``: at k σ the test reaches h_D
@@ -502,8 +503,8 @@ class Detector:
         change is partly in the offset kept; when it ends, Δq̂ returns
         towards the calibration's μ0, which is no gain.
         """
-        d = self._nearer_q(shift_q)
-        z = d / self._balance_sd if scale is None else d / (scale * self._balance_sd)
+        z = (near_q / self._balance_sd if scale is None
+             else near_q / (scale * self._balance_sd))
         return self.baseline.h_d * (z / self._balance_k) ** 2
 
     def _nearer_q(self, shift_q) -> np.ndarray:
@@ -596,7 +597,7 @@ class Detector:
                 near_q = np.where(quiet, self._nearer_q(near_q), near_q)
                 if self._balance_k > 0.0:
                     g_d = np.maximum(g_d, np.where(quiet, self._flow_balance(
-                        delta_d[:, 3], None if sc_d is None else sc_d[:, 3]), 0.0))
+                        near_q, None if sc_d is None else sc_d[:, 3]), 0.0))
             mu_a = mu_d[..., 2]
             parts.append((g_d, g_i, full, delta_d, delta_i,
                           np.full(z - a, mu_a) if np.ndim(mu_a) == 0 else mu_a, sc_d, sc_i,

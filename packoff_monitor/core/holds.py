@@ -291,26 +291,26 @@ class HoldRule:
             moved[:] = 0.0
         elif state.n_means < lb:
             moved[:lb - state.n_means] = 0.0
-        # The distance rule compares a 10 s mean (ten 1 s means a second apart, summed
-        # in a fixed order: the same floats for any n) with the reference: the noise
-        # of a 1 s mean would walk a reference reset at every trigger (at 3000 L/min
-        # and 0.1 % noise it is 1 L/min, a fifth of the limit). Until the means
-        # reach that far back, there is no distance test.
-        terms = max(1, min(10, lb // k))
-        # One gather of the ten means per sample; the sum over them runs in their order
-        # (axis 1 is not the contiguous one: no pairwise summation), as a loop would.
-        avg = mext[(lb + np.arange(n))[:, None] - k * np.arange(terms)].sum(axis=1)
-        avg /= terms
-        ready = max(0, min(n, (terms - 1) * k - state.n_means))
         far = np.zeros(n, dtype=bool)
         lim = np.maximum(limits, self.relative * np.abs(now))
         fast = (moved > lim).any(axis=1)
-        # The hold the fast rule and the carried state give at each sample.
-        last_fast = np.maximum.accumulate(np.where(fast, np.arange(n), -1))
-        until = np.maximum(state.hold_until_s,
-                           np.where(last_fast >= 0, t[np.maximum(last_fast, 0)] + self.settle_s,
-                                    -math.inf))
         if distance:
+            # The distance rule compares a 10 s mean (ten 1 s means a second apart, summed
+            # in a fixed order: the same floats for any n) with the reference: the noise
+            # of a 1 s mean would walk a reference reset at every trigger (at 3000 L/min
+            # and 0.1 % noise it is 1 L/min, a fifth of the limit). Until the means
+            # reach that far back, there is no distance test.
+            terms = max(1, min(10, lb // k))
+            # One gather of the ten means per sample; the sum over them runs in their order
+            # (axis 1 is not the contiguous one: no pairwise summation), as a loop would.
+            avg = mext[(lb + np.arange(n))[:, None] - k * np.arange(terms)].sum(axis=1)
+            avg /= terms
+            ready = max(0, min(n, (terms - 1) * k - state.n_means))
+            # The hold the fast rule and the carried state give at each sample.
+            last_fast = np.maximum.accumulate(np.where(fast, np.arange(n), -1))
+            until = np.maximum(state.hold_until_s,
+                               np.where(last_fast >= 0,
+                                        t[np.maximum(last_fast, 0)] + self.settle_s, -math.inf))
             far[ready:] = self._far(avg[ready:], state, lim[ready:], t[ready:], until[ready:])
         state.raw = ext[-k:]
         state.raw_sum = sums[-1]
